@@ -1,0 +1,84 @@
+"""The planner's configuration: one dataclass, units in the names, checked where it enters."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+from scanbot.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class PlanConfig:
+    scan_range_m: float = 2.0
+    """A target cell is seen when its centre lies within this distance of the viewpoint (paper: r)."""
+    max_hop_m: float = 2.0
+    """Every scan needs an earlier scan within this distance and in line of sight (paper Eq. 5)."""
+    robot_radius_m: float = 0.3
+    """A cell is reachable when its clearance to the nearest non-free cell is at least this."""
+    coverage: float = 0.99
+    """Stop adding viewpoints once this fraction of the region's target cells is seen (0 < c <= 1)."""
+    start_xy_m: tuple[float, float] | None = None
+    """Robot start in the map frame. Picks the region to plan and the start of the tour."""
+    eta: float | None = None
+    """Penalty of one new (Steiner) viewpoint in psi (Eq. 7), 0 <= eta < 1. None: derived from
+    capture_time_s and speed_mps so that one scan weighs as much as the metres driven meanwhile."""
+    capture_time_s: float = 50.0
+    """Time to capture one panorama (paper: about 50 s)."""
+    speed_mps: float = 0.5
+    """Mean driving speed, for the scan-time estimate and the derived eta."""
+    candidate_spacing_m: float = 0.1
+    """Viewpoint candidates are the reachable cells on a lattice of about this spacing."""
+    roadmap_max_edge_m: float = 6.0
+    """Longest Delaunay edge kept in the roadmap G_r (the 'relaxed' range); longer ones are cut."""
+    tsp_time_limit_s: float = 0.0
+    """0: OR-Tools local search to a local optimum. >0: guided local search for this long."""
+    prune: bool = True
+    """After the greedy cover, drop viewpoints whose scans are redundant (keeps the hop chain)."""
+
+    def __post_init__(self) -> None:
+        positive = ("scan_range_m", "max_hop_m", "capture_time_s", "speed_mps", "candidate_spacing_m",
+                    "roadmap_max_edge_m")
+        for name in positive:
+            val = getattr(self, name)
+            if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
+                raise ConfigError(f"{name} must be a positive number, got {val!r}")
+        if not (math.isfinite(self.robot_radius_m) and self.robot_radius_m >= 0):
+            raise ConfigError(f"robot_radius_m must be >= 0, got {self.robot_radius_m!r}")
+        if not (0 < self.coverage <= 1):
+            raise ConfigError(f"coverage must be in (0, 1], got {self.coverage!r}")
+        if self.eta is not None and not (0 <= self.eta < 1):
+            raise ConfigError(f"eta must be in [0, 1), got {self.eta!r}")
+        if not (math.isfinite(self.tsp_time_limit_s) and self.tsp_time_limit_s >= 0):
+            raise ConfigError(f"tsp_time_limit_s must be >= 0, got {self.tsp_time_limit_s!r}")
+        if self.start_xy_m is not None:
+            if len(self.start_xy_m) != 2 or not all(math.isfinite(v) for v in self.start_xy_m):
+                raise ConfigError(f"start must be two finite numbers x,y, got {self.start_xy_m!r}")
+
+    @property
+    def eta_resolved(self) -> float:
+        """eta as used in psi = (1 - eta) * length_m + eta * n_new."""
+        if self.eta is not None:
+            return self.eta
+        metres_per_scan = self.capture_time_s * self.speed_mps
+        return metres_per_scan / (1.0 + metres_per_scan)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["start_xy_m"] = list(self.start_xy_m) if self.start_xy_m is not None else None
+        d["eta_resolved"] = self.eta_resolved
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PlanConfig":
+        names = {f.name for f in fields(cls)}
+        kw = {k: v for k, v in d.items() if k in names}
+        if kw.get("start_xy_m") is not None:
+            kw["start_xy_m"] = tuple(kw["start_xy_m"])
+        return cls(**kw)
+
+
+PRESETS: dict[str, PlanConfig] = {
+    "default": PlanConfig(),
+    "tiny": PlanConfig(candidate_spacing_m=0.2),
+}

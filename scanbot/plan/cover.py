@@ -1,0 +1,213 @@
+"""Viewpoint selection: greedy visibility set cover on the contour of what is covered (paper Sec. IV-B).
+
+1. Candidates are the drivable cells on a lattice; each gets its visible set S_i.
+2. Start at the candidate that sees the most.
+3. The next viewpoint is taken from the contour of the hop region H (the candidates within max hop and
+   in line of sight of a chosen viewpoint): the candidates of H with a lattice neighbour outside H.
+   Every such candidate keeps the hop rule with some chosen viewpoint, so the viewpoints form a
+   connected visibility graph G_v. Candidates are scored with phi (Eq. 6), where |S_i| is read as the
+   marginal gain |S_i minus covered| (the gain of the set-cover step), normalised by max_i |S_i|:
+       phi(x) = gain(x) / max_i |S_i| - exp(-d_obs(x)),  d_obs in cells, as the paper's grid cells x_i
+4. Repeat until the coverage target is met or no candidate of H sees anything new.
+5. Prune: drop viewpoints whose unique cells fit into the coverage slack, while G_v stays connected.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage, sparse
+from scipy.sparse.csgraph import connected_components
+
+from scanbot.gridmap import GridMap
+from scanbot.plan.config import PlanConfig
+from scanbot.plan.region import EIGHT, Region
+from scanbot.plan.visibility import VisibilityKernel, segments_clear
+
+log = logging.getLogger(__name__)
+
+VISIBLE_SET_BUDGET = 80_000_000
+"""Upper bound on the stored visible-set entries (about 5 bytes each, twice): the lattice is thinned
+until the candidates fit, which keeps a 600,000-cell map well under 4 GB."""
+
+
+@dataclass(frozen=True)
+class CoverResult:
+    cells: np.ndarray            # (V, 2) int (ix, iy) of the chosen viewpoints, in selection order
+    seen_count: np.ndarray       # (H*W,) int, how many chosen viewpoints see each cell
+    n_candidates: int
+    lattice_stride: int
+    stop_reason: str
+
+
+def candidate_lattice(region: Region, grid: GridMap, config: PlanConfig, n_offsets: int):
+    """Drivable cells on a lattice of stride s; s grows until the visible sets fit the budget."""
+    s = max(1, int(round(config.candidate_spacing_m / grid.resolution_m)))
+    n_drive = int(region.drivable.sum())
+    per = min(n_offsets, max(region.n_region_targets, 1))
+    while n_drive / (s * s) * per > VISIBLE_SET_BUDGET:
+        s += 1
+    lat = np.zeros_like(region.drivable)
+    lat[::s, ::s] = region.drivable[::s, ::s]
+    if not lat.any():  # a region thinner than the lattice: take all its cells
+        s, lat = 1, region.drivable.copy()
+    iy, ix = np.nonzero(lat)
+    return s, ix.astype(np.int64), iy.astype(np.int64)
+
+
+def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=None) -> CoverResult:
+    h, w = grid.shape
+    res = grid.resolution_m
+    free = grid.free
+    sight = VisibilityKernel(free, region.region_targets, config.scan_range_m / res)
+    s, cix, ciy = candidate_lattice(region, grid, config, len(sight.table.disk.dx))
+    n_c = len(cix)
+    log.info("visible sets for %d candidates (lattice stride %d)", n_c, s)
+    S = sight.sets(cix, ciy, progress=progress)                         # (n_c, H*W)
+    gain = np.diff(S.indptr).astype(np.int64)
+    max_s = max(int(gain.max()), 1)
+    seers = S.T.tocsr()                                                  # (H*W, n_c): who sees a cell
+    penalty = np.exp(-region.clearance_m[ciy, cix] / res)               # the obstacle term of phi
+
+    # the hop region H on the lattice: candidates within max hop and in sight of a chosen viewpoint
+    cand_mask = np.zeros((h, w), dtype=bool)
+    cand_mask[ciy, cix] = True
+    hop = VisibilityKernel(free, cand_mask, config.max_hop_m / res)
+    cand_id = np.full(h * w, -1, dtype=np.int64)
+    cand_id[ciy * w + cix] = np.arange(n_c)
+    lat_shape = ((h + s - 1) // s, (w + s - 1) // s)
+    lat_drive = np.zeros(lat_shape, dtype=bool)
+    lat_drive[ciy // s, cix // s] = True
+    in_hop = np.zeros(lat_shape, dtype=bool)
+
+    covered = np.zeros(h * w, dtype=bool)
+    seen_count = np.zeros(h * w, dtype=np.int32)
+    need = math.ceil(config.coverage * region.n_region_targets - 1e-9)
+    n_cov = 0
+    chosen: list[int] = []
+    k = int(np.argmax(gain))
+    stop = "coverage target met"
+    while True:
+        chosen.append(k)
+        cells = S.indices[S.indptr[k]:S.indptr[k + 1]]
+        seen_count[cells] += 1
+        new = cells[~covered[cells]]
+        covered[new] = True
+        n_cov += len(new)
+        if len(new):
+            gain -= np.bincount(seers[new].indices, minlength=n_c)
+        hop_cells = hop.seen([cix[k]], [ciy[k]])
+        hc = cand_id[hop_cells]
+        hc = hc[hc >= 0]
+        in_hop[ciy[hc] // s, cix[hc] // s] = True
+        if n_cov >= need:
+            break
+        contour = in_hop & ~ndimage.binary_erosion(in_hop, structure=EIGHT, border_value=0)
+        contour &= lat_drive
+        ok = contour[ciy // s, cix // s] & (gain > 0)
+        if not ok.any():  # nothing new on the contour: any candidate of H that still sees something
+            ok = in_hop[ciy // s, cix // s] & (gain > 0)
+            if not ok.any():
+                stop = "no viewpoint within the hop limit sees anything new"
+                break
+        phi = np.where(ok, gain / max_s - penalty, -np.inf)
+        k = int(np.argmax(phi))
+    coverage = n_cov / max(region.n_region_targets, 1)
+    log.info("greedy cover: %d viewpoints, coverage %.4f (%s)", len(chosen), coverage, stop)
+    chosen_arr = np.array(chosen, dtype=np.int64)
+    if config.prune:
+        chosen_arr = improve(grid, config, S, seers, chosen_arr, cix, ciy, region.clearance_m,
+                             seen_count, gain, n_cov - need)
+    cells = np.stack([cix[chosen_arr], ciy[chosen_arr]], axis=1)
+    return CoverResult(cells=cells, seen_count=seen_count, n_candidates=n_c, lattice_stride=s,
+                       stop_reason=stop)
+
+
+def hop_adjacency(grid: GridMap, config: PlanConfig, cells: np.ndarray) -> sparse.csr_matrix:
+    """G_v: symmetric (V, V) matrix of Euclidean lengths (m) between viewpoints within max hop and in
+    line of sight through free cells."""
+    n = len(cells)
+    if n < 2:
+        return sparse.csr_matrix((n, n))
+    i, j = np.triu_indices(n, 1)
+    d = np.hypot(*(cells[i] - cells[j]).T) * grid.resolution_m
+    close = d <= config.max_hop_m + 1e-9
+    i, j, d = i[close], j[close], d[close]
+    ok = segments_clear(grid.free, cells[i, 0], cells[i, 1], cells[j, 0], cells[j, 1])
+    i, j, d = i[ok], j[ok], d[ok]
+    m = sparse.coo_matrix((np.r_[d, d], (np.r_[i, j], np.r_[j, i])), shape=(n, n))
+    return m.tocsr()
+
+
+def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: sparse.csr_matrix,
+            chosen: np.ndarray, cix, ciy, clearance: np.ndarray, seen_count: np.ndarray,
+            gain: np.ndarray, slack: int) -> np.ndarray:
+    """Local search on the greedy cover that keeps coverage >= target and G_v connected.
+
+    Moves, repeated until none applies:
+    * drop a viewpoint whose unique cells fit in the coverage slack (least useful first);
+    * relocate a viewpoint to the candidate that sees the most of what would then be uncovered,
+      when that sees more than the viewpoint did: the slack grows, so that a later drop fits.
+    ``seen_count`` (per cell) and ``gain`` (per candidate, unseen cells it sees) are updated in place.
+    """
+    n_c = S.shape[0]
+    alive = [int(k) for k in chosen]
+    tie = 1e-6 * clearance[ciy, cix]
+
+    def cells_of(k: int) -> np.ndarray:
+        return S.indices[S.indptr[k]:S.indptr[k + 1]]
+
+    def connected(ids: list[int]) -> bool:
+        cells = np.stack([cix[ids], ciy[ids]], axis=1)
+        return connected_components(hop_adjacency(grid, config, cells), directed=False)[0] == 1
+
+    def only_by(k: int) -> np.ndarray:
+        c = cells_of(k)
+        return c[seen_count[c] == 1]
+
+    def add(k: int, sign: int) -> None:
+        c = cells_of(k)
+        if sign > 0:
+            fresh = c[seen_count[c] == 0]
+            seen_count[c] += 1
+            gain[:] -= np.bincount(seers[fresh].indices, minlength=n_c)
+        else:
+            seen_count[c] -= 1
+            lost = c[seen_count[c] == 0]
+            gain[:] += np.bincount(seers[lost].indices, minlength=n_c)
+
+    for _ in range(20):  # passes; each pass either shrinks the set or grows the slack
+        changed = False
+        for _, k in sorted((len(only_by(k)), k) for k in alive):
+            u = len(only_by(k))
+            if u > slack or len(alive) == 1:
+                continue
+            rest = [a for a in alive if a != k]
+            if connected(rest):
+                add(k, -1)
+                slack -= u
+                alive = rest
+                changed = True
+        for k in list(alive):
+            u = only_by(k)
+            value = gain + np.bincount(seers[u].indices, minlength=n_c) + tie  # what c would see anew
+            value[alive] = -1
+            rest = [a for a in alive if a != k]
+            for c in np.argsort(-value)[:4]:
+                if value[c] <= len(u) + 1e-3:
+                    break
+                if connected(rest + [int(c)]):
+                    add(k, -1)
+                    add(int(c), +1)
+                    slack += int(value[c]) - len(u)
+                    alive = rest + [int(c)]
+                    changed = True
+                    break
+        if not changed:
+            break
+    if len(alive) < len(chosen):
+        log.info("local search removed %d viewpoints", len(chosen) - len(alive))
+    return np.array(alive, dtype=np.int64)

@@ -1,0 +1,91 @@
+"""The metrics of a plan, one function for every method (coverage, hops, path, scan time)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scanbot.gridmap import GridMap
+from scanbot.plan.config import PlanConfig
+from scanbot.plan.region import Region
+from scanbot.plan.visibility import VisibilityKernel, segment_clear
+
+
+def viewpoint_cells(grid: GridMap, xy_m: np.ndarray) -> np.ndarray:
+    """(V, 2) metres -> (V, 2) int cells (ix, iy) that contain them. A viewpoint sees from its cell's centre."""
+    xy_m = np.asarray(xy_m, dtype=float).reshape(-1, 2)
+    ix, iy = grid.world_to_cell(xy_m[:, 0], xy_m[:, 1])
+    return np.stack([ix, iy], axis=1)
+
+
+def seen_cells(grid: GridMap, targets: np.ndarray, cells: np.ndarray, scan_range_m: float) -> np.ndarray:
+    """(H, W) bool, the target cells seen from at least one viewpoint cell (cells outside the map see nothing)."""
+    inside = grid.contains(cells[:, 0], cells[:, 1]) if len(cells) else np.zeros(0, bool)
+    cells = cells[inside]
+    seen = np.zeros(grid.occupancy.size, dtype=bool)
+    if len(cells):
+        kernel = VisibilityKernel(grid.free, targets, scan_range_m / grid.resolution_m)
+        seen[kernel.seen(cells[:, 0], cells[:, 1])] = True
+    return seen.reshape(grid.shape)
+
+
+def hop_violations(grid: GridMap, cells: np.ndarray, max_hop_m: float) -> list[int]:
+    """Visit-order indices k >= 1 with no earlier viewpoint within max hop and in line of sight."""
+    bad = []
+    res = grid.resolution_m
+    for k in range(1, len(cells)):
+        d = np.hypot(*(cells[:k] - cells[k]).T) * res
+        near = np.flatnonzero(d <= max_hop_m + 1e-9)
+        inside = bool(grid.contains(cells[k, 0], cells[k, 1]))
+        if not inside or not any(grid.contains(*cells[j]) and segment_clear(grid.free, *cells[j], *cells[k])
+                                 for j in near):
+            bad.append(k)
+    return bad
+
+
+def leg_collisions(grid: GridMap, drivable: np.ndarray, legs_m: list[np.ndarray]) -> list[int]:
+    """Indices of legs with a segment that leaves the drivable (inflated free) space."""
+    bad = []
+    for k, leg in enumerate(legs_m):
+        c = viewpoint_cells(grid, leg)
+        if len(c) == 0 or not grid.contains(c[:, 0], c[:, 1]).all():
+            bad.append(k)
+            continue
+        if not all(segment_clear(drivable, *c[i], *c[i + 1]) for i in range(len(c) - 1)) or \
+                not drivable[c[0, 1], c[0, 0]]:
+            bad.append(k)
+    return bad
+
+
+def path_length_m(legs_m: list[np.ndarray]) -> float:
+    return float(sum(np.hypot(*np.diff(np.asarray(p, float), axis=0).T).sum() for p in legs_m if len(p) > 1))
+
+
+def evaluate(grid: GridMap, region: Region, config: PlanConfig, viewpoints_xy_m: np.ndarray,
+             legs_m: list[np.ndarray]) -> tuple[dict, np.ndarray]:
+    """Metrics of a plan and the (H, W) mask of the region targets it sees.
+
+    viewpoints_xy_m : (V, 2) map-frame metres in visit order. legs_m : V-1 polylines (K, 2) metres,
+    leg k from viewpoint k to k+1.
+    """
+    cells = viewpoint_cells(grid, viewpoints_xy_m)
+    seen = seen_cells(grid, region.region_targets, cells, config.scan_range_m)
+    seen_all = seen_cells(grid, region.targets, cells, config.scan_range_m) if region.left_out_targets else seen
+    n_t = max(region.n_region_targets, 1)
+    inside = grid.contains(cells[:, 0], cells[:, 1]) if len(cells) else np.zeros(0, bool)
+    on_drive = np.zeros(len(cells), dtype=bool)
+    on_drive[inside] = region.drivable[cells[inside, 1], cells[inside, 0]]
+    length = path_length_m(legs_m)
+    n = len(cells)
+    metrics = {
+        "coverage": float(seen.sum() / n_t),
+        "coverage_of_map": float(seen_all.sum() / max(int(region.targets.sum()), 1)),
+        "n_viewpoints": int(n),
+        "path_length_m": length,
+        "est_scan_time_s": float(n * config.capture_time_s + length / config.speed_mps),
+        "hop_violations": len(hop_violations(grid, cells, config.max_hop_m)),
+        "leg_collisions": len(leg_collisions(grid, region.drivable, legs_m)),
+        "unreachable_viewpoints": int((~on_drive).sum()),
+        "target_cells": int(region.n_region_targets),
+        "seen_cells": int(seen.sum()),
+    }
+    return metrics, seen

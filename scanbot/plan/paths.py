@@ -1,0 +1,126 @@
+"""Robot paths on the inflated grid: A* between cells, shortened to polylines by line of sight.
+
+The drivable mask is the planning region's reachable cells (free, clearance >= robot radius).
+A* is 8-connected and never cuts a corner: a diagonal step needs both side cells drivable, so every
+step's segment touches only drivable cells (closed squares, as in ``visibility.segment_clear``).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+
+import numba as nb
+import numpy as np
+
+from scanbot.plan.visibility import segment_clear
+
+SQRT2 = math.sqrt(2.0)
+
+
+@nb.njit(cache=True)
+def _astar(drivable, sx, sy, gx, gy, g_buf, parent, stamp, run):
+    """A* from (sx, sy) to (gx, gy). Returns path length in cells (inf if none); fills ``parent``.
+
+    g_buf, parent, stamp : (H*W,) scratch arrays reused between calls; ``run`` marks fresh entries.
+    """
+    h, w = drivable.shape
+    start = sy * w + sx
+    goal = gy * w + gx
+    g_buf[start] = 0.0
+    parent[start] = -1
+    stamp[start] = run
+    heap = [(0.0, start)]
+    closed_run = -run  # a closed node carries -run in stamp
+    dxs = (1, -1, 0, 0, 1, 1, -1, -1)
+    dys = (0, 0, 1, -1, 1, -1, 1, -1)
+    while len(heap) > 0:
+        f, cur = heapq.heappop(heap)
+        if stamp[cur] == closed_run:
+            continue
+        if cur == goal:
+            return g_buf[cur]
+        gcur = g_buf[cur]
+        stamp[cur] = closed_run
+        cx = cur % w
+        cy = cur // w
+        for k in range(8):
+            nx = cx + dxs[k]
+            ny = cy + dys[k]
+            if nx < 0 or ny < 0 or nx >= w or ny >= h or not drivable[ny, nx]:
+                continue
+            if k >= 4:
+                if not drivable[cy, nx] or not drivable[ny, cx]:
+                    continue
+                step = 1.4142135623730951
+            else:
+                step = 1.0
+            nb_ = ny * w + nx
+            if stamp[nb_] == closed_run:
+                continue
+            ng = gcur + step
+            if stamp[nb_] != run or ng < g_buf[nb_]:
+                stamp[nb_] = run
+                g_buf[nb_] = ng
+                parent[nb_] = cur
+                ddx = abs(nx - gx)
+                ddy = abs(ny - gy)
+                hh = max(ddx, ddy) + 0.41421356237309515 * min(ddx, ddy)
+                heapq.heappush(heap, (ng + hh, nb_))
+    return np.inf
+
+
+@nb.njit(cache=True)
+def _string_pull(drivable, xs, ys):
+    """Indices of the cells kept when the cell path is shortened by line of sight."""
+    n = xs.shape[0]
+    keep = [0]
+    i = 0
+    while i < n - 1:
+        j = n - 1
+        while j > i + 1 and not segment_clear(drivable, xs[i], ys[i], xs[j], ys[j]):
+            j -= 1
+        keep.append(j)
+        i = j
+    return keep
+
+
+class PathFinder:
+    """A* queries on one drivable mask, with scratch memory allocated once."""
+
+    def __init__(self, drivable: np.ndarray):
+        self.drivable = np.ascontiguousarray(drivable, dtype=np.bool_)
+        n = self.drivable.size
+        self._g = np.zeros(n, dtype=np.float64)
+        self._parent = np.zeros(n, dtype=np.int64)
+        self._stamp = np.zeros(n, dtype=np.int64)
+        self._run = 0
+
+    def path(self, a: tuple[int, int], b: tuple[int, int]) -> np.ndarray | None:
+        """Shortest drivable path from cell a to cell b as a polyline of cells, (K, 2) int (ix, iy),
+        shortened by line of sight; None when b cannot be reached."""
+        (ax, ay), (bx, by) = (int(a[0]), int(a[1])), (int(b[0]), int(b[1]))
+        if not (self.drivable[ay, ax] and self.drivable[by, bx]):
+            return None
+        if (ax, ay) == (bx, by):
+            return np.array([[ax, ay], [bx, by]], dtype=np.int64)
+        self._run += 1
+        length = _astar(self.drivable, ax, ay, bx, by, self._g, self._parent, self._stamp, self._run)
+        if not np.isfinite(length):
+            return None
+        w = self.drivable.shape[1]
+        node = by * w + bx
+        chain = []
+        while node != -1:
+            chain.append(node)
+            node = self._parent[node]
+        chain = np.array(chain[::-1], dtype=np.int64)
+        xs, ys = chain % w, chain // w
+        keep = np.array(_string_pull(self.drivable, xs, ys), dtype=np.int64)
+        return np.stack([xs[keep], ys[keep]], axis=1)
+
+
+def polyline_length_cells(cells: np.ndarray) -> float:
+    if cells is None or len(cells) < 2:
+        return 0.0
+    return float(np.hypot(*np.diff(cells, axis=0).T).sum())

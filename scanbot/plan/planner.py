@@ -1,0 +1,120 @@
+"""The plan stage: ``plan(grid, PlanConfig) -> Plan`` (paper Sec. IV), and the Plan record."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from scanbot.errors import PlanError
+from scanbot.gridmap import GridMap
+from scanbot.plan.config import PlanConfig
+from scanbot.plan.cover import greedy_cover
+from scanbot.plan.metrics import evaluate
+from scanbot.plan.paths import PathFinder
+from scanbot.plan.region import Region, find_region
+from scanbot.plan.tour import build_roadmap, path_costs, repair_order, solve_open_tsp
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[str, int, int], None]
+"""progress(stage, done, total): called as long steps advance."""
+
+
+@dataclass
+class Viewpoint:
+    x_m: float
+    y_m: float
+    kind: str  # "cover" | "steiner"
+
+
+@dataclass
+class Plan:
+    """A scan plan in the map frame. ``legs[k]`` joins viewpoints k and k+1; (K, 2) metres."""
+
+    method: str
+    config: PlanConfig
+    viewpoints: list[Viewpoint]
+    legs: list[np.ndarray]
+    approach: np.ndarray | None = None
+    metrics: dict = field(default_factory=dict)
+    region: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+    map_source: str = ""
+    seen: np.ndarray | None = None  # (H, W) bool, region targets seen; not saved in plan.json
+
+    @property
+    def xy_m(self) -> np.ndarray:
+        return np.array([[v.x_m, v.y_m] for v in self.viewpoints], dtype=float).reshape(-1, 2)
+
+
+def region_summary(grid: GridMap, region: Region) -> dict:
+    a = grid.resolution_m ** 2
+    return {"n_drivable_regions": region.n_regions,
+            "target_cells": region.n_region_targets,
+            "target_area_m2": region.n_region_targets * a,
+            "left_out_target_cells": region.left_out_targets,
+            "left_out_area_m2": region.left_out_targets * a}
+
+
+def finish_plan(grid: GridMap, region: Region, config: PlanConfig, method: str, cells: np.ndarray,
+                kinds: list[str], t0: float, stats: dict | None = None) -> Plan:
+    """Shared tail of every method: A* legs between consecutive viewpoint cells, metrics, the record."""
+    finder = PathFinder(region.drivable)
+    legs = []
+    for a, b in zip(cells[:-1], cells[1:]):
+        p = finder.path(tuple(a), tuple(b))
+        if p is None:
+            raise PlanError(f"no drivable path between viewpoints at cells {tuple(a)} and {tuple(b)}")
+        legs.append(p)
+    approach = None
+    if region.start_cell is not None and len(cells):
+        approach = finder.path(region.start_cell, tuple(cells[0]))
+    to_m = lambda c: np.stack(grid.cell_to_world(c[:, 0], c[:, 1]), axis=1)  # noqa: E731
+    legs_m = [to_m(p) for p in legs]
+    xy = to_m(cells) if len(cells) else np.zeros((0, 2))
+    planning_time = time.perf_counter() - t0
+    metrics, seen = evaluate(grid, region, config, xy, legs_m)
+    metrics["planning_time_s"] = planning_time
+    metrics["n_steiner"] = sum(k == "steiner" for k in kinds)
+    vps = [Viewpoint(float(x), float(y), k) for (x, y), k in zip(xy, kinds)]
+    return Plan(method=method, config=config, viewpoints=vps, legs=legs_m,
+                approach=to_m(approach) if approach is not None else None, metrics=metrics,
+                region=region_summary(grid, region), stats=stats or {}, map_source=grid.source, seen=seen)
+
+
+def plan(grid: GridMap, config: PlanConfig = PlanConfig(), progress: Progress | None = None) -> Plan:
+    """The paper's planner: greedy visibility set cover, open TSP, hop-rule repair, A* legs."""
+    t0 = time.perf_counter()
+    region = find_region(grid, config.robot_radius_m, config.start_xy_m)
+    cb = None
+    if progress is not None:
+        done = [0]
+
+        def cb(k: int) -> None:
+            done[0] += k
+            progress("visible sets", done[0], -1)
+
+    cover = greedy_cover(grid, region, config, progress=cb)
+    t_cover = time.perf_counter() - t0
+    cells = cover.cells
+    finder = PathFinder(region.drivable)
+    nodes = cells if region.start_cell is None else np.vstack([cells, np.array([region.start_cell])])
+    cost = path_costs(finder, nodes, grid.resolution_m, config.max_hop_m, {})
+    start = 0 if region.start_cell is None else len(cells)
+    order = solve_open_tsp(cost, start, config.tsp_time_limit_s)
+    order = [i for i in order if i < len(cells)]
+    t_tsp = time.perf_counter() - t0 - t_cover
+    roadmap = build_roadmap(grid, region.drivable, config, cells)
+    seq, rstats = repair_order(grid, config, roadmap, order)
+    scan_cells = roadmap.cells[seq]
+    kinds = ["cover" if i < roadmap.n_viewpoints else "steiner" for i in seq]
+    stats = {"candidates": cover.n_candidates, "lattice_stride": cover.lattice_stride,
+             "cover_stop": cover.stop_reason, "cover_time_s": t_cover, "tsp_time_s": t_tsp, **rstats}
+    result = finish_plan(grid, region, config, "scanbot", scan_cells, kinds, t0, stats)
+    log.info("plan: %d viewpoints (%d Steiner), coverage %.4f, %.1f s", len(seq),
+             result.metrics["n_steiner"], result.metrics["coverage"], result.metrics["planning_time_s"])
+    return result
