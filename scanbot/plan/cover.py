@@ -59,6 +59,7 @@ def candidate_lattice(region: Region, grid: GridMap, config: PlanConfig, n_offse
 
 
 def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=None) -> CoverResult:
+    """Select viewpoints. ``progress(done, total)`` follows the visible-set computation."""
     h, w = grid.shape
     res = grid.resolution_m
     free = grid.free
@@ -66,7 +67,14 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     s, cix, ciy = candidate_lattice(region, grid, config, len(sight.table.disk.dx))
     n_c = len(cix)
     log.info("visible sets for %d candidates (lattice stride %d)", n_c, s)
-    S = sight.sets(cix, ciy, progress=progress)                         # (n_c, H*W)
+    done = [0]
+
+    def tick(k: int) -> None:
+        done[0] += k
+        if progress is not None:
+            progress(done[0], n_c)
+
+    S = sight.sets(cix, ciy, progress=tick)                             # (n_c, H*W)
     gain = np.diff(S.indptr).astype(np.int64)
     max_s = max(int(gain.max()), 1)
     seers = S.T.tocsr()                                                  # (H*W, n_c): who sees a cell

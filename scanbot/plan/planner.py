@@ -90,21 +90,14 @@ def plan(grid: GridMap, config: PlanConfig = PlanConfig(), progress: Progress | 
     """The paper's planner: greedy visibility set cover, open TSP, hop-rule repair, A* legs."""
     t0 = time.perf_counter()
     region = find_region(grid, config.robot_radius_m, config.start_xy_m)
-    cb = None
-    if progress is not None:
-        done = [0]
-
-        def cb(k: int) -> None:
-            done[0] += k
-            progress("visible sets", done[0], -1)
-
+    cb = None if progress is None else (lambda done, total: progress("visible sets", done, total))
     cover = greedy_cover(grid, region, config, progress=cb)
     t_cover = time.perf_counter() - t0
     cells = cover.cells
     finder = PathFinder(region.drivable)
     nodes = cells if region.start_cell is None else np.vstack([cells, np.array([region.start_cell])])
     cost = path_costs(finder, nodes, grid.resolution_m, config.max_hop_m, {})
-    start = 0 if region.start_cell is None else len(cells)
+    start = None if region.start_cell is None else len(cells)
     order = solve_open_tsp(cost, start, config.tsp_time_limit_s)
     order = [i for i in order if i < len(cells)]
     t_tsp = time.perf_counter() - t0 - t_cover

@@ -105,17 +105,23 @@ def _link_components(finder, cells, res, legs, g) -> None:
                 break
 
 
-def solve_open_tsp(cost_m: np.ndarray, start: int, time_limit_s: float) -> list[int]:
-    """Order of all nodes, starting at ``start`` and ending anywhere (a zero-cost dummy end)."""
+def solve_open_tsp(cost_m: np.ndarray, start: int | None, time_limit_s: float) -> list[int]:
+    """Order of all nodes as an open path: from ``start`` (or from anywhere when None) to anywhere.
+
+    The free ends are a dummy node with zero cost to and from every node."""
     n = len(cost_m)
     if n <= 2:
-        return [start] + [i for i in range(n) if i != start]
+        first = 0 if start is None else start
+        return [first] + [i for i in range(n) if i != first]
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
     big = np.zeros((n + 1, n + 1), dtype=np.int64)
     big[:n, :n] = np.rint(cost_m * 1000).astype(np.int64)  # millimetres
-    end = n
-    manager = pywrapcp.RoutingIndexManager(n + 1, 1, [start], [end])
+    dummy = n
+    if start is None:
+        manager = pywrapcp.RoutingIndexManager(n + 1, 1, dummy)
+    else:
+        manager = pywrapcp.RoutingIndexManager(n + 1, 1, [start], [dummy])
     routing = pywrapcp.RoutingModel(manager)
     table = big.tolist()
 
@@ -138,7 +144,7 @@ def solve_open_tsp(cost_m: np.ndarray, start: int, time_limit_s: float) -> list[
     while not routing.IsEnd(idx):
         order.append(manager.IndexToNode(idx))
         idx = sol.Value(routing.NextVar(idx))
-    return order
+    return [i for i in order if i != dummy]
 
 
 @dataclass
@@ -269,7 +275,7 @@ def repair_order(grid: GridMap, config: PlanConfig, roadmap: Roadmap, order: lis
             scanned.append(node)
             done[node] = True
             continue
-        _, name, path = min(options, key=lambda o: (o[0], o[1]))
+        _, name, path = min(options, key=lambda o: (o[0], o[1] != "v"))  # ties go to G_v
         stats["detours_" + name] += 1
         for p in path[1:]:
             if not done[p]:

@@ -1,0 +1,240 @@
+"""The ``scanbot`` command: parse, load, call, save. Nothing else lives here."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from scanbot import __version__
+from scanbot.errors import ConfigError, ScanbotError
+
+log = logging.getLogger("scanbot")
+
+DATA_DIR = Path(__file__).resolve().parent.parent / "data"
+DEFAULT_MAP = DATA_DIR / "office.yaml"
+
+
+# --------------------------------------------------------------------------- helpers
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line (and exit code 2) instead of the usage block."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _xy(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected x,y in metres (e.g. 1.5,-2), got {text!r}") from None
+    return x, y
+
+
+def _setup_logging(verbose: int) -> None:
+    level = logging.WARNING if verbose == 0 else logging.INFO if verbose == 1 else logging.DEBUG
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
+    root = logging.getLogger("scanbot")
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    root.propagate = False
+    for name in ("numba", "matplotlib", "PIL"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+
+
+class _Bars:
+    """One tqdm bar per long stage, driven by the stages' progress callbacks."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self.bars = {}
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        from tqdm import tqdm
+        bar = self.bars.get(stage)
+        if bar is None:
+            bar = self.bars[stage] = tqdm(total=total if total > 0 else None, desc=stage, unit="",
+                                          leave=False, file=sys.stderr, dynamic_ncols=True)
+        bar.update(done - bar.n)
+        if total > 0 and done >= total:
+            bar.close()
+
+    def close(self) -> None:
+        for bar in self.bars.values():
+            bar.close()
+
+
+def _prepare_out(out: Path, names: list[str], overwrite: bool) -> None:
+    if out.exists() and not out.is_dir():
+        raise ScanbotError(f"output {out} exists and is not a folder")
+    clash = [n for n in names if (out / n).exists()]
+    if clash and not overwrite:
+        raise ScanbotError(f"{out / clash[0]} already exists; choose another -o or pass --overwrite")
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def _minutes(seconds: float) -> str:
+    m = int(round(seconds / 60))
+    return f"{m // 60} h {m % 60:02d} min" if m >= 60 else f"{m} min"
+
+
+# --------------------------------------------------------------------------- plan
+
+def _add_plan_options(p: argparse.ArgumentParser) -> None:
+    from scanbot.plan.config import PlanConfig
+    d = PlanConfig()
+    g = p.add_argument_group("planner")
+    g.add_argument("--scan-range", type=float, default=d.scan_range_m, metavar="M",
+                   help=f"range within which a scan sees a cell, metres (default {d.scan_range_m})")
+    g.add_argument("--max-hop", type=float, default=d.max_hop_m, metavar="M",
+                   help=f"every scan needs an earlier one this close and in sight (default {d.max_hop_m})")
+    g.add_argument("--robot-radius", type=float, default=d.robot_radius_m, metavar="M",
+                   help=f"robot radius for clearance and paths, metres (default {d.robot_radius_m})")
+    g.add_argument("--coverage", type=float, default=d.coverage, metavar="F",
+                   help=f"target fraction of target cells seen, in (0, 1] (default {d.coverage})")
+    g.add_argument("--start", type=_xy, default=None, metavar="X,Y",
+                   help="robot start in the map frame, metres: picks the region and starts the tour")
+    g.add_argument("--eta", type=float, default=None,
+                   help="penalty of one Steiner scan in psi (Eq. 7), in [0, 1) "
+                        "(default: capture time x speed metres per scan, eta = c / (1 + c))")
+    g.add_argument("--capture-time", type=float, default=d.capture_time_s, metavar="S",
+                   help=f"seconds per panorama (default {d.capture_time_s})")
+    g.add_argument("--speed", type=float, default=d.speed_mps, metavar="M/S",
+                   help=f"driving speed for the time estimate (default {d.speed_mps})")
+    g.add_argument("--candidate-spacing", type=float, default=d.candidate_spacing_m, metavar="M",
+                   help=f"spacing of the viewpoint candidate lattice (default {d.candidate_spacing_m})")
+    g.add_argument("--tsp-time", type=float, default=d.tsp_time_limit_s, metavar="S",
+                   help="seconds of guided local search for the tour (default 0: local optimum only)")
+    g.add_argument("--no-prune", action="store_true", help="keep the greedy cover as it is (no local search)")
+
+
+def _plan_config(args):
+    from scanbot.plan.config import PlanConfig
+    return PlanConfig(scan_range_m=args.scan_range, max_hop_m=args.max_hop, robot_radius_m=args.robot_radius,
+                      coverage=args.coverage, start_xy_m=args.start, eta=args.eta,
+                      capture_time_s=args.capture_time, speed_mps=args.speed,
+                      candidate_spacing_m=args.candidate_spacing, tsp_time_limit_s=args.tsp_time,
+                      prune=not args.no_prune)
+
+
+def _print_plan_summary(plan, out: Path, written: list[Path]) -> None:
+    m, c, r = plan.metrics, plan.config, plan.region
+    lines = [
+        f"scanbot plan ({plan.method}): {plan.map_source}",
+        f"  region       {r['target_area_m2']:.1f} m2 of target cells"
+        + (f"; left out {r['left_out_area_m2']:.1f} m2 in {r['n_drivable_regions'] - 1} other region(s)"
+           if r["left_out_target_cells"] else ""),
+        f"  viewpoints   {m['n_viewpoints']} ({m['n_steiner']} Steiner)",
+        f"  coverage     {100 * m['coverage']:.2f} % (target {100 * c.coverage:g} %)",
+        f"  hop rule     {m['hop_violations']} violations (max hop {c.max_hop_m:g} m)",
+        f"  path         {m['path_length_m']:.1f} m",
+        f"  scan time    {_minutes(m['est_scan_time_s'])} ({m['n_viewpoints']} x {c.capture_time_s:g} s"
+        f" + {m['path_length_m']:.0f} m at {c.speed_mps:g} m/s)",
+        f"  planning     {m['planning_time_s']:.2f} s",
+        "  wrote        " + ", ".join(str(p) for p in written),
+    ]
+    print("\n".join(lines))
+
+
+def run_plan(map_path: Path, image: Path | None, out: Path, config, overwrite: bool, quiet: bool) -> int:
+    from scanbot import formats
+    from scanbot.gridmap import load_map
+    from scanbot.plan.figure import save_plan_figure
+    from scanbot.plan.planner import plan as make_plan
+
+    names = [formats.PLAN_JSON, formats.PLAN_PNG, formats.WAYPOINTS_YAML, formats.PLAN_CONFIG]
+    _prepare_out(out, names, overwrite)
+    grid = load_map(map_path, image=image)
+    bars = _Bars(enabled=not quiet and sys.stderr.isatty())
+    try:
+        result = make_plan(grid, config, progress=bars)
+    finally:
+        bars.close()
+    written = [formats.write_plan(result, out), save_plan_figure(grid, result, out / formats.PLAN_PNG),
+               formats.write_waypoints(result, out)]
+    cfg_path = out / formats.PLAN_CONFIG
+    cfg_path.write_text(json.dumps({"map": str(map_path), "image": str(image) if image else None,
+                                    "plan": config.to_dict()}, indent=1))
+    written.append(cfg_path)
+    if result.metrics["coverage"] < config.coverage:
+        log.warning("coverage %.4f is below the target %.4f: %s", result.metrics["coverage"],
+                    config.coverage, result.stats.get("cover_stop", ""))
+    if not quiet:
+        _print_plan_summary(result, out, written)
+    return 0
+
+
+def cmd_plan(args) -> int:
+    return run_plan(Path(args.map), Path(args.image) if args.image else None, Path(args.output),
+                    _plan_config(args), args.overwrite, args.quiet)
+
+
+def cmd_demo(args) -> int:
+    if not DEFAULT_MAP.is_file():
+        raise ScanbotError(f"the bundled map {DEFAULT_MAP} is missing; reinstall scanbot from its repository")
+    from scanbot.plan.config import PlanConfig
+    out = Path(args.output)
+    print(f"scanbot demo: planning the bundled office map {DEFAULT_MAP} into {out}/", file=sys.stderr)
+    # the demo folder is the demo's own: re-running it replaces the files it wrote, nothing else
+    return run_plan(DEFAULT_MAP, None, out, PlanConfig(), overwrite=True, quiet=args.quiet)
+
+
+# --------------------------------------------------------------------------- main
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="scanbot", description="Plan panoramic RGB-D scans from a robot's 2D occupancy map.")
+    parser.add_argument("--version", action="version", version=f"scanbot {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    p = sub.add_parser("plan", help="choose scan positions and a visiting order for a ROS map",
+                       description="Choose as few scan positions as see the whole floor of a ROS map_server map, "
+                                   "in a collision-free order where every scan has an earlier one within the hop "
+                                   "limit and in sight (Scanning Bot, IROS 2025, Sec. IV). Writes plan.json, "
+                                   "plan.png, waypoints.yaml and config.json into OUT.")
+    p.add_argument("map", metavar="MAP.yaml", help="ROS map_server YAML (image path relative to it)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
+    p.add_argument("--image", metavar="IMG", help="map image to use instead of the YAML's image:")
+    p.add_argument("--overwrite", action="store_true", help="replace plan files already in OUT")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
+    _add_plan_options(p)
+    p.set_defaults(func=cmd_plan)
+
+    d = sub.add_parser("demo", help="plan the bundled office map (the README's first command)",
+                       description="Run scanbot on its bundled default map, data/office.yaml.")
+    d.add_argument("-o", "--output", default="scanbot-demo", metavar="OUT",
+                   help="output folder (default scanbot-demo; its plan files are replaced)")
+    d.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
+    d.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    _setup_logging(args.verbose)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"scanbot: error: invalid parameter: {exc}", file=sys.stderr)
+        return 2
+    except ScanbotError as exc:
+        print(f"scanbot: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("scanbot: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,79 @@
+"""plan.png: the map, the covered cells, the numbered viewpoints and the path (as the paper's Fig. 6)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from scanbot.gridmap import GridMap
+
+
+def map_rgb(grid: GridMap, seen: np.ndarray | None = None) -> np.ndarray:
+    """(H, W, 3) float image in grid order: free white, occupied black, unknown grey, seen green."""
+    img = np.full(grid.shape + (3,), 0.78)
+    img[grid.free] = 1.0
+    img[grid.occupied] = 0.08
+    if seen is not None:
+        img[seen] = (0.72, 0.90, 0.72)
+    return img
+
+
+def draw_on(ax, grid: GridMap, xy: np.ndarray, kinds: list[str], legs: list[np.ndarray],
+            seen: np.ndarray | None, title: str, numbers: bool = True, approach=None) -> None:
+    """Draw one plan on a matplotlib axis, in map-frame metres (yaw shown as in the grid's own frame)."""
+    x0, x1, y0, y1 = grid.extent_m()
+    ax.imshow(map_rgb(grid, seen), origin="lower", extent=(x0, x1, y0, y1), interpolation="nearest")
+    for leg in legs:
+        ax.plot(leg[:, 0], leg[:, 1], "-", color="#1f5fbf", lw=1.0, alpha=0.9)
+    if approach is not None and len(approach) > 1:
+        ax.plot(approach[:, 0], approach[:, 1], ":", color="#1f5fbf", lw=1.0)
+    kinds = np.asarray(kinds)
+    if len(xy):
+        c = kinds == "cover"
+        ax.scatter(xy[c, 0], xy[c, 1], s=16, c="#d62728", zorder=3, label="viewpoint")
+        if (~c).any():
+            ax.scatter(xy[~c, 0], xy[~c, 1], s=30, c="#ffbf00", marker="D", edgecolors="k",
+                       linewidths=0.5, zorder=4, label="Steiner viewpoint")
+        ax.scatter(xy[:1, 0], xy[:1, 1], s=70, facecolors="none", edgecolors="#d62728", lw=1.5, zorder=4)
+        if numbers and len(xy) <= 400:
+            for k, (x, y) in enumerate(xy):
+                ax.annotate(str(k), (x, y), xytext=(2, 2), textcoords="offset points", fontsize=5,
+                            color="#7a0000", zorder=5)
+    # crop to the known part of the map
+    known = ~grid.unknown
+    if known.any():
+        iy, ix = np.nonzero(known)
+        cx0, cy0 = grid.cell_to_world(ix.min() - 2, iy.min() - 2)
+        cx1, cy1 = grid.cell_to_world(ix.max() + 2, iy.max() + 2)
+        if grid.origin_yaw_rad == 0:
+            ax.set_xlim(min(cx0, cx1), max(cx0, cx1))
+            ax.set_ylim(min(cy0, cy1), max(cy0, cy1))
+    ax.set_title(title, fontsize=8)
+    ax.set_aspect("equal")
+    ax.tick_params(labelsize=6)
+
+
+def save_plan_figure(grid: GridMap, plan, path: str | Path) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    m = plan.metrics
+    title = (f"{plan.method}: {m['n_viewpoints']} viewpoints ({m['n_steiner']} Steiner), "
+             f"coverage {100 * m['coverage']:.1f} %, path {m['path_length_m']:.0f} m, "
+             f"est. {m['est_scan_time_s'] / 60:.0f} min")
+    known = ~grid.unknown
+    iy, ix = np.nonzero(known) if known.any() else (np.array([0, grid.shape[0]]), np.array([0, grid.shape[1]]))
+    aspect = (iy.max() - iy.min() + 4) / max(ix.max() - ix.min() + 4, 1)
+    fig, ax = plt.subplots(figsize=(8, float(np.clip(8 * aspect + 0.8, 3, 12))), dpi=150)
+    draw_on(ax, grid, plan.xy_m, [v.kind for v in plan.viewpoints], plan.legs, plan.seen, title,
+            approach=plan.approach)
+    ax.set_xlabel("x (m)", fontsize=7)
+    ax.set_ylabel("y (m)", fontsize=7)
+    ax.legend(loc="upper right", fontsize=6, framealpha=0.8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
