@@ -168,9 +168,52 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
     def cells_of(k: int) -> np.ndarray:
         return S.indices[S.indptr[k]:S.indptr[k + 1]]
 
-    def connected(ids: list[int]) -> bool:
-        cells = np.stack([cix[ids], ciy[ids]], axis=1)
-        return connected_components(hop_adjacency(grid, config, cells), directed=False)[0] == 1
+    res = grid.resolution_m
+    hop_cells2 = (config.max_hop_m / res) ** 2 + 1e-9
+    edge: dict[tuple[int, int], bool] = {}  # hop-rule links between candidates, checked once
+
+    def linked(a: int, others: list[int]) -> list[int]:
+        o = np.asarray(others, dtype=np.int64)
+        near = o[(cix[o] - cix[a]) ** 2 + (ciy[o] - ciy[a]) ** 2 <= hop_cells2]
+        todo = [b for b in near if (min(a, b), max(a, b)) not in edge]
+        if todo:
+            t = np.asarray(todo, dtype=np.int64)
+            ok = segments_clear(grid.free, np.full(len(t), cix[a]), np.full(len(t), ciy[a]), cix[t], ciy[t])
+            for b, v in zip(todo, ok):
+                edge[(min(a, b), max(a, b))] = bool(v)
+        return [int(b) for b in near if edge[(min(a, b), max(a, b))]]
+
+    nbrs = {a: set(linked(a, [b for b in alive if b != a])) for a in alive}
+
+    def connected_after(drop: int, add_node: int | None = None) -> bool:
+        """Is the hop graph connected once ``drop`` leaves (and ``add_node`` joins)?"""
+        nodes = set(alive) - {drop}
+        extra: set[int] = set()
+        if add_node is not None:
+            extra = set(linked(add_node, list(nodes)))
+            nodes.add(add_node)
+        if len(nodes) <= 1:
+            return True
+        first = next(iter(nodes))
+        todo, seen = [first], {first}
+        while todo:
+            a = todo.pop()
+            nxt = extra if a == add_node else (nbrs[a] & nodes) | ({add_node} if a in extra else set())
+            for b in nxt:
+                if b not in seen:
+                    seen.add(b)
+                    todo.append(b)
+        return len(seen) == len(nodes)
+
+    def commit(drop: int, add_node: int | None = None) -> None:
+        alive.remove(drop)
+        for b in nbrs.pop(drop):
+            nbrs[b].discard(drop)
+        if add_node is not None:
+            nbrs[add_node] = set(linked(add_node, alive))
+            for b in nbrs[add_node]:
+                nbrs[b].add(add_node)
+            alive.append(add_node)
 
     def only_by(k: int) -> np.ndarray:
         c = cells_of(k)
@@ -193,25 +236,26 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
             u = len(only_by(k))
             if u > slack or len(alive) == 1:
                 continue
-            rest = [a for a in alive if a != k]
-            if connected(rest):
+            if connected_after(k):
                 add(k, -1)
                 slack -= u
-                alive = rest
+                commit(k)
                 changed = True
         for k in list(alive):
+            if k not in nbrs:
+                continue
             u = only_by(k)
             value = gain + np.bincount(seers[u].indices, minlength=n_c) + tie  # what c would see anew
             value[alive] = -1
-            rest = [a for a in alive if a != k]
-            for c in np.argsort(-value)[:4]:
+            top = np.argpartition(-value, 4)[:4] if n_c > 4 else np.arange(n_c)
+            for c in top[np.argsort(-value[top])]:
                 if value[c] <= len(u) + 1e-3:
                     break
-                if connected(rest + [int(c)]):
+                if connected_after(k, int(c)):
                     add(k, -1)
                     add(int(c), +1)
                     slack += int(value[c]) - len(u)
-                    alive = rest + [int(c)]
+                    commit(k, int(c))
                     changed = True
                     break
         if not changed:

@@ -1,0 +1,26 @@
+#!/bin/sh
+# Set up scanbot on a fresh Debian (Python 3.11, as root) or any machine with python3 and venv:
+# installs the Debian packages that are missing, then a virtual environment in .venv with scanbot
+# and its test tools. Safe to run again.
+set -eu
+cd "$(dirname "$0")"
+
+need=""
+python3 -c "import venv, ensurepip" 2>/dev/null || need="$need python3-venv python3-pip"
+if [ -n "$need" ]; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "setup: installing Debian packages:$need"
+        DEBIAN_FRONTEND=noninteractive apt-get update -qq
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $need >/dev/null
+    else
+        echo "setup: missing$need; install them (as root: apt-get install$need) and run again" >&2
+        exit 1
+    fi
+fi
+
+if [ ! -x .venv/bin/python ]; then
+    python3 -m venv .venv
+fi
+.venv/bin/python -m pip install -q --disable-pip-version-check --upgrade pip
+.venv/bin/python -m pip install -q --disable-pip-version-check -e ".[test]"
+echo "setup: ready (.venv/bin/scanbot)"
