@@ -86,10 +86,13 @@ def _minutes(seconds: float) -> str:
 
 # --------------------------------------------------------------------------- plan
 
-def _add_plan_options(p: argparse.ArgumentParser) -> None:
-    from scanbot.plan.config import PlanConfig
+def _add_plan_options(p: argparse.ArgumentParser, method: bool = True) -> None:
+    from scanbot.plan.config import METHOD_NAMES, PlanConfig
     d = PlanConfig()
     g = p.add_argument_group("planner")
+    if method:
+        g.add_argument("--method", choices=METHOD_NAMES, default=d.method,
+                       help="scanbot: the paper's planner (default); bcd, contour, grid, gkvm, nbv: its baselines")
     g.add_argument("--scan-range", type=float, default=d.scan_range_m, metavar="M",
                    help=f"range within which a scan sees a cell, metres (default {d.scan_range_m})")
     g.add_argument("--max-hop", type=float, default=d.max_hop_m, metavar="M",
@@ -112,11 +115,27 @@ def _add_plan_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--tsp-time", type=float, default=d.tsp_time_limit_s, metavar="S",
                    help="seconds of guided local search for the tour (default 0: local optimum only)")
     g.add_argument("--no-prune", action="store_true", help="keep the greedy cover as it is (no local search)")
+    b = p.add_argument_group("baselines")
+    b.add_argument("--grid-spacing", type=float, default=d.grid_spacing_m, metavar="M",
+                   help=f"grid: spacing of the scan grid (default {d.grid_spacing_m})")
+    b.add_argument("--lane-spacing", type=float, default=None, metavar="M",
+                   help="bcd, contour: lane / track spacing (default: the scan range)")
+    b.add_argument("--gkvm-length-scale", type=float, default=None, metavar="M",
+                   help="gkvm: RBF length scale (default: the scan range)")
+    b.add_argument("--gkvm-threshold", type=float, default=d.gkvm_variance_threshold, metavar="V",
+                   help=f"gkvm: stop below this posterior variance (default {d.gkvm_variance_threshold})")
+    b.add_argument("--gkvm-budget", type=int, default=d.gkvm_max_viewpoints, metavar="N",
+                   help="gkvm: most pseudo-observations (default 0: no budget)")
+    b.add_argument("--nbv-lambda", type=float, default=d.nbv_lambda_per_m, metavar="L",
+                   help=f"nbv: distance weight per metre (default {d.nbv_lambda_per_m})")
 
 
 def _plan_config(args):
     from scanbot.plan.config import PlanConfig
-    return PlanConfig(scan_range_m=args.scan_range, max_hop_m=args.max_hop, robot_radius_m=args.robot_radius,
+    return PlanConfig(method=getattr(args, "method", "scanbot"), grid_spacing_m=args.grid_spacing,
+                      lane_spacing_m=args.lane_spacing, gkvm_length_scale_m=args.gkvm_length_scale,
+                      gkvm_variance_threshold=args.gkvm_threshold, gkvm_max_viewpoints=args.gkvm_budget,
+                      nbv_lambda_per_m=args.nbv_lambda, scan_range_m=args.scan_range, max_hop_m=args.max_hop, robot_radius_m=args.robot_radius,
                       coverage=args.coverage, start_xy_m=args.start, eta=args.eta,
                       capture_time_s=args.capture_time, speed_mps=args.speed,
                       candidate_spacing_m=args.candidate_spacing, tsp_time_limit_s=args.tsp_time,
@@ -175,6 +194,38 @@ def cmd_plan(args) -> int:
                     _plan_config(args), args.overwrite, args.quiet)
 
 
+def cmd_bench(args) -> int:
+    from scanbot.bench import RESULTS_JSON, RESULTS_MD, default_maps, run_bench
+    from scanbot.plan.config import METHOD_NAMES
+
+    maps = [Path(m) for m in args.maps] or default_maps()
+    if not maps:
+        raise ScanbotError("no maps given, and the paper's maps (../shared/data/explore_bench/maps/paper/) "
+                           "are not beside this checkout")
+    methods = [m.strip() for m in args.methods.split(",")] if args.methods else list(METHOD_NAMES)
+    out = Path(args.output)
+    _prepare_out(out, [RESULTS_JSON, RESULTS_MD, "plans"], args.overwrite)
+    bars = _Bars(enabled=not args.quiet)
+
+    def progress(label: str, done: int, total: int) -> None:
+        if not args.quiet:
+            bars("bench", done, total)
+            bar = bars.bars.get("bench")
+            if bar is not None:
+                bar.set_postfix_str(label)
+
+    try:
+        runs = run_bench(maps, methods, out, _plan_config(args), args.time_limit, progress)
+    finally:
+        bars.close()
+    failed = [r for r in runs if r.status != "ok"]
+    if not args.quiet:
+        print((out / RESULTS_MD).read_text())
+        print(f"wrote {out / RESULTS_JSON}, {out / RESULTS_MD} and {len(maps)} figure(s) fig_*.png"
+              + (f"; {len(failed)} run(s) without a plan" if failed else ""))
+    return 0
+
+
 def cmd_demo(args) -> int:
     if not DEFAULT_MAP.is_file():
         raise ScanbotError(f"the bundled map {DEFAULT_MAP} is missing; reinstall scanbot from its repository")
@@ -206,6 +257,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
     _add_plan_options(p)
     p.set_defaults(func=cmd_plan)
+
+    b = sub.add_parser("bench", help="run every method on every map, side by side with the paper's tables",
+                       description="Plan every map with every method (each in its own process, with a time "
+                                   "limit) and write results.json, results.md (Tables I-II, path, scan time, "
+                                   "hop violations) and one figure per map with a panel per method.")
+    b.add_argument("maps", nargs="*", metavar="MAP.yaml",
+                   help="maps (default: the paper's six in ../shared/data/explore_bench/maps/paper/)")
+    b.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
+    b.add_argument("--methods", metavar="LIST", help="comma-separated methods (default: all)")
+    b.add_argument("--time-limit", type=float, default=120.0, metavar="S",
+                   help="seconds per method and map before it counts as failed (default 120)")
+    b.add_argument("--overwrite", action="store_true", help="replace results already in OUT")
+    b.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no tables")
+    _add_plan_options(b, method=False)
+    b.set_defaults(func=cmd_bench)
 
     d = sub.add_parser("demo", help="plan the bundled office map (the README's first command)",
                        description="Run scanbot on its bundled default map, data/office.yaml.")

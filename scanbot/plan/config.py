@@ -8,8 +8,14 @@ from dataclasses import asdict, dataclass, fields
 from scanbot.errors import ConfigError
 
 
+METHOD_NAMES = ("scanbot", "bcd", "contour", "grid", "gkvm", "nbv")
+"""``scanbot`` is the paper's planner; the others are its baselines (Tables I-II)."""
+
+
 @dataclass(frozen=True)
 class PlanConfig:
+    method: str = "scanbot"
+    """One of METHOD_NAMES."""
     scan_range_m: float = 2.0
     """A target cell is seen when its centre lies within this distance of the viewpoint (paper: r)."""
     max_hop_m: float = 2.0
@@ -35,10 +41,24 @@ class PlanConfig:
     """0: OR-Tools local search to a local optimum. >0: guided local search for this long."""
     prune: bool = True
     """After the greedy cover, drop viewpoints whose scans are redundant (keeps the hop chain)."""
+    grid_spacing_m: float = 2.0
+    """grid: spacing of the square grid of scans (Matterport advises 1.5-2.5 m)."""
+    lane_spacing_m: float | None = None
+    """bcd, contour: spacing of the lanes or offset tracks. None: the scan range."""
+    gkvm_length_scale_m: float | None = None
+    """gkvm: RBF kernel length scale. None: the scan range (the kernel reaches as far as the sensor)."""
+    gkvm_variance_threshold: float = 0.5
+    """gkvm: stop once no target sample has a posterior variance above this (prior variance 1)."""
+    gkvm_max_viewpoints: int = 0
+    """gkvm: budget of pseudo-observations (0: no budget)."""
+    nbv_lambda_per_m: float = 0.25
+    """nbv: distance weight lambda in gain * exp(-lambda * distance)."""
 
     def __post_init__(self) -> None:
+        if self.method not in METHOD_NAMES:
+            raise ConfigError(f"method must be one of {', '.join(METHOD_NAMES)}, got {self.method!r}")
         positive = ("scan_range_m", "max_hop_m", "capture_time_s", "speed_mps", "candidate_spacing_m",
-                    "roadmap_max_edge_m")
+                    "roadmap_max_edge_m", "grid_spacing_m", "gkvm_variance_threshold")
         for name in positive:
             val = getattr(self, name)
             if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
@@ -51,6 +71,14 @@ class PlanConfig:
             raise ConfigError(f"eta must be in [0, 1), got {self.eta!r}")
         if not (math.isfinite(self.tsp_time_limit_s) and self.tsp_time_limit_s >= 0):
             raise ConfigError(f"tsp_time_limit_s must be >= 0, got {self.tsp_time_limit_s!r}")
+        for name in ("lane_spacing_m", "gkvm_length_scale_m"):
+            val = getattr(self, name)
+            if val is not None and not (math.isfinite(val) and val > 0):
+                raise ConfigError(f"{name} must be a positive number, got {val!r}")
+        if not (math.isfinite(self.nbv_lambda_per_m) and self.nbv_lambda_per_m >= 0):
+            raise ConfigError(f"nbv_lambda_per_m must be >= 0, got {self.nbv_lambda_per_m!r}")
+        if self.gkvm_max_viewpoints < 0:
+            raise ConfigError(f"gkvm_max_viewpoints must be >= 0, got {self.gkvm_max_viewpoints!r}")
         if self.start_xy_m is not None:
             if len(self.start_xy_m) != 2 or not all(math.isfinite(v) for v in self.start_xy_m):
                 raise ConfigError(f"start must be two finite numbers x,y, got {self.start_xy_m!r}")

@@ -124,3 +124,26 @@ def polyline_length_cells(cells: np.ndarray) -> float:
     if cells is None or len(cells) < 2:
         return 0.0
     return float(np.hypot(*np.diff(cells, axis=0).T).sum())
+
+
+def grid_graph(drivable: np.ndarray, resolution_m: float):
+    """The drivable cells as a sparse graph for scipy's shortest paths: node = flat index iy * W + ix,
+    8-connected without corner cutting (as A*), weights in metres. Returns a CSR matrix."""
+    from scipy import sparse
+
+    h, w = drivable.shape
+    pad = np.pad(drivable, 1, constant_values=False)
+    iy, ix = np.nonzero(drivable)
+    rows, cols, vals = [], [], []
+    for dx, dy in ((1, 0), (0, 1), (1, 1), (-1, 1)):  # each undirected edge once
+        ok = pad[iy + 1 + dy, ix + 1 + dx]
+        if dx and dy:  # no corner cutting
+            ok &= pad[iy + 1, ix + 1 + dx] & pad[iy + 1 + dy, ix + 1]
+        src = iy[ok] * w + ix[ok]
+        dst = (iy[ok] + dy) * w + ix[ok] + dx
+        rows.append(src)
+        cols.append(dst)
+        vals.append(np.full(len(src), (SQRT2 if dx and dy else 1.0) * resolution_m))
+    r, c, v = (np.concatenate(x) for x in (rows, cols, vals))
+    g = sparse.coo_matrix((np.r_[v, v], (np.r_[r, c], np.r_[c, r])), shape=(h * w, h * w))
+    return g.tocsr()

@@ -12,11 +12,9 @@ import numpy as np
 from scanbot.errors import PlanError
 from scanbot.gridmap import GridMap
 from scanbot.plan.config import PlanConfig
-from scanbot.plan.cover import greedy_cover
 from scanbot.plan.metrics import evaluate
 from scanbot.plan.paths import PathFinder
 from scanbot.plan.region import Region, find_region
-from scanbot.plan.tour import build_roadmap, path_costs, repair_order, solve_open_tsp
 
 log = logging.getLogger(__name__)
 
@@ -87,27 +85,16 @@ def finish_plan(grid: GridMap, region: Region, config: PlanConfig, method: str, 
 
 
 def plan(grid: GridMap, config: PlanConfig = PlanConfig(), progress: Progress | None = None) -> Plan:
-    """The paper's planner: greedy visibility set cover, open TSP, hop-rule repair, A* legs."""
+    """Plan scans with ``config.method`` (default: the paper's planner) and measure the result with
+    the shared metrics. Every method returns viewpoints in visit order; the legs between them are
+    A* paths on the inflated grid for all methods alike."""
+    from scanbot.plan.methods import METHODS
+
     t0 = time.perf_counter()
     region = find_region(grid, config.robot_radius_m, config.start_xy_m)
-    cb = None if progress is None else (lambda done, total: progress("visible sets", done, total))
-    cover = greedy_cover(grid, region, config, progress=cb)
-    t_cover = time.perf_counter() - t0
-    cells = cover.cells
-    finder = PathFinder(region.drivable)
-    nodes = cells if region.start_cell is None else np.vstack([cells, np.array([region.start_cell])])
-    cost = path_costs(finder, nodes, grid.resolution_m, config.max_hop_m, {})
-    start = None if region.start_cell is None else len(cells)
-    order = solve_open_tsp(cost, start, config.tsp_time_limit_s)
-    order = [i for i in order if i < len(cells)]
-    t_tsp = time.perf_counter() - t0 - t_cover
-    roadmap = build_roadmap(grid, region.drivable, config, cells)
-    seq, rstats = repair_order(grid, config, roadmap, order)
-    scan_cells = roadmap.cells[seq]
-    kinds = ["cover" if i < roadmap.n_viewpoints else "steiner" for i in seq]
-    stats = {"candidates": cover.n_candidates, "lattice_stride": cover.lattice_stride,
-             "cover_stop": cover.stop_reason, "cover_time_s": t_cover, "tsp_time_s": t_tsp, **rstats}
-    result = finish_plan(grid, region, config, "scanbot", scan_cells, kinds, t0, stats)
-    log.info("plan: %d viewpoints (%d Steiner), coverage %.4f, %.1f s", len(seq),
-             result.metrics["n_steiner"], result.metrics["coverage"], result.metrics["planning_time_s"])
+    tour = METHODS[config.method](grid, region, config, progress)
+    result = finish_plan(grid, region, config, config.method, tour.cells, tour.kinds, t0, tour.stats)
+    log.info("plan (%s): %d viewpoints (%d Steiner), coverage %.4f, %.1f s", config.method,
+             len(tour.cells), result.metrics["n_steiner"], result.metrics["coverage"],
+             result.metrics["planning_time_s"])
     return result

@@ -1,0 +1,246 @@
+"""``scanbot bench``: every method on every map, side by side with the paper's Tables I-II and Fig. 6.
+
+Each (map, method) run happens in a child process with a time limit, so that a method that hangs or
+fails gets "–" and its reason in the table and never brings the bench down. Children write their
+plan.json under ``OUT/plans/<map>/<method>/``; the parent only reads files.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing as mp
+import time
+import traceback
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from scanbot import formats
+from scanbot.errors import ScanbotError
+from scanbot.gridmap import GridMap, load_map
+from scanbot.plan.config import METHOD_NAMES, PlanConfig
+
+log = logging.getLogger(__name__)
+
+BENCH_FORMAT = "scanbot.bench/1"
+RESULTS_JSON = "results.json"
+RESULTS_MD = "results.md"
+PLANS_DIR = "plans"
+
+# The paper's figures (Scanning Bot, IROS 2025). Table I: coverage % / viewpoints; Table II: planning
+# time s (16-core Ryzen 9). None where the paper has "-" (no plan). grid and the paper's 3DMR (our
+# nbv stand-in, whose Table II figure is exploration time) are marked in PAPER_NOTES.
+PAPER_TABLE1 = {
+    "bcd": {"corner": (99.8, 259), "corridor": (100, 304), "loop": (100, 219), "loop_with_corridor": (100, 404),
+            "room": (100, 594), "room_with_corner": (100, 342)},
+    "contour": {"corner": (100, 296), "corridor": (100, 256), "loop": (100, 191), "loop_with_corridor": (100, 277),
+                "room": (100, 480), "room_with_corner": (99.9, 386)},
+    "gkvm": {"corner": None, "corridor": (85.7, 48), "loop": None, "loop_with_corridor": (87.4, 60),
+             "room": (72.3, 72), "room_with_corner": (72.2, 52)},
+    "nbv": {"corner": (99.3, 86), "corridor": (99.3, 75), "loop": (99.9, 61), "loop_with_corridor": (99.3, 93),
+            "room": (99.4, 182), "room_with_corner": (99.4, 117)},
+    "scanbot": {"corner": (99.0, 58), "corridor": (99.4, 70), "loop": (99.6, 36), "loop_with_corridor": (99.9, 70),
+                "room": (99.6, 127), "room_with_corner": (98.9, 89)},
+}
+PAPER_TABLE2 = {
+    "bcd": {"corner": 0.01, "corridor": 0.01, "loop": 0.01, "loop_with_corridor": 0.01, "room": 0.02,
+            "room_with_corner": 0.01},
+    "contour": {"corner": 0.01, "corridor": 0.01, "loop": 0.01, "loop_with_corridor": 0.01, "room": 0.11,
+                "room_with_corner": 0.07},
+    "gkvm": {"corner": None, "corridor": 17.56, "loop": None, "loop_with_corridor": 15.27, "room": 12.50,
+             "room_with_corner": 10.39},
+    "scanbot": {"corner": 7.82, "corridor": 7.57, "loop": 5.62, "loop_with_corridor": 8.60, "room": 65.68,
+                "room_with_corner": 10.37},
+}
+PAPER_NAMES = {"bcd": "BCD", "contour": "CLCPP", "gkvm": "GKVM", "nbv": "3DMR", "scanbot": "Our method"}
+
+
+@dataclass
+class Run:
+    map: str
+    method: str
+    status: str            # "ok" | "failed" | "timeout"
+    reason: str = ""
+    metrics: dict | None = None
+    plan_path: str = ""
+    wall_s: float = 0.0
+
+
+def default_maps() -> list[Path]:
+    """The paper's six maps in ../shared/data/explore_bench/maps/paper/, when present."""
+    here = Path(__file__).resolve().parents[2] / "shared" / "data" / "explore_bench" / "maps" / "paper"
+    return sorted(here.glob("*.yaml")) if here.is_dir() else []
+
+
+def map_names(paths: list[Path]) -> list[str]:
+    names = [p.stem for p in paths]
+    if len(set(names)) < len(names):
+        names = [f"{p.parent.name}_{p.stem}" for p in paths]
+    return names
+
+
+def _child(map_path: str, config: dict, out_dir: str, queue) -> None:
+    try:
+        from scanbot.plan.planner import plan
+        from scanbot.synthetic import box_room
+        cfg = PlanConfig.from_dict(config)
+        plan(box_room(3.0, 2.0, 0.1), replace(cfg, start_xy_m=None))  # load the compiled kernels first
+        grid = load_map(map_path)
+        result = plan(grid, cfg)
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        formats.write_plan(result, Path(out_dir))
+        queue.put(("ok", ""))
+    except ScanbotError as exc:
+        queue.put(("failed", str(exc)))
+    except Exception as exc:  # a bug in a method must not bring the bench down
+        last = traceback.format_exc().strip().splitlines()[-1]
+        queue.put(("failed", f"{type(exc).__name__}: {exc}" if str(exc) else last))
+
+
+def run_one(map_path: Path, name: str, method: str, config: PlanConfig, out: Path, time_limit_s: float) -> Run:
+    plan_dir = out / PLANS_DIR / name / method
+    ctx = mp.get_context("spawn")  # numba's OpenMP threads make fork unsafe
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_child, args=(str(map_path), replace(config, method=method).to_dict(),
+                                            str(plan_dir), queue), daemon=True)
+    t0 = time.perf_counter()
+    proc.start()
+    proc.join(time_limit_s)
+    wall = time.perf_counter() - t0
+    if proc.is_alive():
+        proc.kill()
+        proc.join()
+        return Run(name, method, "timeout", f"no plan within the {time_limit_s:g} s limit", wall_s=wall)
+    status, reason = ("failed", f"exited with code {proc.exitcode}") if queue.empty() else queue.get()
+    if status != "ok":
+        return Run(name, method, status, reason, wall_s=wall)
+    doc = formats.read_plan(plan_dir)
+    return Run(name, method, "ok", "", doc["metrics"], str((plan_dir / formats.PLAN_JSON).relative_to(out)), wall)
+
+
+def run_bench(maps: list[Path], methods: list[str], out: Path, config: PlanConfig = PlanConfig(),
+              time_limit_s: float = 120.0, progress=None) -> list[Run]:
+    """Run every method on every map; write results.json, results.md and one figure per map."""
+    for m in methods:
+        if m not in METHOD_NAMES:
+            raise ScanbotError(f"unknown method {m!r}; choose from {', '.join(METHOD_NAMES)}")
+    for p in maps:
+        if not Path(p).is_file():
+            raise ScanbotError(f"map {p} does not exist")
+    if time_limit_s <= 0:
+        raise ScanbotError(f"time limit must be positive, got {time_limit_s}")
+    out.mkdir(parents=True, exist_ok=True)
+    names = map_names(list(maps))
+    runs: list[Run] = []
+    total = len(maps) * len(methods)
+    for mp_path, name in zip(maps, names):
+        for method in methods:
+            if progress is not None:
+                progress(f"{name} / {method}", len(runs), total)
+            runs.append(run_one(Path(mp_path), name, method, config, out, time_limit_s))
+            log.info("%s / %s: %s %s", name, method, runs[-1].status, runs[-1].reason)
+        draw_map_figure(Path(mp_path), name, [r for r in runs if r.map == name], out, config)
+    if progress is not None:
+        progress("done", total, total)
+    doc = {"format": BENCH_FORMAT, "maps": {n: str(p) for n, p in zip(names, maps)}, "methods": methods,
+           "params": config.to_dict(), "time_limit_s": time_limit_s,
+           "runs": [r.__dict__ for r in runs],
+           "paper": {"table1": PAPER_TABLE1, "table2": PAPER_TABLE2}}
+    (out / RESULTS_JSON).write_text(json.dumps(doc, indent=1))
+    (out / RESULTS_MD).write_text(results_markdown(runs, names, methods))
+    return runs
+
+
+# --------------------------------------------------------------------------- tables
+
+def _cell(run: Run | None, fmt) -> str:
+    if run is None:
+        return ""
+    if run.status != "ok":
+        return f"– ({run.reason})"
+    return fmt(run.metrics)
+
+
+def _paper1(method: str, name: str) -> str:
+    if method not in PAPER_TABLE1 or name not in PAPER_TABLE1[method]:
+        return ""
+    v = PAPER_TABLE1[method][name]
+    return " [paper –]" if v is None else f" [paper {v[0]:g} / {v[1]}]"
+
+
+def _paper2(method: str, name: str) -> str:
+    if method not in PAPER_TABLE2 or name not in PAPER_TABLE2[method]:
+        return ""
+    v = PAPER_TABLE2[method][name]
+    return " [paper –]" if v is None else f" [paper {v:g}]"
+
+
+def results_markdown(runs: list[Run], names: list[str], methods: list[str]) -> str:
+    by = {(r.map, r.method): r for r in runs}
+
+    def table(title: str, fmt, paper=None) -> list[str]:
+        lines = [f"### {title}", "", "| method | " + " | ".join(names) + " |",
+                 "|---|" + "---|" * len(names)]
+        for m in methods:
+            cells = [_cell(by.get((n, m)), fmt) + ((paper(m, n) if paper else "") if by.get((n, m)) else "")
+                     for n in names]
+            lines.append(f"| {m} | " + " | ".join(cells) + " |")
+        return lines + [""]
+
+    out = ["# scanbot bench", "",
+           "Our figures, with the paper's in brackets where it reports them (its maps were rebuilt by its own "
+           "exploration run, so they are a reference, not the same input). `nbv` stands in for the paper's "
+           "3DMR, `contour` for CLCPP; `grid` is the hand-laid grid the paper does not run.", ""]
+    out += table("Table I: coverage % / viewpoints",
+                 lambda m: f"{100 * m['coverage']:.1f} / {m['n_viewpoints']}", _paper1)
+    out += table("Table II: planning time (s)", lambda m: f"{m['planning_time_s']:.2f}", _paper2)
+    out += table("Path length (m) / estimated scan time (min)",
+                 lambda m: f"{m['path_length_m']:.0f} / {m['est_scan_time_s'] / 60:.0f}")
+    out += table("Hop-rule violations (viewpoints with no earlier scan within max hop and in sight)",
+                 lambda m: f"{m['hop_violations']}")
+    return "\n".join(out)
+
+
+# --------------------------------------------------------------------------- figures
+
+def draw_map_figure(map_path: Path, name: str, runs: list[Run], out: Path, config: PlanConfig) -> Path | None:
+    """One panel per method (viewpoints, seen cells, path), as the paper's Fig. 6."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from scanbot.plan.figure import draw_on
+    from scanbot.plan.metrics import seen_cells, viewpoint_cells
+    from scanbot.plan.region import find_region
+
+    try:
+        grid: GridMap = load_map(map_path)
+        region = find_region(grid, config.robot_radius_m, config.start_xy_m)
+    except ScanbotError:
+        return None
+    n = len(runs)
+    cols = min(n, 3)
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.4 * rows), dpi=130, squeeze=False)
+    for ax, run in zip(axes.ravel(), runs):
+        if run.status != "ok":
+            ax.text(0.5, 0.5, f"{run.method}\n– ({run.reason})", ha="center", va="center", wrap=True, fontsize=8)
+            ax.set_axis_off()
+            continue
+        doc = formats.read_plan(out / run.plan_path)
+        xy = np.array([[v["x"], v["y"]] for v in doc["viewpoints"]]).reshape(-1, 2)
+        legs = [np.asarray(leg["path"]) for leg in doc["legs"]]
+        seen = seen_cells(grid, region.region_targets, viewpoint_cells(grid, xy), config.scan_range_m)
+        m = run.metrics
+        title = f"{run.method}: {m['n_viewpoints']} VPs, cov {100 * m['coverage']:.1f} %"
+        draw_on(ax, grid, xy, [v["kind"] for v in doc["viewpoints"]], legs, seen, title, numbers=False)
+    for ax in axes.ravel()[n:]:
+        ax.set_axis_off()
+    fig.suptitle(f"{name}: scan range {config.scan_range_m:g} m, max hop {config.max_hop_m:g} m", fontsize=10)
+    fig.tight_layout()
+    path = out / f"fig_{name}.png"
+    fig.savefig(path)
+    plt.close(fig)
+    return path
