@@ -7,6 +7,11 @@ cd "$(dirname "$0")"
 
 need=""
 python3 -c "import venv, ensurepip" 2>/dev/null || need="$need python3-venv python3-pip"
+# Open3D (capture and recon) loads these shared libraries at import (../shared/NOTES-open3d.md)
+for pair in libusb-1.0.so.0:libusb-1.0-0 libEGL.so.1:libegl1 libGL.so.1:libgl1; do
+    lib=${pair%%:*}; pkg=${pair##*:}
+    ldconfig -p 2>/dev/null | grep -q "$lib" || need="$need $pkg"
+done
 if [ -n "$need" ]; then
     if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
         echo "setup: installing Debian packages:$need"

@@ -226,6 +226,89 @@ def cmd_bench(args) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- scene and capture
+
+def cmd_scene(args) -> int:
+    from scanbot.capture.scene import save_scene, scene_from_map, scene_from_mesh, scene_from_world
+    from scanbot.gridmap import load_map
+
+    src, out = Path(args.source), Path(args.output)
+    if out.exists() and not args.overwrite:
+        raise ScanbotError(f"{out} already exists; choose another -o or pass --overwrite")
+    if out.suffix.lower() != ".ply":
+        raise ScanbotError(f"the scene file must end in .ply, got {out.name}")
+    suffix = src.suffix.lower()
+    if suffix in (".yaml", ".yml"):
+        scene = scene_from_map(load_map(src, image=args.image), args.wall_height, args.plain, args.seed)
+    elif suffix in (".world", ".sdf"):
+        scene = scene_from_world(src, args.plain, args.seed)
+    else:
+        scene = scene_from_mesh(src, up=args.up)
+    save_scene(scene, out)
+    lo, hi = scene.bounds()
+    print(f"scanbot scene: {len(scene.faces):,} triangles, {scene.surface_area_m2():.1f} m2, "
+          f"x {lo[0]:.2f}..{hi[0]:.2f}, y {lo[1]:.2f}..{hi[1]:.2f}, z {lo[2]:.2f}..{hi[2]:.2f} m -> {out}")
+    return 0
+
+
+def _capture_config(args):
+    from dataclasses import replace
+
+    from scanbot.capture.render import CAPTURE_PRESETS
+    cfg = CAPTURE_PRESETS[args.preset]
+    kw = {k: v for k, v in dict(width=args.width, height=args.height, camera_height_m=args.camera_height,
+                                seed=args.seed, max_range_m=args.max_range,
+                                drift_translation_per_m=args.drift_translation,
+                                drift_yaw_deg_per_m=args.drift_yaw).items() if v is not None}
+    if "width" in kw and "height" not in kw:
+        kw["height"] = kw["width"] // 2
+    return replace(cfg, **kw)
+
+
+def cmd_capture(args) -> int:
+    from scanbot import formats
+    from scanbot.capture.capture import capture
+    from scanbot.capture.scene import load_scene
+
+    cfg = _capture_config(args)
+    out = Path(args.output)
+    _prepare_out(out, [formats.CAPTURE_JSON, formats.RGB_DIR, formats.DEPTH_DIR], args.overwrite)
+    plan_doc = formats.read_plan(args.plan)
+    scene = load_scene(args.scene)
+    bars = _Bars(enabled=not args.quiet)
+    try:
+        path = capture(plan_doc, scene, cfg, out, {"plan": str(args.plan), "scene": str(args.scene)},
+                       progress=lambda d, t: bars("render", d, t))
+    finally:
+        bars.close()
+    if not args.quiet:
+        print(f"scanbot capture: {len(plan_doc['viewpoints'])} panoramas {cfg.width}x{cfg.height} -> {path}")
+    return 0
+
+
+def cmd_capture_import(args) -> int:
+    from scanbot import formats
+    from scanbot.capture.importers import generic, s2d3ds, structured3d, write_import
+
+    out = Path(args.output)
+    _prepare_out(out, [formats.CAPTURE_JSON, formats.RGB_DIR, formats.DEPTH_DIR], args.overwrite)
+    src = Path(args.source)
+    if not src.is_dir():
+        raise ScanbotError(f"{src} is not a folder")
+    if args.layout == "2d3ds":
+        scans = s2d3ds.scan_folder(src)
+    elif args.layout == "structured3d":
+        scans = structured3d.scan_folder(src, args.yaw_offset)
+    else:
+        plan_doc = formats.read_plan(args.plan) if args.plan else None
+        scans = generic.scan_folder(src, args.depth_unit, args.depth_invalid, plan_doc, args.camera_height)
+    path, skipped = write_import(scans, out, {"kind": args.layout, "folder": str(src)})
+    print(f"scanbot capture import: {len(scans) - len(skipped)} of {len(scans)} scans -> {path}")
+    for reason in skipped:
+        print(f"  skipped: {reason}")
+    return 0
+
+
 def cmd_demo(args) -> int:
     if not DEFAULT_MAP.is_file():
         raise ScanbotError(f"the bundled map {DEFAULT_MAP} is missing; reinstall scanbot from its repository")
@@ -273,6 +356,56 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plan_options(b, method=False)
     b.set_defaults(func=cmd_bench)
 
+    sc = sub.add_parser("scene", help="build a textured scene mesh from a map, a Gazebo world or a mesh",
+                        description="Build the 3D scene that capture renders and report compares with: from a ROS "
+                                    "map (walls extruded from occupied cells, floor and ceiling), a Gazebo SDF "
+                                    "world of boxes, or a mesh file (PLY/OBJ/GLB/DAE, its texture or colours kept).")
+    sc.add_argument("source", metavar="MAP.yaml|W.world|MESH", help="what to build the scene from")
+    sc.add_argument("-o", "--output", required=True, metavar="SCENE.ply", help="scene file to write")
+    sc.add_argument("--wall-height", type=float, default=2.6, metavar="M", help="map walls' height (default 2.6)")
+    sc.add_argument("--plain", action="store_true", help="flat colours: blank walls, as registration hates them")
+    sc.add_argument("--seed", type=int, default=0, help="seed of the procedural textures")
+    sc.add_argument("--image", metavar="IMG", help="map image to use instead of the YAML's image:")
+    sc.add_argument("--up", choices=("y", "z"), default=None, help="a mesh file's up axis (default: by format)")
+    sc.add_argument("--overwrite", action="store_true", help="replace the scene file")
+    sc.set_defaults(func=cmd_scene)
+
+    ca = sub.add_parser("capture", help="render RGB-D panoramas at every planned scan (or: capture import)",
+                        description="Render an equirectangular RGB and depth panorama at every viewpoint of a "
+                                    "plan, in tour order, with a seeded sensor model and drifting pose priors. "
+                                    "To convert real panoramas instead: scanbot capture import --help.")
+    ca.add_argument("plan", metavar="PLAN.json", help="plan.json (or its folder)")
+    ca.add_argument("--scene", required=True, metavar="SCENE", help="scene .ply from scanbot scene, a mesh or a .world")
+    ca.add_argument("-o", "--output", required=True, metavar="OUT", help="capture folder")
+    ca.add_argument("--preset", choices=("default", "tiny", "perfect"), default="default",
+                    help="default: 2048x1024 with noise and drift; tiny: 256x128; perfect: no noise, no drift")
+    ca.add_argument("--width", type=int, help="panorama width (height = width / 2)")
+    ca.add_argument("--height", type=int, help=argparse.SUPPRESS)
+    ca.add_argument("--camera-height", type=float, metavar="M", help="camera above the floor (default 1.5)")
+    ca.add_argument("--max-range", type=float, metavar="M", help="no return beyond (default 12)")
+    ca.add_argument("--drift-translation", type=float, metavar="M/M", help="prior drift per metre (default 0.02)")
+    ca.add_argument("--drift-yaw", type=float, metavar="DEG/M", help="prior yaw drift per metre (default 0.3)")
+    ca.add_argument("--seed", type=int, help="sensor and drift seed (default 0)")
+    ca.add_argument("--overwrite", action="store_true", help="replace capture files already in OUT")
+    ca.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    ca.set_defaults(func=cmd_capture)
+
+    ci = sub.add_parser("capture-import", help=argparse.SUPPRESS,
+                        description="Convert a folder of real panoramas into a scanbot capture folder.")
+    ci.prog = "scanbot capture import"
+    ci.add_argument("layout", choices=("2d3ds", "structured3d", "generic"),
+                    help="2d3ds: Stanford 2D-3D-S pano/; structured3d: Structured3D scenes; generic: rgb/ + depth/")
+    ci.add_argument("source", metavar="FOLDER", help="the folder to import")
+    ci.add_argument("-o", "--output", required=True, metavar="OUT", help="capture folder to write")
+    ci.add_argument("--depth-unit", type=float, metavar="M", help="generic: metres per depth value (e.g. 0.001)")
+    ci.add_argument("--depth-invalid", type=int, default=0, metavar="V", help="generic: value of no return (0)")
+    ci.add_argument("--plan", metavar="PLAN.json", help="generic: place the scans at the plan's viewpoints")
+    ci.add_argument("--camera-height", type=float, default=1.5, metavar="M", help="generic with --plan (1.5)")
+    ci.add_argument("--yaw-offset", type=float, default=0.0, metavar="DEG",
+                    help="structured3d: turn every panorama by this (default 0)")
+    ci.add_argument("--overwrite", action="store_true", help="replace capture files already in OUT")
+    ci.set_defaults(func=cmd_capture_import)
+
     d = sub.add_parser("demo", help="plan the bundled office map (the README's first command)",
                        description="Run scanbot on its bundled default map, data/office.yaml.")
     d.add_argument("-o", "--output", default="scanbot-demo", metavar="OUT",
@@ -284,6 +417,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:2] == ["capture", "import"]:  # "scanbot capture import" is its own command
+        argv = ["capture-import"] + argv[2:]
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

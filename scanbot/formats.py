@@ -90,3 +90,107 @@ def write_waypoints(plan, out_dir: Path) -> Path:
     path.write_text("# scanbot scan tour, map frame; stop and capture a panorama at every waypoint\n"
                     + yaml.safe_dump(doc, sort_keys=False))
     return path
+
+
+# --------------------------------------------------------------------------- capture folders
+
+CAPTURE_FORMAT = "scanbot.capture/1"
+CAPTURE_JSON = "capture.json"
+RGB_DIR = "rgb"
+DEPTH_DIR = "depth"
+DEPTH_UNIT_M = 0.001
+DEPTH_INVALID = 0
+CAMERA_MODEL = "equirectangular"
+PNG_COMPRESS = 1
+"""zlib level of the panoramas' PNGs: level 1 writes 3x faster than the default for 10-20 % more bytes."""
+
+
+def write_depth_png(path: Path, range_m: np.ndarray) -> None:
+    """(H, W) metres of range along the ray -> 16-bit PNG in millimetres, 0 = no return.
+    Ranges that do not fit 16 bits (>= 65.535 m) become 0 rather than a wrong value."""
+    from PIL import Image
+
+    mm = np.rint(np.nan_to_num(np.asarray(range_m, dtype=np.float64), nan=0.0, posinf=0.0) / DEPTH_UNIT_M)
+    mm[(mm < 0) | (mm > 65535)] = DEPTH_INVALID
+    Image.fromarray(mm.astype(np.uint16)).save(path, compress_level=PNG_COMPRESS)
+
+
+def read_depth_png(path: Path, unit_m: float = DEPTH_UNIT_M, invalid: int = DEPTH_INVALID) -> np.ndarray:
+    """16-bit depth PNG -> (H, W) float32 metres, 0 where ``invalid``."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            raw = np.asarray(im)
+    except Exception as exc:
+        raise ScanbotError(f"depth image {path} cannot be read: {exc}") from None
+    if raw.ndim != 2 or raw.dtype.kind not in "ui":
+        raise ScanbotError(f"depth image {path} must be a single-channel 16-bit image, got {raw.dtype} "
+                           f"with shape {raw.shape}")
+    out = raw.astype(np.float32) * unit_m
+    out[raw == invalid] = 0.0
+    return out
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            return np.asarray(im.convert("RGB"))
+    except Exception as exc:
+        raise ScanbotError(f"colour image {path} cannot be read: {exc}") from None
+
+
+def capture_header(width: int, height: int) -> dict:
+    return {"format": CAPTURE_FORMAT,
+            "camera": {"model": CAMERA_MODEL, "width": int(width), "height": int(height),
+                       "frame": "x forward, y left, z up", "pixel_to_ray": "docs/formats.md#panoramas"},
+            "depth": {"encoding": "png_uint16", "unit_m": DEPTH_UNIT_M, "invalid": DEPTH_INVALID,
+                      "kind": "range along the ray"},
+            "scans": []}
+
+
+def scan_entry(scan_id: str, world_from_cam_prior: np.ndarray, world_from_cam_true: np.ndarray | None = None,
+               **extra) -> dict:
+    e = {"id": scan_id, "rgb": f"{RGB_DIR}/{scan_id}.png", "depth": f"{DEPTH_DIR}/{scan_id}.png",
+         "world_from_cam_prior": np.round(world_from_cam_prior, 9).tolist()}
+    if world_from_cam_true is not None:
+        e["world_from_cam_true"] = np.round(world_from_cam_true, 9).tolist()
+    e.update(extra)
+    return e
+
+
+def write_capture(folder: Path, doc: dict) -> Path:
+    path = Path(folder) / CAPTURE_JSON
+    path.write_text(json.dumps(doc, indent=1))
+    return path
+
+
+def read_capture(folder: str | Path) -> dict:
+    """Read and check a capture folder's capture.json: every scan's files exist, poses are 4x4.
+    Paths in the returned document stay relative to the folder."""
+    folder = Path(folder)
+    path = folder / CAPTURE_JSON if folder.is_dir() else folder
+    if not path.is_file():
+        raise ScanbotError(f"capture folder {folder} has no {CAPTURE_JSON}")
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ScanbotError(f"{path} is not valid JSON: {exc}") from None
+    if doc.get("format") != CAPTURE_FORMAT:
+        raise ScanbotError(f"{path}: expected format {CAPTURE_FORMAT!r}, got {doc.get('format')!r}")
+    cam = doc.get("camera", {})
+    if cam.get("model") != CAMERA_MODEL:
+        raise ScanbotError(f"{path}: camera model must be {CAMERA_MODEL!r}, got {cam.get('model')!r}")
+    for k, scan in enumerate(doc.get("scans", [])):
+        for key in ("id", "rgb", "depth", "world_from_cam_prior"):
+            if key not in scan:
+                raise ScanbotError(f"{path}: scan {k} has no {key!r}")
+        for key in ("rgb", "depth"):
+            if not (path.parent / scan[key]).is_file():
+                raise ScanbotError(f"{path}: scan {scan['id']}: {scan[key]} does not exist")
+        for key in ("world_from_cam_prior", "world_from_cam_true"):
+            if key in scan and np.asarray(scan[key]).shape != (4, 4):
+                raise ScanbotError(f"{path}: scan {scan['id']}: {key} must be 4x4")
+    return doc

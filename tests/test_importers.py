@@ -1,0 +1,105 @@
+"""Real capture layouts, made by hand from a rendered box room, come back with the same geometry."""
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from scanbot import formats
+from scanbot.capture.importers import generic, s2d3ds, structured3d, write_import
+from scanbot.capture.render import Renderer
+from scanbot.cli import main
+from scanbot.errors import ScanbotError
+from scanbot.geometry import level_pose, pixel_rays
+from test_capture import box_scene, distance_to_box
+
+W, H = 128, 64
+POSES = [level_pose(1.2, 1.0, 1.5, np.radians(20)), level_pose(2.8, 2.0, 1.4, np.radians(-110))]
+
+
+@pytest.fixture(scope="module")
+def renders():
+    r = Renderer(box_scene())
+    return [r.render(p, W, H)[:2] for p in POSES]
+
+
+def check_geometry(folder, true_poses):
+    cap = formats.read_capture(folder)
+    assert len(cap["scans"]) == len(true_poses)
+    for scan, true in zip(cap["scans"], true_poses):
+        pose = np.array(scan["world_from_cam_prior"])
+        assert np.allclose(pose, true, atol=1e-6)
+        depth = formats.read_depth_png(folder / scan["depth"])
+        ok = depth.ravel() > 0
+        assert ok.mean() > 0.99
+        pts = depth.reshape(-1, 1)[ok] * pixel_rays(W, H).reshape(-1, 3)[ok] @ pose[:3, :3].T + pose[:3, 3]
+        assert distance_to_box(pts).max() < 0.003   # 1/512 m and 1 mm quantisation
+
+
+def test_2d3ds_single_and_double_underscores(tmp_path, renders):
+    src = tmp_path / "pano"
+    for sub in ("rgb", "depth", "pose"):
+        (src / sub).mkdir(parents=True)
+    names = ["camera_abc_office_1_frame_equirectangular_domain_{}",
+             "camera_def__office_1__frame_equirectangular__domain_{}"]
+    for name, (rgb, rng_m), pose in zip(names, renders, POSES):
+        Image.fromarray(rgb).save(src / "rgb" / (name.format("rgb") + ".png"))
+        raw = np.rint(rng_m * 512).astype(np.uint16)
+        raw[0, 0] = 65535  # a missing return
+        Image.fromarray(raw).save(src / "depth" / (name.format("depth") + ".png"))
+        (src / "pose" / (name.format("pose") + ".json")).write_text(json.dumps(
+            {"camera_rt_matrix": s2d3ds.cam_to_rt(pose).tolist(), "camera_location": pose[:3, 3].tolist()}))
+    path, skipped = write_import(s2d3ds.scan_folder(src), tmp_path / "cap", {"kind": "2d3ds"})
+    assert skipped == []
+    check_geometry(tmp_path / "cap", POSES)
+    first = formats.read_depth_png(tmp_path / "cap" / formats.read_capture(tmp_path / "cap")["scans"][0]["depth"])
+    assert first[0, 0] == 0.0   # 65535 became "no return"
+
+
+def test_structured3d(tmp_path, renders):
+    poses = [level_pose(*p[:3, 3]) for p in POSES]  # Structured3D panoramas are axis-aligned
+    r = Renderer(box_scene())
+    for k, pose in enumerate(poses):
+        rgb, rng_m, _ = r.render(pose, W, H)
+        pano = tmp_path / "scene_00001" / "2D_rendering" / f"{100 + k}" / "panorama"
+        (pano / "full").mkdir(parents=True)
+        Image.fromarray(rgb).save(pano / "full" / "rgb_rawlight.png")
+        Image.fromarray(np.rint(rng_m * 1000).astype(np.uint16)).save(pano / "full" / "depth.png")
+        (pano / "camera_xyz.txt").write_text(" ".join(f"{v * 1000:.3f}" for v in pose[:3, 3]))
+    write_import(structured3d.scan_folder(tmp_path / "scene_00001"), tmp_path / "cap", {"kind": "structured3d"})
+    check_geometry(tmp_path / "cap", poses)
+
+
+def test_generic_keeps_good_scans_and_names_the_bad(tmp_path, renders):
+    src = tmp_path / "g"
+    (src / "rgb").mkdir(parents=True)
+    (src / "depth").mkdir()
+    for name, (rgb, rng_m) in zip(("a", "b"), renders):
+        Image.fromarray(rgb).save(src / "rgb" / f"{name}.png")
+        depth = np.rint(rng_m * 1000).astype(np.uint16)
+        if name == "b":
+            depth = depth[:, : W // 2]  # a depth image of another size than its colour image
+        Image.fromarray(depth).save(src / "depth" / f"{name}.png")
+    Image.fromarray(renders[0][0]).save(src / "rgb" / "c.png")  # no depth at all
+    poses = {"a": POSES[0].tolist(), "b": POSES[1].tolist(), "c": POSES[1].tolist()}
+    (src / "poses.json").write_text(json.dumps(poses))
+    with pytest.raises(ScanbotError, match="--depth-unit"):
+        generic.scan_folder(src, None)
+    path, skipped = write_import(generic.scan_folder(src, 0.001), tmp_path / "cap", {"kind": "generic"})
+    assert len(skipped) == 2
+    assert any("b.png" in s and "64x64" in s for s in skipped) and any("c.png" in s for s in skipped)
+    check_geometry(tmp_path / "cap", POSES[:1])
+
+
+def test_import_cli(tmp_path, renders, capsys):
+    src = tmp_path / "g"
+    (src / "rgb").mkdir(parents=True)
+    (src / "depth").mkdir()
+    Image.fromarray(renders[0][0]).save(src / "rgb" / "only.png")
+    Image.fromarray(np.rint(renders[0][1] * 1000).astype(np.uint16)).save(src / "depth" / "only.png")
+    assert main(["capture", "import", "generic", str(src), "-o", str(tmp_path / "c"), "--depth-unit", "0.001"]) == 0
+    cap = formats.read_capture(tmp_path / "c")
+    assert np.allclose(cap["scans"][0]["world_from_cam_prior"], np.eye(4))  # one scan, no poses: identity
+    assert main(["capture", "import", "2d3ds", str(src), "-o", str(tmp_path / "d")]) == 2
+    assert "not a 2D-3D-S" in capsys.readouterr().err
