@@ -194,3 +194,25 @@ def read_capture(folder: str | Path) -> dict:
             if key in scan and np.asarray(scan[key]).shape != (4, 4):
                 raise ScanbotError(f"{path}: scan {scan['id']}: {key} must be 4x4")
     return doc
+
+
+# --------------------------------------------------------------------------- recon folders
+
+POSES_FORMAT = "scanbot.poses/1"
+REGISTRATION_FORMAT = "scanbot.registration/1"
+MESH_PLY = "mesh.ply"
+POSES_JSON = "poses.json"
+REGISTRATION_JSON = "registration.json"
+RECON_CONFIG = "config.json"
+RECON_CACHE = "cache"
+
+
+def read_poses(path: str | Path) -> dict:
+    path = Path(path)
+    path = path / POSES_JSON if path.is_dir() else path
+    if not path.is_file():
+        raise ScanbotError(f"{path} does not exist")
+    doc = json.loads(path.read_text())
+    if doc.get("format") != POSES_FORMAT:
+        raise ScanbotError(f"{path}: expected format {POSES_FORMAT!r}, got {doc.get('format')!r}")
+    return doc

@@ -1,0 +1,84 @@
+"""Panorama -> coloured point cloud in the camera frame (unprojected with ``geometry.pixel_rays``),
+downsampled, with normals; cached on disk so that memory stays bounded as scans grow."""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+
+from scanbot import formats
+from scanbot.geometry import pixel_rays
+from scanbot.recon.config import ReconConfig
+
+
+def unproject(depth_m: np.ndarray, rgb: np.ndarray | None = None, max_range_m: float = np.inf):
+    """points_in_cam (N, 3) float32 and colours (N, 3) float32 in [0, 1] of the valid returns."""
+    h, w = depth_m.shape
+    rays = pixel_rays(w, h)
+    ok = (depth_m > 0) & (depth_m <= max_range_m)
+    pts = rays[ok] * depth_m[ok][:, None]
+    cols = (rgb[ok].astype(np.float32) / 255.0) if rgb is not None else np.zeros_like(pts)
+    return pts.astype(np.float32), cols
+
+
+def prepare_cloud(folder: Path, scan: dict, config: ReconConfig) -> dict:
+    """Points, colours and normals (camera frame) of one scan, downsampled to ``cloud_voxel_m``."""
+    import open3d as o3d
+
+    depth = formats.read_depth_png(folder / scan["depth"])
+    rgb = formats.read_rgb(folder / scan["rgb"])
+    pts, cols = unproject(depth, rgb, config.max_range_m)
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
+    pc.colors = o3d.utility.Vector3dVector(cols.astype(np.float64))
+    pc = pc.voxel_down_sample(config.cloud_voxel_m)
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=config.normal_radius_m, max_nn=30))
+    pc.orient_normals_towards_camera_location(np.zeros(3))
+    cloud = {"points": np.asarray(pc.points, dtype=np.float32), "colors": np.asarray(pc.colors, dtype=np.float32),
+             "normals": np.asarray(pc.normals, dtype=np.float32)}
+    # colour ICP needs the colour gradients of its target: compute them once per scan, not once per pair
+    tpc = to_tensor_cloud(cloud)
+    tpc.estimate_color_gradients(max_nn=30, radius=config.normal_radius_m)
+    cloud["color_gradients"] = tpc.point.color_gradients.numpy().astype(np.float32)
+    return cloud
+
+
+class CloudStore:
+    """Prepared clouds on disk (``cache/<id>.npz``), with a small in-memory LRU."""
+
+    def __init__(self, cache_dir: Path, capacity: int):
+        self.dir = Path(cache_dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.capacity = max(1, capacity)
+        self._lru: OrderedDict[str, dict] = OrderedDict()
+
+    def path(self, scan_id: str) -> Path:
+        return self.dir / f"{scan_id}.npz"
+
+    def put(self, scan_id: str, cloud: dict) -> None:
+        np.savez(self.path(scan_id), **cloud)
+
+    def get(self, scan_id: str) -> dict:
+        if scan_id in self._lru:
+            self._lru.move_to_end(scan_id)
+            return self._lru[scan_id]
+        with np.load(self.path(scan_id)) as z:
+            cloud = {k: z[k] for k in z.files}
+        self._lru[scan_id] = cloud
+        while len(self._lru) > self.capacity:
+            self._lru.popitem(last=False)
+        return cloud
+
+
+def to_tensor_cloud(cloud: dict, normal_offset_m: float = 0.0):
+    """Open3D tensor cloud; ``normal_offset_m`` shifts every point along its normal."""
+    import open3d as o3d
+
+    pts = cloud["points"] if not normal_offset_m else cloud["points"] + normal_offset_m * cloud["normals"]
+    pc = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.ascontiguousarray(pts, dtype=np.float32)))
+    pc.point.colors = o3d.core.Tensor(cloud["colors"])
+    pc.point.normals = o3d.core.Tensor(cloud["normals"])
+    if "color_gradients" in cloud:
+        pc.point.color_gradients = o3d.core.Tensor(cloud["color_gradients"])
+    return pc

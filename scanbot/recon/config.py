@@ -1,0 +1,106 @@
+"""Reconstruction settings: one dataclass, units in the names, saved beside the results."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+from scanbot.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class ReconConfig:
+    cloud_voxel_m: float = 0.05
+    """Clouds are voxel-downsampled to this before registration (the finest ICP scale)."""
+    normal_radius_m: float = 0.12
+    max_range_m: float = 8.0
+    """Depth beyond this is dropped from the clouds (noise grows with range)."""
+    icp_voxels_m: tuple[float, ...] = (0.12, 0.05)
+    icp_max_distances_m: tuple[float, ...] = (0.25, 0.08)
+    icp_iterations: tuple[int, ...] = (20, 12)
+    normal_offset_m: float = 0.3
+    """ICP runs on the clouds shifted this far along their normals (which face the camera): a surface
+    seen from the same side by both scans moves with itself, while the two faces of a thin wall,
+    seen from opposite sides, move 2 x this further apart and can no longer be matched."""
+    colored_icp: bool = True
+    """Refine with colour-assisted ICP (robust Tukey kernel) at the finest scale."""
+    colored_icp_max_distance_m: float = 0.04
+    colored_icp_iterations: int = 10
+    tukey_k: float = 0.05
+    overlap_tau_m: float = 0.05
+    """A point overlaps when the other cloud has a point within tau after alignment."""
+    min_rough_overlap: float = 0.2
+    rough_overlap_tol_m: float = 0.25
+    """A loop-closure candidate is only registered when, from the priors, at least this share of its
+    points lands within the tolerance of the other panorama's range (a cheap z-buffer test)."""
+    min_overlap: float = 0.3
+    """A pair is accepted with an overlap ratio (share of the smaller cloud) of at least this."""
+    max_rmse_m: float = 0.03
+    gate_translation_m: float = 1.0
+    """Any result further than this from the prior is rejected (and global results are gated by it)."""
+    gate_rotation_deg: float = 20.0
+    pair_radius_m: float | None = None
+    """Candidate pairs: consecutive scans plus all pairs whose priors lie this close. None: 2 x max hop."""
+    max_hop_m: float | None = None
+    """Hop limit for the overlap verdict. None: the plan's, or 2.0 m."""
+    global_fallback: bool = True
+    """Retry poor consecutive pairs and pairs within the hop limit with FPFH + RANSAC (the pairs the
+    overlap verdict needs; long loop-closure candidates are simply rejected)."""
+    residual_limit_m: float = 0.03
+    residual_limit_deg: float = 1.0
+    """After optimising, loop closures that disagree with the graph by more than this are dropped and
+    the graph is optimised again."""
+    fpfh_voxel_m: float = 0.1
+    ransac_iterations: int = 100000
+    visual_check: bool = True
+    """Count verified SIFT matches between the two panoramas of every candidate pair (pycolmap)."""
+    visual_max_features: int = 2000
+    visual_width: int = 1024
+    """Panoramas are resized to this width for the visual check."""
+    tsdf_voxel_m: float = 0.025
+    tsdf_trunc_m: float = 0.08
+    tsdf_depth_max_m: float = 6.0
+    tsdf_weight_threshold: float = 0.5
+    """Keep voxels whose weight is above this (Open3D's default 3 drops surfaces seen by few scans)."""
+    preference_loop_closure: float = 1.0
+    edge_prune_threshold: float = 0.25
+    workers: int = 1
+    cache_clouds: int = 12
+    """How many prepared clouds stay in memory at once (the rest wait on disk)."""
+
+    def __post_init__(self) -> None:
+        for name in ("cloud_voxel_m", "normal_radius_m", "max_range_m", "overlap_tau_m", "max_rmse_m",
+                     "gate_translation_m", "gate_rotation_deg", "fpfh_voxel_m", "tsdf_voxel_m", "tsdf_trunc_m",
+                     "tsdf_depth_max_m", "colored_icp_max_distance_m", "tukey_k"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"{name} must be a positive number, got {v!r}")
+        if not (len(self.icp_voxels_m) == len(self.icp_max_distances_m) == len(self.icp_iterations) >= 1):
+            raise ConfigError("icp_voxels_m, icp_max_distances_m and icp_iterations need the same length")
+        if list(self.icp_voxels_m) != sorted(self.icp_voxels_m, reverse=True):
+            raise ConfigError("icp_voxels_m must decrease")
+        if not 0 <= self.min_overlap <= 1:
+            raise ConfigError(f"min_overlap must be in [0, 1], got {self.min_overlap!r}")
+        if self.workers < 1:
+            raise ConfigError(f"workers must be >= 1, got {self.workers!r}")
+        if self.tsdf_trunc_m < self.tsdf_voxel_m:
+            raise ConfigError("tsdf_trunc_m must be at least one voxel")
+        for name in ("pair_radius_m", "max_hop_m"):
+            v = getattr(self, name)
+            if v is not None and not v > 0:
+                raise ConfigError(f"{name} must be positive, got {v!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ReconConfig":
+        names = set(cls.__dataclass_fields__)
+        kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in names}
+        return cls(**kw)
+
+
+RECON_PRESETS = {
+    "default": ReconConfig(),
+    "tiny": ReconConfig(visual_check=False, tsdf_voxel_m=0.04, tsdf_trunc_m=0.12),
+}
