@@ -59,6 +59,13 @@ class CloudStore:
     def put(self, scan_id: str, cloud: dict) -> None:
         np.savez(self.path(scan_id), **cloud)
 
+    def put_features(self, scan_id: str, feats: dict) -> None:
+        np.savez(self.dir / f"{scan_id}_sift.npz", **feats)
+
+    def get_features(self, scan_id: str) -> dict:
+        with np.load(self.dir / f"{scan_id}_sift.npz") as z:
+            return {k: z[k] for k in z.files}
+
     def get(self, scan_id: str) -> dict:
         if scan_id in self._lru:
             self._lru.move_to_end(scan_id)

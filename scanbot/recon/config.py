@@ -55,8 +55,11 @@ class ReconConfig:
     visual_check: bool = True
     """Count verified SIFT matches between the two panoramas of every candidate pair (pycolmap)."""
     visual_max_features: int = 2000
-    visual_width: int = 1024
+    visual_width: int = 768
     """Panoramas are resized to this width for the visual check."""
+    priors: str = "capture"
+    """"capture": the priors in capture.json; "visual": ignore them and place the scans from verified
+    SIFT matches lifted by depth (for real captures without poses)."""
     tsdf_voxel_m: float = 0.025
     tsdf_trunc_m: float = 0.08
     tsdf_depth_max_m: float = 6.0
@@ -81,6 +84,8 @@ class ReconConfig:
             raise ConfigError("icp_voxels_m must decrease")
         if not 0 <= self.min_overlap <= 1:
             raise ConfigError(f"min_overlap must be in [0, 1], got {self.min_overlap!r}")
+        if self.priors not in ("capture", "visual"):
+            raise ConfigError(f"priors must be 'capture' or 'visual', got {self.priors!r}")
         if self.workers < 1:
             raise ConfigError(f"workers must be >= 1, got {self.workers!r}")
         if self.tsdf_trunc_m < self.tsdf_voxel_m:

@@ -72,6 +72,28 @@ def candidate_pairs(priors: list[np.ndarray], radius_m: float) -> list[tuple[int
     return sorted(pairs)
 
 
+def _map(fn, jobs: list, workers: int):
+    """Run jobs in order, in a process pool of ``workers`` (spawned: Open3D and OpenMP dislike fork)."""
+    if workers <= 1 or len(jobs) <= 1:
+        yield from map(fn, jobs)
+        return
+    import multiprocessing as mp
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        yield from pool.map(fn, jobs)
+
+
+def _prepare_job(args) -> tuple[str, int]:
+    """One scan: its cloud (and SIFT features for the visual check) into the disk cache."""
+    capture_dir, scan, config, cache_dir = args
+    store = CloudStore(Path(cache_dir), 1)
+    cloud = prepare_cloud(Path(capture_dir), scan, config)
+    store.put(scan["id"], cloud)
+    if config.visual_check:
+        from scanbot.recon.visual import extract_features
+        store.put_features(scan["id"], extract_features(Path(capture_dir) / scan["rgb"], config))
+    return scan["id"], len(cloud["points"])
+
+
 def _register_job(args) -> PairRecord:
     """One pair in a worker process: clouds come from the disk cache, not through the pipe."""
     cache_dir, s_id, t_id, prior, record, config, seed, fallback = args
@@ -141,13 +163,18 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
     ids = [s["id"] for s in scans]
     priors = [np.asarray(s["world_from_cam_prior"], dtype=float) for s in scans]
 
+    if config.priors == "visual":
+        t0 = time.perf_counter()
+        from scanbot.recon.visual import priors_from_features
+        priors = priors_from_features(capture_dir, scans, config)
+        timings["visual_priors_s"] = time.perf_counter() - t0
+
     t0 = time.perf_counter()
     store = CloudStore(out / formats.RECON_CACHE, config.cache_clouds)
+    prep = [(str(capture_dir), s, config, str(store.dir)) for s in scans]
     n_points = {}
-    for k, s in enumerate(scans):
-        cloud = prepare_cloud(capture_dir, s, config)
-        store.put(s["id"], cloud)
-        n_points[s["id"]] = len(cloud["points"])
+    for k, (scan_id, n) in enumerate(_map(_prepare_job, prep, config.workers)):
+        n_points[scan_id] = n
         tick("clouds", k + 1, len(scans))
     timings["clouds_s"] = time.perf_counter() - t0
 
@@ -162,22 +189,15 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
         fallback = rec.consecutive or rec.prior_distance_m <= max_hop
         jobs.append((str(store.dir), ids[s], ids[t], prior, rec, config, s * 7919 + t, fallback))
     records: list[PairRecord] = []
-    if config.workers > 1 and len(jobs) > 1:
-        import multiprocessing as mp
-        with ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn")) as pool:
-            for k, rec in enumerate(pool.map(_register_job, jobs)):
-                records.append(rec)
-                tick("registration", k + 1, len(jobs))
-    else:
-        for k, (_, s_id, t_id, prior, rec, cfg, seed, fallback) in enumerate(jobs):
-            records.append(register_pair(store.get(s_id), store.get(t_id), prior, rec, cfg, seed, fallback))
-            tick("registration", k + 1, len(jobs))
+    for k, rec in enumerate(_map(_register_job, jobs, config.workers)):
+        records.append(rec)
+        tick("registration", k + 1, len(jobs))
     timings["registration_s"] = time.perf_counter() - t0
 
     if config.visual_check:
         t0 = time.perf_counter()
         from scanbot.recon.visual import visual_matches
-        visual_matches(capture_dir, scans, records, config, lambda d, n: tick("visual check", d, n))
+        visual_matches(capture_dir, scans, records, config, lambda d, n: tick("visual check", d, n), store)
         timings["visual_check_s"] = time.perf_counter() - t0
 
     verdict, connected = verdict_of(records, ids, max_hop)
