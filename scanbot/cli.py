@@ -309,6 +309,57 @@ def cmd_capture_import(args) -> int:
     return 0
 
 
+def _recon_config(args):
+    from dataclasses import replace
+
+    from scanbot.recon.config import RECON_PRESETS
+    cfg = RECON_PRESETS[args.preset]
+    kw = {k: v for k, v in dict(tsdf_voxel_m=args.voxel, tsdf_trunc_m=args.trunc, workers=args.workers,
+                                min_overlap=args.min_overlap, pair_radius_m=args.pair_radius,
+                                max_hop_m=args.max_hop).items() if v is not None}
+    if args.no_visual:
+        kw["visual_check"] = False
+    if args.priors:
+        kw["priors"] = args.priors
+    if "tsdf_voxel_m" in kw and "tsdf_trunc_m" not in kw:
+        kw["tsdf_trunc_m"] = max(cfg.tsdf_trunc_m, 3 * kw["tsdf_voxel_m"])
+    return replace(cfg, **kw)
+
+
+def _print_recon_summary(rec) -> None:
+    v = rec.verdict
+    acc = sum(r.accepted and not r.pruned for r in rec.records)
+    lines = [f"scanbot recon: {v['n_scans']} scans, {len(rec.records)} candidate pairs, {acc} accepted",
+             f"  verdict      {'all scans connected' if v['all_connected'] else 'NOT all connected'}; "
+             f"hop rule {'holds' if v['hop_rule_holds'] else 'broken'} "
+             f"({len(v['hop_pairs_rejected'])} pairs within {v['max_hop_m']:g} m rejected)"]
+    for a in v["registered_to_no_earlier_scan"][:10]:
+        lines.append(f"  unregistered {a['scan']}: {a['why']}")
+    if v["not_connected"]:
+        lines.append(f"  left out of the mesh: {', '.join(v['not_connected'][:20])}")
+    lines.append("  timings      " + ", ".join(f"{k[:-2]} {t:.1f} s" for k, t in rec.timings.items()))
+    lines.append(f"  wrote        {rec.out}/mesh.ply, poses.json, registration.json, config.json")
+    print("\n".join(lines))
+
+
+def cmd_recon(args) -> int:
+    from scanbot import formats
+    from scanbot.recon.reconstruct import reconstruct
+
+    cfg = _recon_config(args)
+    out = Path(args.output)
+    _prepare_out(out, [formats.MESH_PLY, formats.POSES_JSON, formats.REGISTRATION_JSON], args.overwrite)
+    plan_doc = formats.read_plan(args.plan) if args.plan else None
+    bars = _Bars(enabled=not args.quiet)
+    try:
+        rec = reconstruct(args.captures, cfg, out, plan_doc, progress=bars)
+    finally:
+        bars.close()
+    if not args.quiet:
+        _print_recon_summary(rec)
+    return 0
+
+
 def cmd_demo(args) -> int:
     if not DEFAULT_MAP.is_file():
         raise ScanbotError(f"the bundled map {DEFAULT_MAP} is missing; reinstall scanbot from its repository")
@@ -405,6 +456,26 @@ def build_parser() -> argparse.ArgumentParser:
                     help="structured3d: turn every panorama by this (default 0)")
     ci.add_argument("--overwrite", action="store_true", help="replace capture files already in OUT")
     ci.set_defaults(func=cmd_capture_import)
+
+    rc = sub.add_parser("recon", help="register the scans, check that they overlap, fuse a TSDF mesh",
+                        description="Register neighbouring scans (multi-scale ICP, colour ICP, gated FPFH+RANSAC "
+                                    "fallback), check every pair within the hop limit really overlaps, optimise "
+                                    "the pose graph and fuse all scans into a coloured TSDF mesh.")
+    rc.add_argument("captures", metavar="CAPTURES", help="capture folder (capture.json)")
+    rc.add_argument("-o", "--output", required=True, metavar="OUT", help="recon folder")
+    rc.add_argument("--plan", metavar="PLAN.json", help="the plan (adds line of sight between scans)")
+    rc.add_argument("--preset", choices=("default", "tiny"), default="default")
+    rc.add_argument("--voxel", type=float, metavar="M", help="TSDF voxel size (default 0.025)")
+    rc.add_argument("--trunc", type=float, metavar="M", help="TSDF truncation (default 0.08)")
+    rc.add_argument("--min-overlap", type=float, metavar="F", help="accept pairs above this overlap (0.3)")
+    rc.add_argument("--pair-radius", type=float, metavar="M", help="candidate pairs within (default 2 x max hop)")
+    rc.add_argument("--max-hop", type=float, metavar="M", help="hop limit of the verdict (default: the plan's)")
+    rc.add_argument("--priors", choices=("capture", "visual"), help="visual: place scans from SIFT + depth")
+    rc.add_argument("--no-visual", action="store_true", help="skip the SIFT visual check")
+    rc.add_argument("--workers", type=int, metavar="N", help="processes for clouds and pairs (default 1)")
+    rc.add_argument("--overwrite", action="store_true", help="replace recon files already in OUT")
+    rc.add_argument("-q", "--quiet", action="store_true", help="no progress bars and no summary")
+    rc.set_defaults(func=cmd_recon)
 
     d = sub.add_parser("demo", help="plan the bundled office map (the README's first command)",
                        description="Run scanbot on its bundled default map, data/office.yaml.")

@@ -13,10 +13,13 @@ from scanbot.geometry import pixel_rays
 from scanbot.recon.config import ReconConfig
 
 
-def unproject(depth_m: np.ndarray, rgb: np.ndarray | None = None, max_range_m: float = np.inf):
-    """points_in_cam (N, 3) float32 and colours (N, 3) float32 in [0, 1] of the valid returns."""
+def unproject(depth_m: np.ndarray, rgb: np.ndarray | None = None, max_range_m: float = np.inf, step: int = 1):
+    """points_in_cam (N, 3) float32 and colours (N, 3) float32 in [0, 1] of the valid returns, taking
+    every ``step``-th pixel in both directions (their own rays, so the geometry stays exact)."""
     h, w = depth_m.shape
-    rays = pixel_rays(w, h)
+    rays = pixel_rays(w, h)[::step, ::step]
+    depth_m = depth_m[::step, ::step]
+    rgb = rgb[::step, ::step] if rgb is not None else None
     ok = (depth_m > 0) & (depth_m <= max_range_m)
     pts = rays[ok] * depth_m[ok][:, None]
     cols = (rgb[ok].astype(np.float32) / 255.0) if rgb is not None else np.zeros_like(pts)
@@ -29,10 +32,16 @@ def prepare_cloud(folder: Path, scan: dict, config: ReconConfig) -> dict:
 
     depth = formats.read_depth_png(folder / scan["depth"])
     rgb = formats.read_rgb(folder / scan["rgb"])
-    pts, cols = unproject(depth, rgb, config.max_range_m)
+    # a pixel of a 2048-wide panorama spans 3 mm at 1 m: every second one is still far denser than the
+    # voxels of registration, and four times cheaper to unproject and downsample
+    step = max(1, depth.shape[1] // 1024)
+    pts, cols = unproject(depth, rgb, config.max_range_m, step)
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
     pc.colors = o3d.utility.Vector3dVector(cols.astype(np.float64))
     pc = pc.voxel_down_sample(config.cloud_voxel_m)
+    if len(pc.points) < 10:  # (almost) no returns: an empty cloud, which registration rejects by name
+        empty = np.zeros((0, 3), dtype=np.float32)
+        return {"points": empty, "colors": empty, "normals": empty, "color_gradients": empty}
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=config.normal_radius_m, max_nn=30))
     pc.orient_normals_towards_camera_location(np.zeros(3))
     cloud = {"points": np.asarray(pc.points, dtype=np.float32), "colors": np.asarray(pc.colors, dtype=np.float32),

@@ -26,20 +26,32 @@ def cam_from_face(k: int) -> np.ndarray:
     return t
 
 
+_LOOKUP: dict[tuple[int, int, int], list] = {}
+
+
+def _face_lookup(w: int, h: int, size: int) -> list:
+    """Per face: flat panorama pixel index of every face pixel, and 1 / |ray| (range -> z-depth)."""
+    key = (w, h, size)
+    if key not in _LOOKUP:
+        u = (np.arange(size) + 0.5 - size / 2) / (size / 2)
+        uu, vv = np.meshgrid(u, u)
+        faces = []
+        for k in range(6):
+            d = np.stack([uu, vv, np.ones_like(uu)], axis=-1) @ cam_from_face(k)[:3, :3].T
+            i, j = ray_to_pixel(d, w, h)
+            flat = np.clip(np.rint(i).astype(np.int64), 0, h - 1) * w + np.mod(np.rint(j).astype(np.int64), w)
+            faces.append((flat, (1.0 / np.linalg.norm(d, axis=-1)).astype(np.float32)))
+        _LOOKUP[key] = faces
+    return _LOOKUP[key]
+
+
 def face_images(rgb: np.ndarray, range_m: np.ndarray, size: int):
     """Yield (k, colour (F, F, 3) uint8, z-depth (F, F) float32) for the six faces, nearest-pixel sampling."""
     h, w = range_m.shape
-    u = (np.arange(size) + 0.5 - size / 2) / (size / 2)
-    uu, vv = np.meshgrid(u, u)
-    for k in range(6):
-        r = cam_from_face(k)[:3, :3]
-        d = np.stack([uu, vv, np.ones_like(uu)], axis=-1) @ r.T          # rays in the camera frame
-        i, j = ray_to_pixel(d, w, h)
-        ii = np.clip(np.rint(i).astype(np.int64), 0, h - 1)
-        jj = np.mod(np.rint(j).astype(np.int64), w)
-        rng = range_m[ii, jj]
-        z = rng / np.linalg.norm(d, axis=-1)                               # range -> z along the face axis
-        yield k, np.ascontiguousarray(rgb[ii, jj]), np.where(rng > 0, z, 0).astype(np.float32)
+    flat_rgb, flat_rng = rgb.reshape(-1, 3), range_m.ravel()
+    for k, (flat, inv_norm) in enumerate(_face_lookup(w, h, size)):
+        rng = flat_rng[flat]
+        yield k, np.ascontiguousarray(flat_rgb[flat]), (rng * inv_norm).astype(np.float32)
 
 
 def estimate_block_count(points_in_world: list[np.ndarray], config: ReconConfig) -> int:

@@ -34,6 +34,7 @@ class PairRecord:
     deviation_from_prior_deg: float = 0.0
     visual_matches: int | None = None
     pruned: bool = False       # accepted, then dropped by the pose graph as inconsistent
+    degenerate_directions: int = 0  # motions the geometry could not pin down (kept from the prior)
     time_s: float = 0.0
 
     def to_dict(self) -> dict:
@@ -80,17 +81,61 @@ def overlap_measures(src, tgt, t: np.ndarray, tau: float) -> tuple[float, float,
     return overlap, float(fwd.fitness), float(fwd.inlier_rmse)
 
 
-def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig) -> np.ndarray:
-    """Multi-scale point-to-plane ICP on the normal-offset clouds, then colour ICP on the clouds."""
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(w))
+    if th < 1e-12:
+        return np.eye(3)
+    k = w / th
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * kx + (1 - np.cos(th)) * kx @ kx
+
+
+def keep_constrained(t: np.ndarray, prior: np.ndarray, source: dict, target: dict, max_dist: float,
+                     ratio: float) -> tuple[np.ndarray, int]:
+    """Degeneracy-aware ICP (after Zhang et al. 2016): the point-to-plane Hessian at ``t`` says which
+    motions the geometry pins down; along the others (a corridor's axis, where walls slide on walls)
+    the step from the prior is undone. Returns the corrected target_from_source and how many of the
+    six directions were degenerate."""
+    from scipy.spatial import cKDTree
+
+    from scanbot.geometry import transform_points
+    q = transform_points(t, source["points"].astype(np.float64))
+    d, i = cKDTree(target["points"]).query(q, distance_upper_bound=max_dist)
+    ok = np.isfinite(d)
+    if ok.sum() < 20:
+        return t, 0
+    n = target["normals"][i[ok]].astype(np.float64)
+    jac = np.hstack([np.cross(q[ok], n), n])                 # d residual / (rotation, translation)
+    ev, vec = np.linalg.eigh(jac.T @ jac / ok.sum())
+    good = ev > ratio * ev.max()
+    if good.all():
+        return t, 0
+    step = t @ invert(prior)                                 # t = step @ prior, step small
+    xi = np.r_[0.5 * np.array([step[2, 1] - step[1, 2], step[0, 2] - step[2, 0], step[1, 0] - step[0, 1]]),
+               step[:3, 3]]
+    xi = vec[:, good] @ (vec[:, good].T @ xi)
+    kept = np.eye(4)
+    kept[:3, :3], kept[:3, 3] = _rodrigues(xi[:3]), xi[3:]
+    return kept @ prior, int((~good).sum())
+
+
+def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, source: dict | None = None,
+         target: dict | None = None, stats: dict | None = None) -> np.ndarray:
+    """Multi-scale point-to-plane ICP on the normal-offset clouds, the degenerate directions reset to
+    the prior, then colour ICP on the clouds (texture pins down what geometry cannot)."""
     import open3d as o3d
 
     reg = o3d.t.pipelines.registration
-    criteria = [reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=n)
+    criteria = [reg.ICPConvergenceCriteria(relative_fitness=1e-4, relative_rmse=1e-4, max_iteration=n)
                 for n in config.icp_iterations]
     res = reg.multi_scale_icp(src_off, tgt_off, o3d.utility.DoubleVector(list(config.icp_voxels_m)), criteria,
                               o3d.utility.DoubleVector(list(config.icp_max_distances_m)),
                               o3d.core.Tensor(init), reg.TransformationEstimationPointToPlane())
     t = res.transformation.numpy()
+    if source is not None:
+        t, n_deg = keep_constrained(t, init, source, target, config.icp_max_distances_m[-1], config.degenerate_ratio)
+        if stats is not None:
+            stats["degenerate"] = n_deg
     if config.colored_icp:
         kernel = reg.robust_kernel.RobustKernel(reg.robust_kernel.RobustKernelMethod.TukeyLoss, config.tukey_k)
         try:
@@ -175,13 +220,14 @@ def register_pair(source: dict, target: dict, prior: np.ndarray, record: PairRec
         record.target_from_source = prior.tolist()
         record.time_s = time.perf_counter() - t0
         return record
-    t = _icp(src, tgt, src_off, tgt_off, prior, config)
+    stats: dict = {}
+    t = _icp(src, tgt, src_off, tgt_off, prior, config, source, target, stats)
     ok, why, m = judge(t)
     method = "icp"
     if not ok and config.global_fallback and fallback:
         g = _global(_legacy(source), _legacy(target), prior, config, seed)
         if g is not None:
-            t2 = _icp(src, tgt, src_off, tgt_off, g, config)
+            t2 = _icp(src, tgt, src_off, tgt_off, g, config, source, target, stats)
             ok2, why2, m2 = judge(t2)
             if ok2 or m2[0] > m[0]:
                 t, ok, why, m, method = t2, ok2, why2, m2, "global+icp"
@@ -191,6 +237,7 @@ def register_pair(source: dict, target: dict, prior: np.ndarray, record: PairRec
     record.overlap, record.fitness, record.inlier_rmse_m, dm, dd = m
     record.deviation_from_prior_m, record.deviation_from_prior_deg = dm, dd
     record.accepted, record.reason, record.method = ok, why, method
+    record.degenerate_directions = stats.get("degenerate", 0)
     if ok:
         info = reg.get_information_matrix(src, tgt, config.icp_max_distances_m[-1], o3d.core.Tensor(t))
         record.information = info.numpy().tolist()

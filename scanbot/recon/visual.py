@@ -11,6 +11,7 @@ metric rigid transform (Kabsch in RANSAC), chained along the visit order.
 from __future__ import annotations
 
 import logging
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +34,9 @@ def extract_features(rgb_path: Path, config) -> dict:
         grey = np.asarray(im.convert("L").resize((w, w // 2), Image.BILINEAR))
     opts = pycolmap.FeatureExtractionOptions()
     opts.sift.max_num_features = config.visual_max_features
-    sift = pycolmap.Sift(opts, device=pycolmap.Device.cpu)
+    with warnings.catch_warnings():  # pycolmap 4.2 deprecates Sift for FeatureExtractor, which returns no arrays
+        warnings.simplefilter("ignore", DeprecationWarning)
+        sift = pycolmap.Sift(opts, device=pycolmap.Device.cpu)
     kp, desc = sift.extract(np.ascontiguousarray(grey))
     return {"kp": kp[:, :2].astype(np.float32), "desc": desc.astype(np.float32)}
 
