@@ -10,12 +10,12 @@ from scanbot.errors import ConfigError
 
 @dataclass(frozen=True)
 class ReconConfig:
-    cloud_voxel_m: float = 0.05
+    cloud_voxel_m: float = 0.04
     """Clouds are voxel-downsampled to this before registration (the finest ICP scale)."""
     normal_radius_m: float = 0.12
     max_range_m: float = 8.0
     """Depth beyond this is dropped from the clouds (noise grows with range)."""
-    icp_voxels_m: tuple[float, ...] = (0.12, 0.05)
+    icp_voxels_m: tuple[float, ...] = (0.12, 0.04)
     icp_max_distances_m: tuple[float, ...] = (0.25, 0.08)
     icp_iterations: tuple[int, ...] = (20, 12)
     normal_offset_m: float = 0.3

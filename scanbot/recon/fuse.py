@@ -54,16 +54,17 @@ def face_images(rgb: np.ndarray, range_m: np.ndarray, size: int):
         yield k, np.ascontiguousarray(flat_rgb[flat]), (rng * inv_norm).astype(np.float32)
 
 
-def estimate_block_count(points_in_world: list[np.ndarray], config: ReconConfig) -> int:
-    """Blocks the fused surfaces will touch: those of the registered points and their neighbours."""
+def estimate_block_count(points_in_world, config: ReconConfig) -> int:
+    """Blocks the fused surfaces will touch: those of the registered points and their neighbours.
+    ``points_in_world`` is any iterable of (N, 3) arrays, consumed one at a time."""
     block = 16 * config.tsdf_voxel_m
-    keys = []
+    offsets = np.stack(np.meshgrid(*[[-1, 0, 1]] * 3, indexing="ij"), -1).reshape(-1, 3)
+    keys = np.zeros(0, dtype=np.int64)
     for pts in points_in_world:
         b = np.unique(np.floor(pts / block).astype(np.int64), axis=0)
-        for off in np.stack(np.meshgrid(*[[-1, 0, 1]] * 3, indexing="ij"), -1).reshape(-1, 3):
-            c = b + off + (1 << 20)
-            keys.append((c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2])
-    return int(len(np.unique(np.concatenate(keys))) * 1.3) + 64 if keys else 64
+        c = (b[:, None, :] + offsets[None, :, :]).reshape(-1, 3) + (1 << 20)
+        keys = np.union1d(keys, (c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2])
+    return int(len(keys) * 1.3) + 64
 
 
 class Fuser:

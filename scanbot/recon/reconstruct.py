@@ -72,14 +72,17 @@ def candidate_pairs(priors: list[np.ndarray], radius_m: float) -> list[tuple[int
     return sorted(pairs)
 
 
-def _map(fn, jobs: list, workers: int):
-    """Run jobs in order, in a process pool of ``workers`` (spawned: Open3D and OpenMP dislike fork)."""
-    if workers <= 1 or len(jobs) <= 1:
-        yield from map(fn, jobs)
-        return
+def _map(fn, jobs: list, pool):
+    """Run jobs in order, in the process pool when there is one."""
+    yield from (map(fn, jobs) if pool is None or len(jobs) <= 1 else pool.map(fn, jobs))
+
+
+def _pool(workers: int):
+    """A process pool of ``workers`` (spawned: Open3D and OpenMP dislike fork), or None for one."""
+    if workers <= 1:
+        return None
     import multiprocessing as mp
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-        yield from pool.map(fn, jobs)
+    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
 
 
 def _prepare_job(args) -> tuple[str, int]:
@@ -169,11 +172,22 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
         priors = priors_from_features(capture_dir, scans, config)
         timings["visual_priors_s"] = time.perf_counter() - t0
 
+    pool = _pool(config.workers)
+    try:
+        return _reconstruct(capture_dir, scans, ids, priors, config, out, plan_doc, max_hop, radius, timings,
+                            tick, pool)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+
+
+def _reconstruct(capture_dir, scans, ids, priors, config, out, plan_doc, max_hop, radius, timings, tick,
+                 pool) -> Reconstruction:
     t0 = time.perf_counter()
     store = CloudStore(out / formats.RECON_CACHE, config.cache_clouds)
     prep = [(str(capture_dir), s, config, str(store.dir)) for s in scans]
     n_points = {}
-    for k, (scan_id, n) in enumerate(_map(_prepare_job, prep, config.workers)):
+    for k, (scan_id, n) in enumerate(_map(_prepare_job, prep, pool)):
         n_points[scan_id] = n
         tick("clouds", k + 1, len(scans))
     timings["clouds_s"] = time.perf_counter() - t0
@@ -189,7 +203,7 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
         fallback = rec.consecutive or rec.prior_distance_m <= max_hop
         jobs.append((str(store.dir), ids[s], ids[t], prior, rec, config, s * 7919 + t, fallback))
     records: list[PairRecord] = []
-    for k, rec in enumerate(_map(_register_job, jobs, config.workers)):
+    for k, rec in enumerate(_map(_register_job, jobs, pool)):
         records.append(rec)
         tick("registration", k + 1, len(jobs))
     timings["registration_s"] = time.perf_counter() - t0
@@ -225,9 +239,9 @@ def fuse_scans(capture_dir: Path, scans: list[dict], poses: dict[int, np.ndarray
 
     if not poses:
         return None
-    world_pts = [transform_points(poses[k], store.get(scans[k]["id"])["points"]) for k in poses]
+    # one scan's points at a time (a generator), so memory does not grow with the number of scans
+    world_pts = (transform_points(poses[k], store.get(scans[k]["id"])["points"]) for k in poses)
     fuser = Fuser(estimate_block_count(world_pts, config), config)
-    del world_pts
     for n, k in enumerate(sorted(poses)):
         s = scans[k]
         fuser.integrate(formats.read_rgb(capture_dir / s["rgb"]), formats.read_depth_png(capture_dir / s["depth"]),
