@@ -360,14 +360,92 @@ def cmd_recon(args) -> int:
     return 0
 
 
+def _print_run_summary(run: Path, rep: dict) -> None:
+    from scanbot import formats
+    p, r, mq = rep.get("plan", {}), rep.get("registration", {}), rep.get("mesh_quality")
+    v = r.get("verdict", {})
+    lines = [f"scanbot plan-and-scan: {run}",
+             f"  viewpoints   {p.get('n_viewpoints')} ({p.get('n_steiner')} Steiner), coverage "
+             f"{100 * p.get('coverage', 0):.2f} %, estimated scan time {p.get('est_scan_time_s', 0) / 60:.0f} min",
+             f"  registration {'all scans connected' if v.get('all_connected') else 'NOT all connected'}, hop rule "
+             f"{'holds' if v.get('hop_rule_holds') else 'broken'} ({r.get('n_accepted')} of {r.get('n_pairs')} pairs)"]
+    if rep.get("poses"):
+        lines.append(f"  poses        ATE RMSE {100 * rep['poses']['ate_rmse_m']:.2f} cm against the truth")
+    if mq:
+        lines.append(f"  mesh         F-score {mq['f_score']:.3f} at {100 * mq['tau_m']:g} cm, accuracy "
+                     f"{1000 * mq['accuracy_median_m']:.1f} mm, completeness {1000 * mq['completeness_median_m']:.1f} mm"
+                     f" (medians), {rep['mesh_statistics']['triangles']:,} triangles")
+    lines.append(f"  report       {run / formats.RUN_REPORT / formats.REPORT_HTML}")
+    print("\n".join(lines))
+
+
+def _run_pipeline(map_path: Path, run: Path, preset: str, args, overwrite: bool) -> int:
+    from scanbot.pipeline import RUN_PRESETS, plan_and_scan
+
+    cfg = RUN_PRESETS[preset]
+    if getattr(args, "workers", None):
+        from dataclasses import replace
+        cfg = replace(cfg, recon=replace(cfg.recon, workers=args.workers))
+    bars = _Bars(enabled=not args.quiet)
+
+    def progress(label: str, done: int, total: int) -> None:
+        if not args.quiet:
+            bars("plan-and-scan", done, total)
+            bars.bars["plan-and-scan"].set_postfix_str(label)
+
+    try:
+        rep = plan_and_scan(map_path, run, cfg, scene=getattr(args, "scene", None) and Path(args.scene),
+                            world=getattr(args, "world", None) and Path(args.world),
+                            captures=getattr(args, "captures", None) and Path(args.captures),
+                            overwrite=overwrite, progress=progress)
+    finally:
+        bars.close()
+    if not args.quiet:
+        _print_run_summary(run, rep)
+    return 0
+
+
+def cmd_plan_and_scan(args) -> int:
+    given = [x for x in (args.scene, args.world, args.captures) if x]
+    if len(given) > 1:
+        raise ScanbotError("give at most one of --scene, --world and --captures")
+    return _run_pipeline(Path(args.map), Path(args.output), args.preset, args, args.overwrite)
+
+
+def cmd_report(args) -> int:
+    from scanbot import formats
+    from scanbot.report.report import make_report
+
+    if args.mesh:
+        if not args.output:
+            raise ScanbotError("--mesh needs -o OUT for the report")
+        mesh, run, out = Path(args.mesh), None, Path(args.output)
+        if not mesh.is_file():
+            raise ScanbotError(f"mesh {mesh} does not exist")
+    else:
+        if not args.run:
+            raise ScanbotError("give a run folder, or --mesh M.ply --truth S.ply -o OUT")
+        run = Path(args.run)
+        if not run.is_dir():
+            raise ScanbotError(f"run folder {run} does not exist")
+        mesh = run / formats.RUN_RECON / formats.MESH_PLY
+        out = Path(args.output) if args.output else run / formats.RUN_REPORT
+    truth = Path(args.truth) if args.truth else (run / formats.RUN_SCENE / formats.SCENE_PLY if run else None)
+    if args.truth and not truth.is_file():
+        raise ScanbotError(f"true surface {truth} does not exist")
+    doc = make_report(out, mesh, truth, run, args.tau)
+    mq = doc.get("mesh_quality")
+    print(f"scanbot report: {out / formats.REPORT_HTML}" + (f" (F-score {mq['f_score']:.3f} at {args.tau:g} m)" if mq else ""))
+    return 0
+
+
 def cmd_demo(args) -> int:
     if not DEFAULT_MAP.is_file():
         raise ScanbotError(f"the bundled map {DEFAULT_MAP} is missing; reinstall scanbot from its repository")
-    from scanbot.plan.config import PlanConfig
     out = Path(args.output)
-    print(f"scanbot demo: planning the bundled office map {DEFAULT_MAP} into {out}/", file=sys.stderr)
-    # the demo folder is the demo's own: re-running it replaces the files it wrote, nothing else
-    return run_plan(DEFAULT_MAP, None, out, PlanConfig(), overwrite=True, quiet=args.quiet)
+    print(f"scanbot demo: plan, render, reconstruct and report the bundled office map into {out}/", file=sys.stderr)
+    # the demo folder is the demo's own: re-running it skips the stages it finished before
+    return _run_pipeline(DEFAULT_MAP, out, "demo", args, overwrite=False)
 
 
 # --------------------------------------------------------------------------- main
@@ -477,10 +555,38 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("-q", "--quiet", action="store_true", help="no progress bars and no summary")
     rc.set_defaults(func=cmd_recon)
 
-    d = sub.add_parser("demo", help="plan the bundled office map (the README's first command)",
-                       description="Run scanbot on its bundled default map, data/office.yaml.")
+    ps = sub.add_parser("plan-and-scan", help="plan, render (or read real scans), reconstruct and report",
+                        description="Run plan -> scene -> capture -> recon -> report into one run folder. "
+                                    "Without --scene/--world the map is extruded into a scene; with --captures "
+                                    "real scans are reconstructed instead of rendered. Finished stages are "
+                                    "skipped on a re-run unless --overwrite.")
+    ps.add_argument("map", metavar="MAP.yaml", help="ROS map_server YAML")
+    ps.add_argument("-o", "--output", required=True, metavar="RUN", help="run folder")
+    ps.add_argument("--scene", metavar="SCENE", help="scene mesh to render (PLY/OBJ/GLB/DAE)")
+    ps.add_argument("--world", metavar="W.world", help="Gazebo world to render")
+    ps.add_argument("--captures", metavar="DIR", help="a capture folder of real scans (no rendering)")
+    ps.add_argument("--preset", choices=("default", "demo", "tiny", "perfect"), default="default",
+                    help="default: 2048x1024 panoramas; demo: 1024x512; tiny: 256x128; perfect: no noise or drift")
+    ps.add_argument("--workers", type=int, metavar="N", help="processes for reconstruction")
+    ps.add_argument("--overwrite", action="store_true", help="redo every stage")
+    ps.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
+    ps.set_defaults(func=cmd_plan_and_scan)
+
+    rp = sub.add_parser("report", help="write report.html and report.json for a run (or a mesh)",
+                        description="Report on a run folder (plan, registration, poses, mesh quality against "
+                                    "the true surface, renders, timings), or on a mesh made elsewhere.")
+    rp.add_argument("run", nargs="?", metavar="RUN", help="run folder of plan-and-scan")
+    rp.add_argument("--truth", metavar="SCENE", help="true surface (default: RUN/scene/scene.ply)")
+    rp.add_argument("--mesh", metavar="M.ply", help="a mesh made elsewhere (with --truth and -o)")
+    rp.add_argument("-o", "--output", metavar="OUT", help="report folder (default RUN/report)")
+    rp.add_argument("--tau", type=float, default=0.05, metavar="M", help="precision/recall distance (0.05)")
+    rp.set_defaults(func=cmd_report)
+
+    d = sub.add_parser("demo", help="plan, render, reconstruct and report the bundled office map",
+                       description="Run plan-and-scan (preset demo: 1024x512 panoramas) on the bundled map "
+                                   "data/office.yaml; a few minutes on two cores.")
     d.add_argument("-o", "--output", default="scanbot-demo", metavar="OUT",
-                   help="output folder (default scanbot-demo; its plan files are replaced)")
+                   help="run folder (default scanbot-demo; a re-run skips what is done)")
     d.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
     d.set_defaults(func=cmd_demo)
     return parser

@@ -216,3 +216,18 @@ def read_poses(path: str | Path) -> dict:
     if doc.get("format") != POSES_FORMAT:
         raise ScanbotError(f"{path}: expected format {POSES_FORMAT!r}, got {doc.get('format')!r}")
     return doc
+
+
+# --------------------------------------------------------------------------- run folders
+
+RUN_PLAN = "plan"
+RUN_SCENE = "scene"
+RUN_CAPTURES = "captures"
+RUN_RECON = "recon"
+RUN_REPORT = "report"
+RUN_CONFIG = "config.json"
+SCENE_PLY = "scene.ply"
+REPORT_JSON = "report.json"
+REPORT_HTML = "report.html"
+REPORT_FORMAT = "scanbot.report/1"
+STAGE_LOG = "stages.json"

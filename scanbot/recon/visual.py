@@ -11,6 +11,7 @@ metric rigid transform (Kabsch in RANSAC), chained along the visit order.
 from __future__ import annotations
 
 import logging
+import os
 import warnings
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from scanbot.geometry import pixel_to_ray
 log = logging.getLogger(__name__)
 
 RATIO = 0.8
+os.environ.setdefault("GLOG_minloglevel", "2")  # pycolmap logs every extractor it makes; keep its warnings
 
 
 def extract_features(rgb_path: Path, config) -> dict:

@@ -1,0 +1,302 @@
+"""``scanbot report``: a self-contained HTML page (images embedded) and report.json for a run folder,
+or for a mesh made elsewhere against a true surface."""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from scanbot import formats
+from scanbot.capture.scene import Scene, load_scene
+from scanbot.errors import ScanbotError
+from scanbot.report.metrics import mesh_quality, mesh_statistics, pose_errors
+
+log = logging.getLogger(__name__)
+
+CEILING_CUT_M = 2.0
+"""The view from above starts this high, under the ceiling, so that the rooms show."""
+
+
+# --------------------------------------------------------------------------- pictures
+
+def _png(img: np.ndarray) -> str:
+    from PIL import Image
+    buf = io.BytesIO()
+    Image.fromarray(img).save(buf, format="PNG")
+    return base64.b64encode(buf.getvalue()).decode()
+
+
+def _fig_png(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+    return base64.b64encode(buf.getvalue()).decode()
+
+
+def render_top(mesh: Scene, px_per_m: float = 40.0, cut_m: float = CEILING_CUT_M) -> np.ndarray:
+    """Orthographic view from above of a coloured mesh, rays starting ``cut_m`` above the floor."""
+    import open3d as o3d
+    lo, hi = mesh.bounds()
+    w = int(np.clip((hi[0] - lo[0]) * px_per_m, 16, 1600))
+    h = int(np.clip((hi[1] - lo[1]) * px_per_m, 16, 1600))
+    xs = np.linspace(lo[0], hi[0], w)
+    ys = np.linspace(hi[1], lo[1], h)
+    gx, gy = np.meshgrid(xs, ys)
+    rays = np.zeros((h * w, 6), dtype=np.float32)
+    rays[:, 0], rays[:, 1], rays[:, 2], rays[:, 5] = gx.ravel(), gy.ravel(), min(cut_m, hi[2] - 1e-3), -1.0
+    rc = o3d.t.geometry.RaycastingScene()
+    rc.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    ans = rc.cast_rays(o3d.core.Tensor(rays))
+    hit = np.isfinite(ans["t_hit"].numpy())
+    img = np.full((h * w, 3), 255, dtype=np.uint8)
+    img[hit] = mesh.colours_at(ans["primitive_ids"].numpy()[hit].astype(np.int64), ans["primitive_uvs"].numpy()[hit])
+    return img.reshape(h, w, 3)
+
+
+def render_inside(mesh: Scene, world_from_cam: np.ndarray, width: int = 1024) -> np.ndarray:
+    from scanbot.capture.render import Renderer
+    rgb, _, _ = Renderer(mesh).render(world_from_cam, width, width // 2)
+    return rgb
+
+
+def overlap_graph_png(grid, poses: dict[int, np.ndarray], pairs: list[dict], title: str) -> str:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib import colormaps
+
+    from scanbot.plan.figure import map_rgb
+    fig, ax = plt.subplots(figsize=(7, 6))
+    if grid is not None:
+        x0, x1, y0, y1 = grid.extent_m()
+        ax.imshow(map_rgb(grid), origin="lower", extent=(x0, x1, y0, y1), interpolation="nearest")
+    cmap = colormaps["viridis"]
+    for p in pairs:
+        a, b = poses.get(p["source_idx"]), poses.get(p["target_idx"])
+        if a is None or b is None:
+            continue
+        xs, ys = [a[0, 3], b[0, 3]], [a[1, 3], b[1, 3]]
+        if p["accepted"] and not p.get("pruned"):
+            ax.plot(xs, ys, "-", color=cmap(min(p["overlap"], 1.0)), lw=1.8)
+        else:
+            ax.plot(xs, ys, "--", color="red", lw=1.0)
+    pts = np.array([[t[0, 3], t[1, 3]] for t in poses.values()]) if poses else np.zeros((0, 2))
+    if len(pts):
+        ax.scatter(pts[:, 0], pts[:, 1], s=14, c="k", zorder=3)
+        pad = 1.5
+        ax.set_xlim(pts[:, 0].min() - pad, pts[:, 0].max() + pad)
+        ax.set_ylim(pts[:, 1].min() - pad, pts[:, 1].max() + pad)
+    sm = matplotlib.cm.ScalarMappable(cmap=cmap, norm=matplotlib.colors.Normalize(0, 1))
+    fig.colorbar(sm, ax=ax, label="overlap of accepted pairs (rejected: red dashes)")
+    ax.set_aspect("equal")
+    ax.set_title(title, fontsize=9)
+    return _fig_png(fig)
+
+
+# --------------------------------------------------------------------------- the report
+
+def _mesh_scene(path: Path) -> Scene:
+    import open3d as o3d
+    m = o3d.io.read_triangle_mesh(str(path))
+    if len(m.triangles) == 0:
+        return Scene(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), source=str(path))
+    cols = (np.asarray(m.vertex_colors) * 255).astype(np.uint8) if m.has_vertex_colors() else None
+    return Scene(np.asarray(m.vertices), np.asarray(m.triangles, dtype=np.int64), vertex_colors=cols, source=str(path))
+
+
+def visible_from(truth: Scene, centres: np.ndarray, max_range_m: float):
+    """A mask function: which points of the true surface a camera at one of ``centres`` sees directly."""
+    import open3d as o3d
+    rc = o3d.t.geometry.RaycastingScene()
+    rc.add_triangles(o3d.core.Tensor(truth.vertices.astype(np.float32)), o3d.core.Tensor(truth.faces.astype(np.uint32)))
+
+    def mask(points: np.ndarray) -> np.ndarray:
+        seen = np.zeros(len(points), dtype=bool)
+        for c in centres:
+            d = points - c
+            dist = np.linalg.norm(d, axis=1)
+            near = (dist < max_range_m) & ~seen
+            if not near.any():
+                continue
+            rays = np.hstack([np.repeat(c[None], near.sum(), 0), d[near] / dist[near, None]]).astype(np.float32)
+            t = rc.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+            idx = np.flatnonzero(near)
+            seen[idx[t >= dist[near] - 0.01]] = True
+        return seen
+    return mask
+
+
+def make_report(out: Path, mesh_path: Path | None, truth_path: Path | None = None, run: Path | None = None,
+                tau_m: float = 0.05) -> dict:
+    """Write report.json and report.html into ``out``; return the report document."""
+    out.mkdir(parents=True, exist_ok=True)
+    doc: dict = {"format": formats.REPORT_FORMAT, "tau_m": tau_m}
+    images: dict[str, str] = {}
+    plan_doc = cap = reg = poses_doc = grid = None
+    if run is not None:
+        pj = run / formats.RUN_PLAN / formats.PLAN_JSON
+        plan_doc = formats.read_plan(pj) if pj.is_file() else None
+        cj = run / formats.RUN_CAPTURES / formats.CAPTURE_JSON
+        cap = json.loads(cj.read_text()) if cj.is_file() else None
+        rj = run / formats.RUN_RECON / formats.REGISTRATION_JSON
+        reg = json.loads(rj.read_text()) if rj.is_file() else None
+        pp = run / formats.RUN_RECON / formats.POSES_JSON
+        poses_doc = formats.read_poses(pp) if pp.is_file() else None
+        stages = run / formats.STAGE_LOG
+        doc["stages_s"] = json.loads(stages.read_text()) if stages.is_file() else {}
+    if plan_doc is not None:
+        m, c = plan_doc["metrics"], plan_doc["params"]
+        doc["plan"] = {**m, "target_area_m2": plan_doc.get("region", {}).get("target_area_m2"),
+                       "capture_time_s": c["capture_time_s"], "speed_mps": c["speed_mps"]}
+        png = run / formats.RUN_PLAN / formats.PLAN_PNG
+        if png.is_file():
+            images["plan"] = base64.b64encode(png.read_bytes()).decode()
+        if plan_doc.get("map"):
+            try:
+                from scanbot.gridmap import load_map
+                grid = load_map(plan_doc["map"])
+            except ScanbotError:
+                grid = None
+    est_poses: dict[int, np.ndarray] = {}
+    if poses_doc is not None:
+        est_poses = {k: np.asarray(s["world_from_cam"]) for k, s in enumerate(poses_doc["scans"]) if s["connected"]}
+    if reg is not None:
+        doc["registration"] = {"verdict": reg["verdict"], "timings_s": reg["timings_s"],
+                               "n_pairs": len(reg["pairs"]),
+                               "n_accepted": sum(p["accepted"] and not p.get("pruned") for p in reg["pairs"]),
+                               "pairs": [{"source": p["source_id"], "target": p["target_id"],
+                                          "distance_m": p["prior_distance_m"], "overlap": p["overlap"],
+                                          "rmse_m": p["inlier_rmse_m"], "visual_matches": p.get("visual_matches"),
+                                          "accepted": p["accepted"] and not p.get("pruned"), "reason": p["reason"]}
+                                         for p in reg["pairs"]]}
+        images["overlap"] = overlap_graph_png(grid, est_poses, reg["pairs"], "registration: overlap graph")
+    if cap is not None and poses_doc is not None and all("world_from_cam_true" in s for s in cap["scans"]):
+        ks = sorted(est_poses)
+        doc["poses"] = {"ids": [cap["scans"][k]["id"] for k in ks],
+                        **pose_errors([np.asarray(cap["scans"][k]["world_from_cam_true"]) for k in ks],
+                                      [est_poses[k] for k in ks])}
+    if mesh_path is not None and mesh_path.is_file():
+        mesh = _mesh_scene(mesh_path)
+        doc["mesh_statistics"] = mesh_statistics(mesh.vertices, mesh.faces)
+        if len(mesh.faces):
+            images["top"] = _png(render_top(mesh))
+            views = [est_poses[k] for k in sorted(est_poses)[:: max(1, len(est_poses) // 2)]][:2]
+            for n, pose in enumerate(views):
+                images[f"inside_{n}"] = _png(render_inside(mesh, pose))
+        if truth_path is not None and truth_path.is_file():
+            truth = load_scene(truth_path)
+            q = mesh_quality(mesh.vertices, mesh.faces, truth.vertices, truth.faces, tau_m)
+            doc["mesh_quality_whole_truth"] = q
+            if cap is not None:
+                centres = np.array([np.asarray(s.get("world_from_cam_true", s["world_from_cam_prior"]))[:3, 3]
+                                    for s in cap["scans"]])
+                doc["mesh_quality"] = mesh_quality(mesh.vertices, mesh.faces, truth.vertices, truth.faces, tau_m,
+                                                   true_region=visible_from(truth, centres, 6.0))
+                doc["mesh_quality"]["truth_restricted_to"] = "surface visible from a scan within 6 m"
+            else:
+                doc["mesh_quality"] = q
+    (out / formats.REPORT_JSON).write_text(json.dumps(doc, indent=1))
+    (out / formats.REPORT_HTML).write_text(to_html(doc, images))
+    return doc
+
+
+# --------------------------------------------------------------------------- html
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if v is None:
+        return "–"
+    return html.escape(str(v))
+
+
+def _table(rows: list[tuple[str, object]]) -> str:
+    return "<table>" + "".join(f"<tr><th>{html.escape(k)}</th><td>{_fmt(v)}</td></tr>" for k, v in rows) + "</table>"
+
+
+def to_html(doc: dict, images: dict[str, str]) -> str:
+    def img(key: str, alt: str, width: str = "100%") -> str:
+        return f'<img alt="{alt}" style="max-width:{width}" src="data:image/png;base64,{images[key]}">' \
+            if key in images else ""
+
+    parts = ["<!doctype html><html><head><meta charset='utf-8'><title>scanbot report</title><style>",
+             "body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
+             "table{border-collapse:collapse;margin:.5em 0}th,td{border:1px solid #ccc;padding:3px 8px;"
+             "text-align:left;font-size:13px}th{background:#f3f3f3}.ok{color:#1a7f37}.bad{color:#b00020}"
+             "h2{border-bottom:2px solid #ddd;padding-bottom:3px}",
+             "</style></head><body><h1>scanbot report</h1>"]
+    p = doc.get("plan")
+    if p:
+        parts.append("<h2>Plan</h2>")
+        parts.append(_table([("viewpoints", p["n_viewpoints"]), ("Steiner viewpoints", p.get("n_steiner")),
+                             ("coverage", f"{100 * p['coverage']:.2f} %"),
+                             ("target area (m²)", p.get("target_area_m2")),
+                             ("path length (m)", p["path_length_m"]),
+                             ("estimated scan time", f"{p['est_scan_time_s'] / 60:.1f} min "
+                              f"({p['n_viewpoints']} × {p['capture_time_s']:g} s + path / {p['speed_mps']:g} m/s)"),
+                             ("hop violations", p["hop_violations"]), ("planning time (s)", p["planning_time_s"])]))
+        parts.append(img("plan", "plan"))
+    r = doc.get("registration")
+    if r:
+        v = r["verdict"]
+        cls = "ok" if v["all_connected"] and v["hop_rule_holds"] else "bad"
+        parts.append("<h2>Registration</h2>")
+        parts.append(f"<p class='{cls}'><b>{'All scans connected' if v['all_connected'] else 'Not all scans connected'}"
+                     f"; the hop rule {'holds' if v['hop_rule_holds'] else 'is broken'}</b> "
+                     f"({v['n_connected']} of {v['n_scans']} scans; {r['n_accepted']} of {r['n_pairs']} pairs "
+                     f"accepted; max hop {v['max_hop_m']:g} m).</p>")
+        if v["registered_to_no_earlier_scan"]:
+            parts.append("<p>Scans that registered to no earlier scan:</p><ul>" + "".join(
+                f"<li>{html.escape(a['scan'])}: {html.escape(a['why'])}</li>" for a in v["registered_to_no_earlier_scan"]) + "</ul>")
+        if v["hop_pairs_rejected"]:
+            parts.append("<p>Pairs within the hop limit that did not register:</p><ul>" + "".join(
+                f"<li>{html.escape(a['source'])} – {html.escape(a['target'])} ({a['distance_m']:.2f} m): "
+                f"{html.escape(a['reason'])}</li>" for a in v["hop_pairs_rejected"]) + "</ul>")
+        parts.append(img("overlap", "overlap graph", "80%"))
+        parts.append("<details><summary>All candidate pairs</summary><table><tr><th>source</th><th>target</th>"
+                     "<th>distance (m)</th><th>overlap</th><th>RMSE (mm)</th><th>SIFT matches</th><th>accepted</th>"
+                     "<th>reason</th></tr>" + "".join(
+                         f"<tr><td>{html.escape(q['source'])}</td><td>{html.escape(q['target'])}</td>"
+                         f"<td>{q['distance_m']:.2f}</td><td>{q['overlap']:.2f}</td><td>{1000 * q['rmse_m']:.1f}</td>"
+                         f"<td>{_fmt(q['visual_matches'])}</td><td class='{'ok' if q['accepted'] else 'bad'}'>"
+                         f"{'yes' if q['accepted'] else 'no'}</td><td>{html.escape(q['reason'])}</td></tr>"
+                         for q in r["pairs"]) + "</table></details>")
+    q = doc.get("poses")
+    if q:
+        parts.append("<h2>Poses against the truth</h2>")
+        parts.append(_table([("ATE RMSE (m)", q["ate_rmse_m"]), ("max translation error (m)", q["max_translation_m"]),
+                             ("max rotation error (deg)", q["max_rotation_deg"])]))
+        parts.append("<table><tr><th>scan</th><th>translation error (mm)</th><th>rotation error (deg)</th></tr>" + "".join(
+            f"<tr><td>{html.escape(i)}</td><td>{1000 * t:.1f}</td><td>{r_:.3f}</td></tr>"
+            for i, t, r_ in zip(q["ids"], q["per_scan_translation_m"], q["per_scan_rotation_deg"])) + "</table>")
+    mq = doc.get("mesh_quality")
+    if mq:
+        parts.append(f"<h2>Mesh quality against the true surface (τ = {100 * mq['tau_m']:g} cm)</h2>")
+        parts.append(_table([("accuracy mean / median (mm)", f"{1000 * mq['accuracy_mean_m']:.1f} / {1000 * mq['accuracy_median_m']:.1f}"
+                              if mq["accuracy_mean_m"] is not None else None),
+                             ("completeness mean / median (mm)", f"{1000 * mq['completeness_mean_m']:.1f} / "
+                              f"{1000 * mq['completeness_median_m']:.1f}" if mq["completeness_mean_m"] is not None else None),
+                             ("Chamfer distance (mm)", 1000 * mq["chamfer_m"] if mq["chamfer_m"] is not None else None),
+                             ("precision", mq["precision"]), ("recall", mq["recall"]), ("F-score", mq["f_score"]),
+                             ("share of the visible true surface reconstructed", mq["reconstructed_share_of_truth"]),
+                             ("share of the whole true surface", doc.get("mesh_quality_whole_truth", {}).get("recall"))]))
+    ms = doc.get("mesh_statistics")
+    if ms:
+        parts.append("<h2>Mesh</h2>")
+        parts.append(_table([(k.replace("_", " "), v) for k, v in ms.items()]))
+        parts.append(img("top", "mesh from above", "90%"))
+        parts.append("".join(img(k, "inside view") for k in sorted(images) if k.startswith("inside")))
+    timings = {**doc.get("stages_s", {})}
+    if r:
+        timings.update({f"recon: {k[:-2]}": t for k, t in r["timings_s"].items()})
+    if timings:
+        parts.append("<h2>Timings (s)</h2>" + _table(list(timings.items())))
+    parts.append("<p style='color:#777;font-size:12px'>Definitions: docs/formats.md, section Report.</p></body></html>")
+    return "\n".join(parts)
