@@ -244,3 +244,60 @@ def draw_map_figure(map_path: Path, name: str, runs: list[Run], out: Path, confi
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+# --------------------------------------------------------------------------- end to end
+
+E2E_METHODS = ("scanbot", "gkvm", "grid")
+E2E_GRID_SPACING_M = 3.0
+"""The grid of the end-to-end bench is sparser than the hop limit: what the hop rule buys shows there."""
+
+
+def run_e2e(worlds: list[Path], out: Path, methods=E2E_METHODS, preset: str = "demo", progress=None) -> list[dict]:
+    """plan-and-scan per method on each Explore-Bench world (the map beside it in maps/paper/), then
+    a table of registration verdicts and mesh quality: e2e.md and e2e.json in ``out``."""
+    from scanbot.pipeline import RUN_PRESETS, plan_and_scan
+
+    rows = []
+    maps_dir = Path(__file__).resolve().parents[2] / "shared" / "data" / "explore_bench" / "maps" / "paper"
+    total = len(worlds) * len(methods)
+    for world in worlds:
+        map_path = maps_dir / f"{Path(world).stem}.yaml"
+        if not map_path.is_file():
+            raise ScanbotError(f"no map for world {world}: expected {map_path}")
+        for method in methods:
+            if progress is not None:
+                progress(f"{Path(world).stem} / {method}", len(rows), total)
+            base = RUN_PRESETS[preset]
+            cfg = replace(base, plan=replace(base.plan, method=method, grid_spacing_m=E2E_GRID_SPACING_M))
+            run = out / Path(world).stem / method
+            try:
+                rep = plan_and_scan(map_path, run, cfg, world=Path(world))
+                v = rep["registration"]["verdict"]
+                rows.append({"world": Path(world).stem, "method": method, "status": "ok",
+                             "viewpoints": rep["plan"]["n_viewpoints"], "coverage": rep["plan"]["coverage"],
+                             "hop_violations": rep["plan"]["hop_violations"],
+                             "connected": f"{v['n_connected']}/{v['n_scans']}", "all_connected": v["all_connected"],
+                             "hop_pairs_rejected": len(v["hop_pairs_rejected"]),
+                             "unregistered": [a["scan"] for a in v["registered_to_no_earlier_scan"]],
+                             "ate_rmse_m": rep.get("poses", {}).get("ate_rmse_m"),
+                             "f_score": rep["mesh_quality"]["f_score"], "recall": rep["mesh_quality"]["recall"],
+                             "completeness_median_m": rep["mesh_quality"]["completeness_median_m"],
+                             "report": str(run / "report" / "report.html")})
+            except ScanbotError as exc:
+                rows.append({"world": Path(world).stem, "method": method, "status": "failed", "reason": str(exc)})
+    if progress is not None:
+        progress("done", total, total)
+    (out / "e2e.json").write_text(json.dumps(rows, indent=1))
+    lines = ["| world | method | viewpoints | coverage % | hop violations | scans connected | hop pairs rejected "
+             "| ATE RMSE (cm) | F-score (5 cm) | recall | completeness median (mm) |", "|" + "---|" * 11]
+    for r in rows:
+        if r["status"] != "ok":
+            lines.append(f"| {r['world']} | {r['method']} | – ({r['reason']}) |" + " |" * 8)
+            continue
+        ate = f"{100 * r['ate_rmse_m']:.2f}" if r["ate_rmse_m"] is not None else "–"
+        lines.append(f"| {r['world']} | {r['method']} | {r['viewpoints']} | {100 * r['coverage']:.1f} | "
+                     f"{r['hop_violations']} | {r['connected']} | {r['hop_pairs_rejected']} | {ate} | "
+                     f"{r['f_score']:.3f} | {r['recall']:.3f} | {1000 * r['completeness_median_m']:.1f} |")
+    (out / "e2e.md").write_text("\n".join(lines) + "\n")
+    return rows

@@ -195,8 +195,26 @@ def cmd_plan(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from scanbot.bench import RESULTS_JSON, RESULTS_MD, default_maps, run_bench
+    from scanbot.bench import RESULTS_JSON, RESULTS_MD, default_maps, run_bench, run_e2e
     from scanbot.plan.config import METHOD_NAMES
+
+    if args.e2e:
+        worlds = [Path(w) for w in args.maps] or [Path(__file__).resolve().parents[2] / "shared" / "data" /
+                                                  "explore_bench" / "worlds" / "loop.world"]
+        for w in worlds:
+            if w.suffix != ".world" or not w.is_file():
+                raise ScanbotError(f"--e2e takes Explore-Bench .world files, got {w}")
+        out = Path(args.output)
+        out.mkdir(parents=True, exist_ok=True)
+        methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
+        bars = _Bars(enabled=not args.quiet)
+        try:
+            run_e2e(worlds, out, methods or ("scanbot", "gkvm", "grid"),
+                    progress=lambda label, d, t: bars("e2e", d, t))
+        finally:
+            bars.close()
+        print((out / "e2e.md").read_text())
+        return 0
 
     maps = [Path(m) for m in args.maps] or default_maps()
     if not maps:
@@ -481,6 +499,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--time-limit", type=float, default=120.0, metavar="S",
                    help="seconds per method and map before it counts as failed (default 120)")
     b.add_argument("--overwrite", action="store_true", help="replace results already in OUT")
+    b.add_argument("--e2e", action="store_true",
+                   help="plan-and-scan scanbot, gkvm and a 3 m grid on Explore-Bench worlds (default: loop) and "
+                        "compare registration verdicts and mesh quality")
     b.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no tables")
     _add_plan_options(b, method=False)
     b.set_defaults(func=cmd_bench)
