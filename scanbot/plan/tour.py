@@ -38,12 +38,6 @@ log = logging.getLogger(__name__)
 K_NEAREST = 8
 
 
-@dataclass
-class Scan:
-    cell: tuple[int, int]
-    kind: str  # "cover" | "steiner"
-
-
 def path_costs(finder: PathFinder, cells: np.ndarray, res: float, max_hop_m: float,
                legs: dict) -> np.ndarray:
     """(N, N) metres between the cells: exact A* for near pairs, chained legs for the rest.
@@ -61,32 +55,29 @@ def path_costs(finder: PathFinder, cells: np.ndarray, res: float, max_hop_m: flo
             pairs.add((min(i, int(j)), max(i, int(j))))
     for i, j in tree.query_pairs(2 * max_hop_m / res):
         pairs.add((min(i, j), max(i, j)))
-    rows, cols, vals = [], [], []
     for i, j in sorted(pairs):
-        p = legs.get((i, j))
-        if p is None:
-            p = finder.path(tuple(cells[i]), tuple(cells[j]))
-            legs[(i, j)] = p
-        if p is not None:
-            rows.append(i)
-            cols.append(j)
-            vals.append(max(polyline_length_cells(p) * res, 1e-6))
-    g = sparse.coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsr()
+        if (i, j) not in legs:
+            legs[(i, j)] = finder.path(tuple(cells[i]), tuple(cells[j]))
+    g = _leg_graph(legs, n, res)
     cost = dijkstra(g, directed=False)
     if not np.isfinite(cost).all():
         # k-nearest links can miss a far but connected part: link each part to its nearest other part
         _link_components(finder, cells, res, legs, g)
-        rows, cols, vals = [], [], []
-        for (i, j), p in legs.items():
-            if p is not None:
-                rows.append(i)
-                cols.append(j)
-                vals.append(max(polyline_length_cells(p) * res, 1e-6))
-        g = sparse.coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsr()
-        cost = dijkstra(g, directed=False)
+        cost = dijkstra(_leg_graph(legs, n, res), directed=False)
         if not np.isfinite(cost).all():
             raise PlanError("some viewpoints cannot be reached from the others in the drivable space")
     return cost
+
+
+def _leg_graph(legs: dict, n: int, res: float) -> sparse.csr_matrix:
+    """The found legs as an (n, n) graph of their lengths in metres."""
+    rows, cols, vals = [], [], []
+    for (i, j), p in legs.items():
+        if p is not None:
+            rows.append(i)
+            cols.append(j)
+            vals.append(max(polyline_length_cells(p) * res, 1e-6))
+    return sparse.coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsr()
 
 
 def _link_components(finder, cells, res, legs, g) -> None:
