@@ -151,3 +151,18 @@ def test_recon_cli(room_capture, tmp_path, capsys):
     assert "all scans connected" in out and "hop rule holds" in out
     assert main(["recon", str(folder), "-o", str(tmp_path / "r"), "--no-visual"]) == 2   # no overwrite
     assert main(["recon", str(tmp_path / "nothing"), "-o", str(tmp_path / "r2")]) == 2
+
+
+def test_a_blank_corridor_is_rejected_not_accepted_wrongly(tmp_path):
+    # a plain corridor whose ends lie beyond the clouds' range: walls slide on walls along its axis and
+    # there is no texture to stop them (a shorter one is fine: its end walls pin the axis)
+    quads = box_quads([20.0, 0.75, 1.3], [40.0, 1.5, 2.6], np.eye(3), top=True, bottom=True)
+    scene = scene_from_quads(quads, seed=0, plain=True, px_per_m=5)
+    true = [level_pose(19.0, 0.75, 1.5), level_pose(20.5, 0.75, 1.5)]
+    prior = [true[0], true[1] @ np.array([[1, 0, 0, 0.15], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])]
+    folder = write_capture(tmp_path / "cap", scene, true, prior)
+    scans = formats.read_capture(folder)["scans"]
+    a, b = prepare_cloud(folder, scans[1], CFG), prepare_cloud(folder, scans[0], CFG)
+    rec = register_pair(a, b, invert(prior[0]) @ prior[1], PairRecord(1, 0, "a", "b", True, 1.5, True), CFG)
+    assert not rec.accepted and "blank" in rec.reason
+    assert rec.degenerate_directions >= 1

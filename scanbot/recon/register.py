@@ -81,21 +81,12 @@ def overlap_measures(src, tgt, t: np.ndarray, tau: float) -> tuple[float, float,
     return overlap, float(fwd.fitness), float(fwd.inlier_rmse)
 
 
-def _rodrigues(w: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(w))
-    if th < 1e-12:
-        return np.eye(3)
-    k = w / th
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(th) * kx + (1 - np.cos(th)) * kx @ kx
-
-
 def keep_constrained(t: np.ndarray, prior: np.ndarray, source: dict, target: dict, max_dist: float,
                      ratio: float) -> tuple[np.ndarray, int]:
-    """Degeneracy-aware ICP (after Zhang et al. 2016): the point-to-plane Hessian at ``t`` says which
-    motions the geometry pins down; along the others (a corridor's axis, where walls slide on walls)
-    the step from the prior is undone. Returns the corrected target_from_source and how many of the
-    six directions were degenerate."""
+    """Degeneracy-aware ICP (after Zhang et al. 2016): the normals of the matched target points say
+    which translations the geometry pins down (their 3 x 3 second moment); along the others (a
+    corridor's axis, where walls slide on walls) the step from the prior is undone. Returns the
+    corrected target_from_source and how many translation directions were degenerate."""
     from scipy.spatial import cKDTree
 
     from scanbot.geometry import transform_points
@@ -105,18 +96,14 @@ def keep_constrained(t: np.ndarray, prior: np.ndarray, source: dict, target: dic
     if ok.sum() < 20:
         return t, 0
     n = target["normals"][i[ok]].astype(np.float64)
-    jac = np.hstack([np.cross(q[ok], n), n])                 # d residual / (rotation, translation)
-    ev, vec = np.linalg.eigh(jac.T @ jac / ok.sum())
+    ev, vec = np.linalg.eigh(n.T @ n / ok.sum())
     good = ev > ratio * ev.max()
     if good.all():
         return t, 0
-    step = t @ invert(prior)                                 # t = step @ prior, step small
-    xi = np.r_[0.5 * np.array([step[2, 1] - step[1, 2], step[0, 2] - step[2, 0], step[1, 0] - step[0, 1]]),
-               step[:3, 3]]
-    xi = vec[:, good] @ (vec[:, good].T @ xi)
-    kept = np.eye(4)
-    kept[:3, :3], kept[:3, 3] = _rodrigues(xi[:3]), xi[3:]
-    return kept @ prior, int((~good).sum())
+    kept = t.copy()
+    step = t[:3, 3] - (t[:3, :3] @ np.linalg.inv(prior[:3, :3]) @ prior[:3, 3])   # translation moved by ICP
+    kept[:3, 3] -= vec[:, ~good] @ (vec[:, ~good].T @ step)
+    return kept, int((~good).sum())
 
 
 def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, source: dict | None = None,
@@ -174,6 +161,11 @@ def _global(src_legacy, tgt_legacy, prior: np.ndarray, config: ReconConfig, seed
     if res.fitness <= 0:
         return None
     return res.transformation @ prior
+
+
+def blank(cloud: dict, config: ReconConfig) -> bool:
+    """True when a cloud's colours hardly vary (blank walls): colour ICP then has nothing to hold on to."""
+    return float(np.asarray(cloud["colors"]).std(axis=0).max()) < config.blank_colour_std
 
 
 def _legacy(cloud: dict):
@@ -236,8 +228,11 @@ def register_pair(source: dict, target: dict, prior: np.ndarray, record: PairRec
     record.target_from_source = t.tolist()
     record.overlap, record.fitness, record.inlier_rmse_m, dm, dd = m
     record.deviation_from_prior_m, record.deviation_from_prior_deg = dm, dd
-    record.accepted, record.reason, record.method = ok, why, method
     record.degenerate_directions = stats.get("degenerate", 0)
+    if ok and record.degenerate_directions and blank(target, config):
+        ok, why = False, (f"geometry cannot pin down {record.degenerate_directions} direction(s) and the surfaces "
+                          "are blank (no texture for colour ICP)")
+    record.accepted, record.reason, record.method = ok, why, method
     if ok:
         info = reg.get_information_matrix(src, tgt, config.icp_max_distances_m[-1], o3d.core.Tensor(t))
         record.information = info.numpy().tolist()
