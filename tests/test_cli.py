@@ -120,11 +120,17 @@ def test_empty_free_space(tmp_path, capsys):
     assert code == 2 and "no free cells" in err
 
 
-def test_console_script_help_and_demo(tmp_path):
+def test_console_script_plans_the_bundled_map(tmp_path):
+    # the whole demo (plan, render, recon, report) is the README's first command and the pipeline tests'
+    # job; here the module entry point plans the bundled map and every command has its help
     exe = [sys.executable, "-m", "scanbot.cli"]
-    r = subprocess.run(exe + ["plan", "--help"], capture_output=True, text=True)
-    assert r.returncode == 0 and "--max-hop" in r.stdout and "--coverage" in r.stdout
-    r = subprocess.run(exe + ["demo", "-o", str(tmp_path / "demo"), "-q"], capture_output=True, text=True)
+    for cmd in ("plan", "bench", "scene", "capture", "recon", "plan-and-scan", "report", "demo"):
+        r = subprocess.run(exe + [cmd, "--help"], capture_output=True, text=True)
+        assert r.returncode == 0 and "usage" in r.stdout, cmd
+    r = subprocess.run(exe + ["capture", "import", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "2d3ds" in r.stdout
+    from scanbot.cli import DEFAULT_MAP
+    r = subprocess.run(exe + ["plan", str(DEFAULT_MAP), "-o", str(tmp_path / "p"), "-q"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    doc = json.loads((tmp_path / "demo" / "plan.json").read_text())
+    doc = json.loads((tmp_path / "p" / "plan.json").read_text())
     assert doc["metrics"]["hop_violations"] == 0 and doc["metrics"]["coverage"] >= 0.99
