@@ -282,6 +282,7 @@ def run_e2e(worlds: list[Path], out: Path, methods=E2E_METHODS, preset: str = "d
                              "unregistered": [a["scan"] for a in v["registered_to_no_earlier_scan"]],
                              "ate_rmse_m": rep.get("poses", {}).get("ate_rmse_m"),
                              "f_score": rep["mesh_quality"]["f_score"], "recall": rep["mesh_quality"]["recall"],
+                             "recall_whole_truth": rep.get("mesh_quality_whole_truth", {}).get("recall"),
                              "completeness_median_m": rep["mesh_quality"]["completeness_median_m"],
                              "report": str(run / "report" / "report.html")})
             except ScanbotError as exc:
@@ -290,14 +291,16 @@ def run_e2e(worlds: list[Path], out: Path, methods=E2E_METHODS, preset: str = "d
         progress("done", total, total)
     (out / "e2e.json").write_text(json.dumps(rows, indent=1))
     lines = ["| world | method | viewpoints | coverage % | hop violations | scans connected | hop pairs rejected "
-             "| ATE RMSE (cm) | F-score (5 cm) | recall | completeness median (mm) |", "|" + "---|" * 11]
+             "| ATE RMSE (cm) | F-score (5 cm) | recall (seen truth) | share of whole truth | completeness median (mm) |",
+             "|" + "---|" * 12]
     for r in rows:
         if r["status"] != "ok":
-            lines.append(f"| {r['world']} | {r['method']} | – ({r['reason']}) |" + " |" * 8)
+            lines.append(f"| {r['world']} | {r['method']} | – ({r['reason']}) |" + " |" * 9)
             continue
         ate = f"{100 * r['ate_rmse_m']:.2f}" if r["ate_rmse_m"] is not None else "–"
         lines.append(f"| {r['world']} | {r['method']} | {r['viewpoints']} | {100 * r['coverage']:.1f} | "
                      f"{r['hop_violations']} | {r['connected']} | {r['hop_pairs_rejected']} | {ate} | "
-                     f"{r['f_score']:.3f} | {r['recall']:.3f} | {1000 * r['completeness_median_m']:.1f} |")
+                     f"{r['f_score']:.3f} | {r['recall']:.3f} | {r['recall_whole_truth']:.3f} | "
+                     f"{1000 * r['completeness_median_m']:.1f} |")
     (out / "e2e.md").write_text("\n".join(lines) + "\n")
     return rows
