@@ -1,6 +1,6 @@
 """Benchmark of `scanbot recon` on an Explore-Bench world: plan, render with the sensor model, reconstruct.
 
-    .venv/bin/python benchmarks/recon_bench.py [--world loop] [--scans 30] [--workers 2]
+    .venv/bin/python benchmarks/recon_bench.py [--world loop] [--scans 30] [--workers 2] [--keep DIR]
 
 The plan is made on the world's map, the scene from its Gazebo world (the same frame), the panoramas
 rendered at 2048 x 1024 with noise, and priors that drift (about 0.1 m and 3 degrees at the worst scan).
@@ -50,6 +50,7 @@ def main() -> int:
     ap.add_argument("--scans", type=int, default=30, help="first N scans of the plan's tour (default 30)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--width", type=int, default=2048)
+    ap.add_argument("--keep", type=Path, help="keep the capture and recon folders here (default: a temporary folder)")
     args = ap.parse_args()
     grid = load_map(SHARED / "maps" / "paper" / f"{args.world}.yaml")
     p = plan(grid, PlanConfig())
@@ -58,7 +59,7 @@ def main() -> int:
     scene = scene_from_world(SHARED / "worlds" / f"{args.world}.world")
     cap_cfg = CaptureConfig(width=args.width, height=args.width // 2, drift_translation_per_m=0.004,
                             drift_yaw_deg_per_m=0.06, seed=1)
-    with (tempfile.TemporaryDirectory() if not os.environ.get("KEEP") else nullcontext(os.environ["KEEP"])) as tmp:
+    with (nullcontext(str(args.keep)) if args.keep else tempfile.TemporaryDirectory()) as tmp:
         t0 = time.perf_counter()
         capture(doc, scene, cap_cfg, Path(tmp) / "cap")
         t_capture = time.perf_counter() - t0
