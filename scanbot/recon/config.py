@@ -26,6 +26,9 @@ class ReconConfig:
     """A translation whose share of the matched normals (their second moment) is below this share of
     the strongest is degenerate (a corridor's axis): geometric ICP may not move the pose that way,
     colour ICP may."""
+    degenerate_probe_m: float = 0.05
+    """A pair with degenerate directions is accepted only if colour ICP, started this far off along
+    each of them, comes back (to within a third of it): then texture, not the prior, placed it."""
     blank_colour_std: float = 0.02
     """A pair with degenerate directions is rejected when the target's colours vary less than this
     (0..1 scale): blank walls leave those directions unknown, not measured."""

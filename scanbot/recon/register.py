@@ -86,7 +86,7 @@ def keep_constrained(t: np.ndarray, prior: np.ndarray, source: dict, target: dic
     """Degeneracy-aware ICP (after Zhang et al. 2016): the normals of the matched target points say
     which translations the geometry pins down (their 3 x 3 second moment); along the others (a
     corridor's axis, where walls slide on walls) the step from the prior is undone. Returns the
-    corrected target_from_source and how many translation directions were degenerate."""
+    corrected target_from_source and the degenerate translation directions, (k, 3) unit rows."""
     from scipy.spatial import cKDTree
 
     from scanbot.geometry import transform_points
@@ -94,16 +94,16 @@ def keep_constrained(t: np.ndarray, prior: np.ndarray, source: dict, target: dic
     d, i = cKDTree(target["points"]).query(q, distance_upper_bound=max_dist)
     ok = np.isfinite(d)
     if ok.sum() < 20:
-        return t, 0
+        return t, np.zeros((0, 3))
     n = target["normals"][i[ok]].astype(np.float64)
     ev, vec = np.linalg.eigh(n.T @ n / ok.sum())
     good = ev > ratio * ev.max()
     if good.all():
-        return t, 0
+        return t, np.zeros((0, 3))
     kept = t.copy()
     step = t[:3, 3] - (t[:3, :3] @ np.linalg.inv(prior[:3, :3]) @ prior[:3, 3])   # translation moved by ICP
     kept[:3, 3] -= vec[:, ~good] @ (vec[:, ~good].T @ step)
-    return kept, int((~good).sum())
+    return kept, vec[:, ~good].T
 
 
 def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, source: dict | None = None,
@@ -120,21 +120,40 @@ def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, sour
                               o3d.core.Tensor(init), reg.TransformationEstimationPointToPlane())
     t = res.transformation.numpy()
     if source is not None:
-        t, n_deg = keep_constrained(t, init, source, target, config.icp_max_distances_m[-1], config.degenerate_ratio)
+        t, axes = keep_constrained(t, init, source, target, config.icp_max_distances_m[-1], config.degenerate_ratio)
         if stats is not None:
-            stats["degenerate"] = n_deg
-    if config.colored_icp:
-        kernel = reg.robust_kernel.RobustKernel(reg.robust_kernel.RobustKernelMethod.TukeyLoss, config.tukey_k)
-        try:
-            res2 = reg.icp(src, tgt, config.colored_icp_max_distance_m, o3d.core.Tensor(t),
-                           reg.TransformationEstimationForColoredICP(kernel),
-                           reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6,
-                                                      max_iteration=config.colored_icp_iterations))
-            if float(res2.fitness) > 0:
-                t = res2.transformation.numpy()
-        except RuntimeError:
-            pass  # too few correspondences for colour ICP: keep the geometric result
-    return t
+            stats["degenerate_axes"] = axes
+    return _colour_icp(src, tgt, t, config)
+
+
+def _colour_icp(src, tgt, t: np.ndarray, config: ReconConfig) -> np.ndarray:
+    import open3d as o3d
+
+    reg = o3d.t.pipelines.registration
+    if not config.colored_icp:
+        return t
+    kernel = reg.robust_kernel.RobustKernel(reg.robust_kernel.RobustKernelMethod.TukeyLoss, config.tukey_k)
+    try:
+        res = reg.icp(src, tgt, config.colored_icp_max_distance_m, o3d.core.Tensor(t),
+                      reg.TransformationEstimationForColoredICP(kernel),
+                      reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6,
+                                                 max_iteration=config.colored_icp_iterations))
+        return res.transformation.numpy() if float(res.fitness) > 0 else t
+    except RuntimeError:
+        return t  # too few correspondences for colour ICP: keep the geometric result
+
+
+def texture_pins(src, tgt, t: np.ndarray, axes: np.ndarray, config: ReconConfig) -> bool:
+    """Along degenerate axes only colour can place the pair: it does when colour ICP started
+    ``degenerate_probe_m`` to either side comes back to the same place."""
+    for axis in axes:
+        for sign in (-1.0, 1.0):
+            start = t.copy()
+            start[:3, 3] += sign * config.degenerate_probe_m * axis
+            back = _colour_icp(src, tgt, start, config)
+            if abs(float(axis @ (back[:3, 3] - t[:3, 3]))) > config.degenerate_probe_m / 3:
+                return False
+    return True
 
 
 def _global(src_legacy, tgt_legacy, prior: np.ndarray, config: ReconConfig, seed: int) -> np.ndarray | None:
@@ -228,10 +247,15 @@ def register_pair(source: dict, target: dict, prior: np.ndarray, record: PairRec
     record.target_from_source = t.tolist()
     record.overlap, record.fitness, record.inlier_rmse_m, dm, dd = m
     record.deviation_from_prior_m, record.deviation_from_prior_deg = dm, dd
-    record.degenerate_directions = stats.get("degenerate", 0)
-    if ok and record.degenerate_directions and blank(target, config):
-        ok, why = False, (f"geometry cannot pin down {record.degenerate_directions} direction(s) and the surfaces "
-                          "are blank (no texture for colour ICP)")
+    axes = stats.get("degenerate_axes", np.zeros((0, 3)))
+    record.degenerate_directions = int(len(axes))
+    if ok and len(axes):
+        if blank(target, config):
+            ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s) and the surfaces are blank "
+                              "(no texture for colour ICP)")
+        elif not texture_pins(src, tgt, t, axes, config):
+            ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s) and colour ICP does not "
+                              f"come back from {100 * config.degenerate_probe_m:g} cm off along it")
     record.accepted, record.reason, record.method = ok, why, method
     if ok:
         info = reg.get_information_matrix(src, tgt, config.icp_max_distances_m[-1], o3d.core.Tensor(t))
