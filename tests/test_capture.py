@@ -11,9 +11,9 @@ from conftest import SHARED_MAPS
 from scanbot import formats
 from scanbot.capture.capture import capture
 from scanbot.capture.render import CAPTURE_PRESETS, CaptureConfig, Renderer, apply_sensor, odometry_priors
-from scanbot.capture.scene import (Quad, box_quads, load_scene, save_scene, scene_from_map, scene_from_mesh,
+from scanbot.capture.scene import (box_quads, load_scene, save_scene, scene_from_map, scene_from_mesh,
                                    scene_from_quads, scene_from_world)
-from scanbot.geometry import invert, level_pose, pixel_rays, pixel_to_ray, ray_to_pixel, rot_z
+from scanbot.geometry import level_pose, pixel_rays, pixel_to_ray, ray_to_pixel
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.planner import plan
 from scanbot.synthetic import box_room

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from scanbot.gridmap import OCCUPIED, GridMap
+from scanbot.gridmap import OCCUPIED
 from scanbot.plan.config import METHOD_NAMES, PlanConfig
 from scanbot.plan.methods.base import cut_path
 from scanbot.plan.methods.bcd import decompose

@@ -20,7 +20,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage, sparse
-from scipy.sparse.csgraph import connected_components
 
 from scanbot.gridmap import GridMap
 from scanbot.plan.config import PlanConfig

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 
 from scanbot.gridmap import GridMap
 from scanbot.plan.config import PlanConfig
