@@ -470,7 +470,8 @@ def cmd_demo(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
-        prog="scanbot", description="Plan panoramic RGB-D scans from a robot's 2D occupancy map.")
+        prog="scanbot", description="From a robot's 2D occupancy map to a finished 3D model: plan panoramic "
+                                    "RGB-D scans, capture (render or import) them, reconstruct, report.")
     parser.add_argument("--version", action="version", version=f"scanbot {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
