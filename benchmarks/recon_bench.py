@@ -24,24 +24,20 @@ from scanbot import formats
 from scanbot.capture.capture import capture
 from scanbot.capture.render import CaptureConfig
 from scanbot.capture.scene import scene_from_world
-from scanbot.geometry import invert, rotation_angle_deg
 from scanbot.gridmap import load_map
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.planner import plan
 from scanbot.recon.config import ReconConfig
 from scanbot.recon.reconstruct import reconstruct
+from scanbot.report.metrics import pose_errors
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "explore_bench"
 
 
-def pose_errors(scans, poses_of):
-    t_err, r_err = [], []
-    for k, s in enumerate(scans):
-        e = invert(np.asarray(s["world_from_cam_true"])) @ poses_of(k)
-        t_err.append(np.linalg.norm(e[:3, 3]))
-        r_err.append(rotation_angle_deg(e[:3, :3]))
-    t_err = np.array(t_err)
-    return float(np.sqrt(np.mean(t_err ** 2))), float(t_err.max()), float(max(r_err))
+def pose_errors_of(scans, poses_of) -> tuple[float, float, float]:
+    """(ATE RMSE m, max translation m, max rotation deg) of ``poses_of(k)`` against the true poses."""
+    e = pose_errors([np.asarray(s["world_from_cam_true"]) for s in scans], [poses_of(k) for k in range(len(scans))])
+    return e["ate_rmse_m"], e["max_translation_m"], e["max_rotation_deg"]
 
 
 def main() -> int:
@@ -64,12 +60,12 @@ def main() -> int:
         capture(doc, scene, cap_cfg, Path(tmp) / "cap")
         t_capture = time.perf_counter() - t0
         scans = formats.read_capture(Path(tmp) / "cap")["scans"]
-        before = pose_errors(scans, lambda k: np.asarray(scans[k]["world_from_cam_prior"]))
+        before = pose_errors_of(scans, lambda k: np.asarray(scans[k]["world_from_cam_prior"]))
         cfg = replace(ReconConfig(), workers=args.workers)
         t0 = time.perf_counter()
         rec = reconstruct(Path(tmp) / "cap", cfg, Path(tmp) / "rec", plan_doc=doc)
         t_recon = time.perf_counter() - t0
-        after = pose_errors(scans, lambda k: rec.poses.get(k, np.asarray(scans[k]["world_from_cam_prior"])))
+        after = pose_errors_of(scans, lambda k: rec.poses.get(k, np.asarray(scans[k]["world_from_cam_prior"])))
         import open3d as o3d
         mesh = o3d.io.read_triangle_mesh(str(rec.mesh_path))
         rc = o3d.t.geometry.RaycastingScene()

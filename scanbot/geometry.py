@@ -79,10 +79,6 @@ def transform_points(a_from_b: np.ndarray, points_in_b: np.ndarray) -> np.ndarra
     return points_in_b @ a_from_b[:3, :3].T + a_from_b[:3, 3]
 
 
-def yaw_of(t: np.ndarray) -> float:
-    return float(np.arctan2(t[1, 0], t[0, 0]))
-
-
 def rotation_angle_deg(r: np.ndarray) -> float:
     """Angle of a rotation matrix, degrees."""
     return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1.0, 1.0))))

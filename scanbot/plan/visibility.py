@@ -269,18 +269,3 @@ class VisibilityKernel:
     def seen(self, cand_ix, cand_iy) -> np.ndarray:
         """Flat indices of the targets seen from a single cell (or the union over several)."""
         return np.unique(self.sets(cand_ix, cand_iy).indices)
-
-
-def visible_sets(clear: np.ndarray, target: np.ndarray, cand_ix, cand_iy, radius_cells: float,
-                 progress=None) -> sparse.csr_matrix:
-    """One-off ``VisibilityKernel(clear, target, radius_cells).sets(cand_ix, cand_iy)``."""
-    return VisibilityKernel(clear, target, radius_cells).sets(cand_ix, cand_iy, progress=progress)
-
-
-def seen_mask(clear: np.ndarray, target: np.ndarray, vp_ix, vp_iy, radius_cells: float) -> np.ndarray:
-    """(H, W) bool: target cells seen from at least one of the viewpoint cells."""
-    h, w = clear.shape
-    vis = visible_sets(clear, target, np.asarray(vp_ix), np.asarray(vp_iy), radius_cells)
-    seen = np.zeros(h * w, dtype=bool)
-    seen[vis.indices] = True
-    return seen.reshape(h, w)
