@@ -70,6 +70,19 @@ class _Bars:
             bar.close()
 
 
+def _executor(args):
+    """The backend of the parallel steps: ``--scheduler`` (dask) or ``--workers`` local processes."""
+    from scanbot.executor import make_executor
+    return make_executor(getattr(args, "scheduler", None), getattr(args, "workers", None))
+
+
+def _add_backend(p, workers_help: str) -> None:
+    p.add_argument("--workers", type=int, metavar="N", help=workers_help)
+    p.add_argument("--scheduler", metavar="ADDR",
+                   help="run the parallel steps on a Dask cluster: tcp://HOST:PORT, or 'local' to start one on "
+                        "this machine with --workers processes (docs/cluster.md)")
+
+
 def _prepare_out(out: Path, names: list[str], overwrite: bool) -> None:
     if out.exists() and not out.is_dir():
         raise ScanbotError(f"output {out} exists and is not a folder")
@@ -292,11 +305,12 @@ def cmd_capture(args) -> int:
     out = Path(args.output)
     _prepare_out(out, [formats.CAPTURE_JSON, formats.RGB_DIR, formats.DEPTH_DIR], args.overwrite)
     plan_doc = formats.read_plan(args.plan)
-    scene = load_scene(args.scene)
+    load_scene(args.scene)  # fails early, with its own message, before any worker starts
     bars = _Bars(enabled=not args.quiet)
     try:
-        path = capture(plan_doc, scene, cfg, out, {"plan": str(args.plan), "scene": str(args.scene)},
-                       progress=lambda d, t: bars("render", d, t))
+        with _executor(args) as ex:
+            path = capture(plan_doc, args.scene, cfg, out, {"plan": str(args.plan), "scene": str(args.scene)},
+                           progress=lambda d, t: bars("render", d, t), executor=ex)
     finally:
         bars.close()
     if not args.quiet:
@@ -332,7 +346,7 @@ def _recon_config(args):
 
     from scanbot.recon.config import RECON_PRESETS
     cfg = RECON_PRESETS[args.preset]
-    kw = {k: v for k, v in dict(tsdf_voxel_m=args.voxel, tsdf_trunc_m=args.trunc, workers=args.workers,
+    kw = {k: v for k, v in dict(tsdf_voxel_m=args.voxel, tsdf_trunc_m=args.trunc, tile_m=args.tile,
                                 min_overlap=args.min_overlap, pair_radius_m=args.pair_radius,
                                 max_hop_m=args.max_hop).items() if v is not None}
     if args.no_visual:
@@ -370,7 +384,8 @@ def cmd_recon(args) -> int:
     plan_doc = formats.read_plan(args.plan) if args.plan else None
     bars = _Bars(enabled=not args.quiet)
     try:
-        rec = reconstruct(args.captures, cfg, out, plan_doc, progress=bars)
+        with _executor(args) as ex:
+            rec = reconstruct(args.captures, cfg, out, plan_doc, progress=bars, executor=ex)
     finally:
         bars.close()
     if not args.quiet:
@@ -401,9 +416,6 @@ def _run_pipeline(map_path: Path, run: Path, preset: str, args, overwrite: bool)
     from scanbot.pipeline import RUN_PRESETS, plan_and_scan
 
     cfg = RUN_PRESETS[preset]
-    if getattr(args, "workers", None):
-        from dataclasses import replace
-        cfg = replace(cfg, recon=replace(cfg.recon, workers=args.workers))
     bars = _Bars(enabled=not args.quiet)
 
     def progress(label: str, done: int, total: int) -> None:
@@ -412,10 +424,11 @@ def _run_pipeline(map_path: Path, run: Path, preset: str, args, overwrite: bool)
             bars.bars["plan-and-scan"].set_postfix_str(label)
 
     try:
-        rep = plan_and_scan(map_path, run, cfg, scene=getattr(args, "scene", None) and Path(args.scene),
-                            world=getattr(args, "world", None) and Path(args.world),
-                            captures=getattr(args, "captures", None) and Path(args.captures),
-                            overwrite=overwrite, progress=progress)
+        with _executor(args) as ex:
+            rep = plan_and_scan(map_path, run, cfg, scene=getattr(args, "scene", None) and Path(args.scene),
+                                world=getattr(args, "world", None) and Path(args.world),
+                                captures=getattr(args, "captures", None) and Path(args.captures),
+                                overwrite=overwrite, progress=progress, executor=ex)
     finally:
         bars.close()
     if not args.quiet:
@@ -428,6 +441,28 @@ def cmd_plan_and_scan(args) -> int:
     if len(given) > 1:
         raise ScanbotError("give at most one of --scene, --world and --captures")
     return _run_pipeline(Path(args.map), Path(args.output), args.preset, args, args.overwrite)
+
+
+def cmd_batch(args) -> int:
+    from scanbot import formats
+    from scanbot.batch import read_sites, run_batch
+
+    sites = read_sites(args.sites)
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise ScanbotError(f"output {out} exists and is not a folder")
+    bars = _Bars(enabled=not args.quiet)
+    try:
+        with _executor(args) as ex:
+            doc = run_batch(sites, out, ex, progress=lambda d, t: bars("sites", d, t))
+    finally:
+        bars.close()
+    print(f"scanbot batch: {doc['n_ok']} of {doc['n_sites']} sites done, {doc['n_failed']} failed "
+          f"({doc['wall_s']:.0f} s, backend {doc['backend']}) -> {out / formats.INDEX_HTML}")
+    for r in doc["sites"]:
+        if r["status"] == "failed":
+            print(f"  failed  {r['name']}: {r['error']}")
+    return 1 if doc["n_failed"] else 0
 
 
 def cmd_report(args) -> int:
@@ -538,6 +573,7 @@ def build_parser() -> argparse.ArgumentParser:
     ca.add_argument("--drift-yaw", type=float, metavar="DEG/M", help="prior yaw drift per metre (default 0.3)")
     ca.add_argument("--seed", type=int, help="sensor and drift seed (default 0)")
     ca.add_argument("--overwrite", action="store_true", help="replace capture files already in OUT")
+    _add_backend(ca, "processes that render (default 1)")
     ca.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     ca.set_defaults(func=cmd_capture)
 
@@ -572,7 +608,8 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--max-hop", type=float, metavar="M", help="hop limit of the verdict (default: the plan's)")
     rc.add_argument("--priors", choices=("capture", "visual"), help="visual: place scans from SIFT + depth")
     rc.add_argument("--no-visual", action="store_true", help="skip the SIFT visual check")
-    rc.add_argument("--workers", type=int, metavar="N", help="processes for clouds and pairs (default 1)")
+    rc.add_argument("--tile", type=float, metavar="M", help="fusion tile width (default 8; one job per tile)")
+    _add_backend(rc, "processes for clouds, pairs and fusion tiles (default 1)")
     rc.add_argument("--overwrite", action="store_true", help="replace recon files already in OUT")
     rc.add_argument("-q", "--quiet", action="store_true", help="no progress bars and no summary")
     rc.set_defaults(func=cmd_recon)
@@ -589,10 +626,22 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("--captures", metavar="DIR", help="a capture folder of real scans (no rendering)")
     ps.add_argument("--preset", choices=("default", "demo", "tiny", "perfect"), default="default",
                     help="default: 2048x1024 panoramas; demo: 1024x512; tiny: 256x128; perfect: no noise or drift")
-    ps.add_argument("--workers", type=int, metavar="N", help="processes for reconstruction")
+    _add_backend(ps, "processes for rendering, clouds, pairs and fusion tiles (default 1)")
     ps.add_argument("--overwrite", action="store_true", help="redo every stage")
     ps.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
     ps.set_defaults(func=cmd_plan_and_scan)
+
+    bt = sub.add_parser("batch", help="plan-and-scan many sites from a SITES.yaml, with an index page",
+                        description="Run plan-and-scan for every site of SITES.yaml (docs/formats.md#sites) into "
+                                    "OUT/<name>/ and write OUT/index.html and OUT/batch.json. Sites run in "
+                                    "parallel on --workers local processes or a Dask cluster (--scheduler). A "
+                                    "failing site is reported and the rest go on; a re-run resumes. Exit code 1 "
+                                    "when a site failed.")
+    bt.add_argument("sites", metavar="SITES.yaml", help="the sites: name, map and optionally scene/world/captures, preset")
+    bt.add_argument("-o", "--output", required=True, metavar="OUT", help="batch folder (one run folder per site)")
+    _add_backend(bt, "sites at once, each in its own process (default 1)")
+    bt.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    bt.set_defaults(func=cmd_batch)
 
     rp = sub.add_parser("report", help="write report.html and report.json for a run (or a mesh)",
                         description="Report on a run folder (plan, registration, poses, mesh quality against "
@@ -609,8 +658,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "data/office.yaml; a few minutes on two cores.")
     d.add_argument("-o", "--output", default="scanbot-demo", metavar="OUT",
                    help="run folder (default scanbot-demo; a re-run skips what is done)")
+    _add_backend(d, "processes for rendering, clouds, pairs and fusion tiles (default 2)")
     d.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
-    d.set_defaults(func=cmd_demo)
+    d.set_defaults(func=cmd_demo, workers=2)
     return parser
 
 

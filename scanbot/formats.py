@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import uuid
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import yaml
@@ -18,6 +22,32 @@ PLAN_JSON = "plan.json"
 PLAN_PNG = "plan.png"
 WAYPOINTS_YAML = "waypoints.yaml"
 PLAN_CONFIG = "config.json"
+
+
+@contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """A temporary path beside ``path`` (same suffix, for writers that go by it) that replaces ``path``
+    in one step when the block ends without an error. A reader, or a task retried after its worker
+    died, never sees half a file."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """Write a text file atomically (``atomic_path``)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+    return Path(path)
+
+
+def write_json(path: str | Path, doc) -> Path:
+    return write_text(path, json.dumps(doc, indent=1))
 
 
 def _round(xy: np.ndarray, nd: int = 4) -> list:
@@ -42,9 +72,7 @@ def plan_to_dict(plan) -> dict:
 
 
 def write_plan(plan, out_dir: Path) -> Path:
-    path = Path(out_dir) / PLAN_JSON
-    path.write_text(json.dumps(plan_to_dict(plan), indent=1))
-    return path
+    return write_json(Path(out_dir) / PLAN_JSON, plan_to_dict(plan))
 
 
 def read_plan(path: str | Path) -> dict:
@@ -87,7 +115,7 @@ def write_waypoints(plan, out_dir: Path) -> Path:
                                "kind": plan.viewpoints[k].kind}
     doc = {"frame_id": "map", "capture_time_s": plan.config.capture_time_s, "waypoints": wps}
     path = Path(out_dir) / WAYPOINTS_YAML
-    path.write_text("# scanbot scan tour, map frame; stop and capture a panorama at every waypoint\n"
+    write_text(path, "# scanbot scan tour, map frame; stop and capture a panorama at every waypoint\n"
                     + yaml.safe_dump(doc, sort_keys=False))
     return path
 
@@ -112,7 +140,15 @@ def write_depth_png(path: Path, range_m: np.ndarray) -> None:
 
     mm = np.rint(np.nan_to_num(np.asarray(range_m, dtype=np.float64), nan=0.0, posinf=0.0) / DEPTH_UNIT_M)
     mm[(mm < 0) | (mm > 65535)] = DEPTH_INVALID
-    Image.fromarray(mm.astype(np.uint16)).save(path, compress_level=PNG_COMPRESS)
+    with atomic_path(path) as tmp:
+        Image.fromarray(mm.astype(np.uint16)).save(tmp, compress_level=PNG_COMPRESS)
+
+
+def write_rgb(path: Path, rgb: np.ndarray) -> None:
+    from PIL import Image
+
+    with atomic_path(path) as tmp:
+        Image.fromarray(rgb).save(tmp, compress_level=PNG_COMPRESS)
 
 
 def read_depth_png(path: Path, unit_m: float = DEPTH_UNIT_M, invalid: int = DEPTH_INVALID) -> np.ndarray:
@@ -162,9 +198,7 @@ def scan_entry(scan_id: str, world_from_cam_prior: np.ndarray, world_from_cam_tr
 
 
 def write_capture(folder: Path, doc: dict) -> Path:
-    path = Path(folder) / CAPTURE_JSON
-    path.write_text(json.dumps(doc, indent=1))
-    return path
+    return write_json(Path(folder) / CAPTURE_JSON, doc)
 
 
 def read_capture(folder: str | Path) -> dict:
@@ -205,6 +239,7 @@ POSES_JSON = "poses.json"
 REGISTRATION_JSON = "registration.json"
 RECON_CONFIG = "config.json"
 RECON_CACHE = "cache"
+RECON_TILES = "tiles"
 
 
 def read_poses(path: str | Path) -> dict:
@@ -226,6 +261,11 @@ RUN_CAPTURES = "captures"
 RUN_RECON = "recon"
 RUN_REPORT = "report"
 RUN_CONFIG = "config.json"
+
+# a batch output folder: one run folder per site, and these
+BATCH_FORMAT = "scanbot.batch/1"
+BATCH_JSON = "batch.json"
+INDEX_HTML = "index.html"
 SCENE_PLY = "scene.ply"
 REPORT_JSON = "report.json"
 REPORT_HTML = "report.html"

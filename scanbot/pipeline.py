@@ -17,6 +17,7 @@ from typing import Callable
 from scanbot import formats
 from scanbot.capture.render import CAPTURE_PRESETS, CaptureConfig
 from scanbot.errors import ScanbotError
+from scanbot.executor import Executor
 from scanbot.plan.config import PRESETS as PLAN_PRESETS
 from scanbot.plan.config import PlanConfig
 from scanbot.recon.config import RECON_PRESETS, ReconConfig
@@ -39,7 +40,7 @@ class RunConfig:
 RUN_PRESETS = {
     "default": RunConfig(PLAN_PRESETS["default"], CAPTURE_PRESETS["default"], RECON_PRESETS["default"]),
     "demo": RunConfig(PLAN_PRESETS["default"], replace(CAPTURE_PRESETS["default"], width=1024, height=512),
-                      replace(RECON_PRESETS["default"], workers=2, visual_width=768)),
+                      replace(RECON_PRESETS["default"], visual_width=768)),
     "tiny": RunConfig(PLAN_PRESETS["tiny"], CAPTURE_PRESETS["tiny"], RECON_PRESETS["tiny"]),
     "perfect": RunConfig(PLAN_PRESETS["default"], replace(CAPTURE_PRESETS["perfect"], width=512, height=256),
                          replace(RECON_PRESETS["tiny"], tsdf_voxel_m=0.03, tsdf_trunc_m=0.09)),
@@ -50,8 +51,11 @@ STAGES = ("plan", "scene", "capture", "recon", "report")
 
 def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | None = None,
                   world: Path | None = None, captures: Path | None = None, overwrite: bool = False,
-                  image: Path | None = None, progress: Callable[[str, int, int], None] | None = None) -> dict:
-    """Run every stage that is not done yet. Returns the final summary (also in report.json)."""
+                  image: Path | None = None, progress: Callable[[str, int, int], None] | None = None,
+                  executor: Executor | None = None) -> dict:
+    """Run every stage that is not done yet. Returns the final summary (also in report.json).
+    Rendering, cloud preparation, registration and fusion tiles run through ``executor``
+    (default: this process)."""
     from scanbot.capture.capture import capture as capture_stage
     from scanbot.capture.scene import load_scene, save_scene, scene_from_map, scene_from_world
     from scanbot.gridmap import load_map
@@ -64,10 +68,10 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
     tick = progress or (lambda *a: None)
     log_path = run / formats.STAGE_LOG
     stage_s = json.loads(log_path.read_text()) if log_path.is_file() and not overwrite else {}
-    (run / formats.RUN_CONFIG).write_text(json.dumps({"map": str(map_path), "scene": str(scene) if scene else None,
-                                                      "world": str(world) if world else None,
-                                                      "captures": str(captures) if captures else None,
-                                                      **config.to_dict()}, indent=1))
+    formats.write_json(run / formats.RUN_CONFIG, {"map": str(map_path), "scene": str(scene) if scene else None,
+                                                  "world": str(world) if world else None,
+                                                  "captures": str(captures) if captures else None,
+                                                  **config.to_dict()})
     d_plan, d_scene, d_cap = run / formats.RUN_PLAN, run / formats.RUN_SCENE, run / formats.RUN_CAPTURES
     d_rec, d_rep = run / formats.RUN_RECON, run / formats.RUN_REPORT
     scene_ply = d_scene / formats.SCENE_PLY
@@ -91,7 +95,7 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
             raise ScanbotError(f"stage {name} failed: {exc}. The earlier stages are kept in {run}; fix the "
                                "cause and run the same command again to resume") from None
         stage_s[name] = time.perf_counter() - t0
-        log_path.write_text(json.dumps(stage_s, indent=1))
+        formats.write_json(log_path, stage_s)
         tick(name, STAGES.index(name) + 1, len(STAGES))
 
     grid_holder = {}
@@ -104,9 +108,9 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
     def do_plan():
         d_plan.mkdir(parents=True, exist_ok=True)
         p = plan(grid(), config.plan)
-        formats.write_plan(p, d_plan)
         save_plan_figure(grid(), p, d_plan / formats.PLAN_PNG)
         formats.write_waypoints(p, d_plan)
+        formats.write_plan(p, d_plan)  # last: the plan stage is done when plan.json exists
 
     def do_scene():
         if scene is not None:
@@ -119,13 +123,13 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
 
     def do_capture():
         plan_doc = formats.read_plan(d_plan)
-        capture_stage(plan_doc, load_scene(scene_ply), config.capture, d_cap,
+        capture_stage(plan_doc, scene_ply, config.capture, d_cap,
                       {"plan": str(d_plan / formats.PLAN_JSON), "scene": str(scene_ply)},
-                      progress=lambda k, n: tick(f"capture {k}/{n}", 2, len(STAGES)))
+                      progress=lambda k, n: tick(f"capture {k}/{n}", 2, len(STAGES)), executor=executor)
 
     def do_recon():
         reconstruct(cap_dir, config.recon, d_rec, formats.read_plan(d_plan),
-                    progress=lambda stage, k, n: tick(f"recon: {stage} {k}/{n}", 3, len(STAGES)))
+                    progress=lambda stage, k, n: tick(f"recon: {stage} {k}/{n}", 3, len(STAGES)), executor=executor)
 
     def do_report():
         make_report(d_rep, d_rec / formats.MESH_PLY, scene_ply if scene_ply.is_file() else None, run)

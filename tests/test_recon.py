@@ -166,3 +166,38 @@ def test_a_blank_corridor_is_rejected_not_accepted_wrongly(tmp_path):
     rec = register_pair(a, b, invert(prior[0]) @ prior[1], PairRecord(1, 0, "a", "b", True, 1.5, True), CFG)
     assert not rec.accepted and "blank" in rec.reason
     assert rec.degenerate_directions >= 1
+
+
+def test_tiled_fusion_stitches_into_the_same_mesh_as_one_volume(room_capture, tmp_path):
+    """Tiles share their boundary voxels, so a floor cut into 1.5 m tiles stitches vertex for vertex
+    into the mesh of one volume holding the whole room."""
+    import open3d as o3d
+    from dataclasses import replace
+
+    from scanbot.recon.fuse import Fuser, estimate_block_count, stitch
+
+    folder, true = room_capture
+    cfg = replace(CFG, tile_m=1.5)
+    tiled = reconstruct(folder, cfg, tmp_path / "tiled")
+    tiles = sorted((tmp_path / "tiled" / "tiles").glob("*.npz"))
+    assert len(tiles) >= 12  # a 6 m x 4 m room
+    scans = formats.read_capture(folder)["scans"]
+    poses = tiled.poses
+    one = Fuser(estimate_block_count([np.array([[0, 0, 0], [6, 4, 2.6]])], cfg) * 200, cfg)
+    for k in sorted(poses):
+        one.integrate(formats.read_rgb(folder / scans[k]["rgb"]), formats.read_depth_png(folder / scans[k]["depth"]),
+                      poses[k])
+    v, f, c = one.mesh_arrays()
+    np.savez(tmp_path / "one.npz", vertices=v, triangles=f, colors=c)
+    a = stitch([tmp_path / "one.npz"])
+    b = o3d.io.read_triangle_mesh(str(tiled.mesh_path))
+    va, vb = np.asarray(a.vertices), np.asarray(b.vertices)
+    assert len(va) > 10000 and len(vb) == len(va) and len(b.triangles) == len(a.triangles)
+    assert np.abs(va - vb).max() < 1e-6  # both sorted by stitch's vertex merge
+
+    def boundary_edges(m):  # no seams: the tiled mesh has no more open edges than the one volume's
+        f = np.asarray(m.triangles)
+        e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+        _, counts = np.unique(e, axis=0, return_counts=True)
+        return int((counts == 1).sum())
+    assert boundary_edges(b) == boundary_edges(a)

@@ -13,12 +13,12 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-from PIL import Image
 
 from scanbot import formats
 from scanbot.capture.render import CaptureConfig, Renderer, apply_sensor, odometry_priors
 from scanbot.capture.scene import Scene
 from scanbot.errors import ScanbotError
+from scanbot.executor import Executor, LocalExecutor
 from scanbot.geometry import level_pose
 
 log = logging.getLogger(__name__)
@@ -42,29 +42,60 @@ def scan_poses(plan_doc: dict, camera_height_m: float) -> list[np.ndarray]:
     return poses
 
 
-def capture(plan_doc: dict, scene: Scene, config: CaptureConfig, out: Path, source: dict | None = None,
-            progress: Callable[[int, int], None] | None = None) -> Path:
-    """Render every scan of a plan into ``out``. Returns the path of capture.json."""
+_RENDERERS: dict = {}
+
+
+def _renderer(scene: Scene | str) -> Renderer:
+    """The renderer of a scene, built once per process: a job names its scene by file, so that workers
+    read it from the run folder instead of receiving it through the scheduler."""
+    if isinstance(scene, Scene):
+        key = ("memory", id(scene))
+    else:
+        path = Path(scene)
+        key = (str(path.resolve()), path.stat().st_mtime_ns)
+    if key not in _RENDERERS:
+        from scanbot.capture.scene import load_scene
+        _RENDERERS.clear()  # one scene per process at a time
+        sc = scene if isinstance(scene, Scene) else load_scene(scene)
+        _RENDERERS[key] = (sc, Renderer(sc))  # the scene is kept so that its id is not reused
+    return _RENDERERS[key][1]
+
+
+def _render_job(args) -> int:
+    """One panorama: render at the true pose, apply the sensor (its own seed), write both PNGs."""
+    scene, k, world_from_cam, config, rgb_path, depth_path = args
+    rgb, rng_m, cos = _renderer(scene).render(world_from_cam, config.width, config.height)
+    depth = apply_sensor(rng_m, cos, config, np.random.default_rng([config.seed, k]))
+    formats.write_rgb(Path(rgb_path), rgb)
+    formats.write_depth_png(Path(depth_path), depth)
+    return k
+
+
+def capture(plan_doc: dict, scene: Scene | str | Path, config: CaptureConfig, out: Path, source: dict | None = None,
+            progress: Callable[[int, int], None] | None = None, executor: Executor | None = None) -> Path:
+    """Render every scan of a plan into ``out``. Returns the path of capture.json (written last).
+
+    ``scene`` is a Scene or the path of a scene file; with an executor of several workers give the path
+    (each worker reads it once). The sensor noise of scan k is seeded by (seed, k), so the panoramas do
+    not depend on which worker renders them."""
     if not plan_doc.get("viewpoints"):
         raise ScanbotError("the plan has no viewpoints to capture")
-    out = Path(out)
+    out = Path(out).resolve()  # jobs may run in another folder
     (out / formats.RGB_DIR).mkdir(parents=True, exist_ok=True)
     (out / formats.DEPTH_DIR).mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(config.seed)
     true = scan_poses(plan_doc, config.camera_height_m)
-    priors = odometry_priors(true, config, rng)
-    renderer = Renderer(scene)
+    priors = odometry_priors(true, config, np.random.default_rng(config.seed))
     doc = formats.capture_header(config.width, config.height)
     doc["source"] = {"kind": "rendered", "config": config.to_dict(), **(source or {})}
-    n = len(true)
-    for k, (t_pose, p_pose) in enumerate(zip(true, priors)):
-        scan_id = f"scan_{k:03d}"
-        rgb, rng_m, cos = renderer.render(t_pose, config.width, config.height)
-        depth = apply_sensor(rng_m, cos, config, rng)
-        entry = formats.scan_entry(scan_id, p_pose, t_pose, kind=plan_doc["viewpoints"][k].get("kind", "cover"))
-        Image.fromarray(rgb).save(out / entry["rgb"], compress_level=formats.PNG_COMPRESS)
-        formats.write_depth_png(out / entry["depth"], depth)
-        doc["scans"].append(entry)
+    entries = [formats.scan_entry(f"scan_{k:03d}", p_pose, t_pose, kind=plan_doc["viewpoints"][k].get("kind", "cover"))
+               for k, (t_pose, p_pose) in enumerate(zip(true, priors))]
+    scene_ref = scene if isinstance(scene, Scene) else str(Path(scene).resolve())
+    if isinstance(scene, Scene) and executor is not None and executor.workers > 1:
+        raise ScanbotError("capture with several workers needs the scene as a file path")
+    jobs = [(scene_ref, k, true[k], config, str(out / e["rgb"]), str(out / e["depth"])) for k, e in enumerate(entries)]
+    ex = executor or LocalExecutor(1)
+    for n, _ in enumerate(ex.map(_render_job, jobs)):
         if progress is not None:
-            progress(k + 1, n)
+            progress(n + 1, len(jobs))
+    doc["scans"] = entries
     return formats.write_capture(out, doc)

@@ -19,6 +19,7 @@ from PIL import Image
 from scipy import ndimage
 
 from scanbot.errors import ScanbotError
+from scanbot.formats import atomic_path
 from scanbot.geometry import rpy_matrix
 from scanbot.gridmap import GridMap
 
@@ -413,7 +414,8 @@ def save_scene(scene: Scene, path: str | Path) -> Path:
     header = ["ply", "format binary_little_endian 1.0", f"comment scanbot scene: {scene.source}"]
     if scene.texture is not None:
         tex_name = f"{path.stem}_texture.png"
-        Image.fromarray(scene.texture).save(path.with_name(tex_name))
+        with atomic_path(path.with_name(tex_name)) as tmp:
+            Image.fromarray(scene.texture).save(tmp)
         header.append(f"comment TextureFile {tex_name}")
         fields += [("s", "<f4"), ("t", "<f4")]
     elif scene.vertex_colors is not None:
@@ -431,7 +433,7 @@ def save_scene(scene: Scene, path: str | Path) -> Path:
     face = np.zeros(m, dtype=[("n", "u1"), ("i", "<i4", (3,))])
     face["n"] = 3
     face["i"] = scene.faces
-    with open(path, "wb") as f:
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
         f.write(("\n".join(header) + "\n").encode())
         f.write(vert.tobytes())
         f.write(face.tobytes())

@@ -66,10 +66,14 @@ class CloudStore:
         return self.dir / f"{scan_id}.npz"
 
     def put(self, scan_id: str, cloud: dict) -> None:
-        np.savez(self.path(scan_id), **cloud)
+        from scanbot.formats import atomic_path
+        with atomic_path(self.path(scan_id)) as tmp:
+            np.savez(tmp, **cloud)
 
     def put_features(self, scan_id: str, feats: dict) -> None:
-        np.savez(self.dir / f"{scan_id}_sift.npz", **feats)
+        from scanbot.formats import atomic_path
+        with atomic_path(self.dir / f"{scan_id}_sift.npz") as tmp:
+            np.savez(tmp, **feats)
 
     def get_features(self, scan_id: str) -> dict:
         with np.load(self.dir / f"{scan_id}_sift.npz") as z:

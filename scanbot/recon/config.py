@@ -77,14 +77,15 @@ class ReconConfig:
     """Keep voxels whose weight is above this (Open3D's default 3 drops surfaces seen by few scans)."""
     preference_loop_closure: float = 1.0
     edge_prune_threshold: float = 0.25
-    workers: int = 1
+    tile_m: float = 8.0
+    """Fusion works on square tiles of the floor about this wide (whole voxel blocks), one job each."""
     cache_clouds: int = 12
     """How many prepared clouds stay in memory at once (the rest wait on disk)."""
 
     def __post_init__(self) -> None:
         for name in ("cloud_voxel_m", "normal_radius_m", "max_range_m", "overlap_tau_m", "max_rmse_m",
                      "gate_translation_m", "gate_rotation_deg", "fpfh_voxel_m", "tsdf_voxel_m", "tsdf_trunc_m",
-                     "tsdf_depth_max_m", "colored_icp_max_distance_m", "tukey_k"):
+                     "tsdf_depth_max_m", "colored_icp_max_distance_m", "tukey_k", "tile_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"{name} must be a positive number, got {v!r}")
@@ -96,8 +97,6 @@ class ReconConfig:
             raise ConfigError(f"min_overlap must be in [0, 1], got {self.min_overlap!r}")
         if self.priors not in ("capture", "visual"):
             raise ConfigError(f"priors must be 'capture' or 'visual', got {self.priors!r}")
-        if self.workers < 1:
-            raise ConfigError(f"workers must be >= 1, got {self.workers!r}")
         if self.tsdf_trunc_m < self.tsdf_voxel_m:
             raise ConfigError("tsdf_trunc_m must be at least one voxel")
         for name in ("pair_radius_m", "max_hop_m"):

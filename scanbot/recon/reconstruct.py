@@ -8,10 +8,8 @@ registration.json, config.json.
 
 from __future__ import annotations
 
-import json
 import logging
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -20,6 +18,7 @@ import numpy as np
 
 from scanbot import formats
 from scanbot.errors import ScanbotError
+from scanbot.executor import Executor, LocalExecutor
 from scanbot.geometry import invert
 from scanbot.recon.clouds import CloudStore, prepare_cloud
 from scanbot.recon.config import ReconConfig
@@ -70,19 +69,6 @@ def candidate_pairs(priors: list[np.ndarray], radius_m: float) -> list[tuple[int
         d = np.linalg.norm(pos[:s] - pos[s], axis=1)
         pairs.update((s, int(t)) for t in np.flatnonzero(d <= radius_m))
     return sorted(pairs)
-
-
-def _map(fn, jobs: list, pool):
-    """Run jobs in order, in the process pool when there is one."""
-    yield from (map(fn, jobs) if pool is None or len(jobs) <= 1 else pool.map(fn, jobs))
-
-
-def _pool(workers: int):
-    """A process pool of ``workers`` (spawned: Open3D and OpenMP dislike fork), or None for one."""
-    if workers <= 1:
-        return None
-    import multiprocessing as mp
-    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
 
 
 def _prepare_job(args) -> tuple[str, int]:
@@ -148,8 +134,10 @@ def verdict_of(records: list[PairRecord], ids: list[str], max_hop_m: float) -> t
 
 
 def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, plan_doc: dict | None = None,
-                progress: Progress | None = None) -> Reconstruction:
-    capture_dir, out = Path(capture_dir), Path(out)
+                progress: Progress | None = None, executor: Executor | None = None) -> Reconstruction:
+    """Reconstruct a capture folder into ``out``. Cloud preparation, pairwise registration and fusion
+    tiles run through ``executor`` (default: this process); poses.json is written last."""
+    capture_dir, out = Path(capture_dir).resolve(), Path(out).resolve()  # jobs may run in another folder
     cap = formats.read_capture(capture_dir)
     scans = cap["scans"]
     if not scans:
@@ -172,22 +160,13 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
         priors = priors_from_features(capture_dir, scans, config)
         timings["visual_priors_s"] = time.perf_counter() - t0
 
-    pool = _pool(config.workers)
-    try:
-        return _reconstruct(capture_dir, scans, ids, priors, config, out, plan_doc, max_hop, radius, timings,
-                            tick, pool)
-    finally:
-        if pool is not None:
-            pool.shutdown()
+    ex = executor or LocalExecutor(1)
 
-
-def _reconstruct(capture_dir, scans, ids, priors, config, out, plan_doc, max_hop, radius, timings, tick,
-                 pool) -> Reconstruction:
     t0 = time.perf_counter()
     store = CloudStore(out / formats.RECON_CACHE, config.cache_clouds)
     prep = [(str(capture_dir), s, config, str(store.dir)) for s in scans]
     n_points = {}
-    for k, (scan_id, n) in enumerate(_map(_prepare_job, prep, pool)):
+    for k, (scan_id, n) in enumerate(ex.map(_prepare_job, prep)):
         n_points[scan_id] = n
         tick("clouds", k + 1, len(scans))
     timings["clouds_s"] = time.perf_counter() - t0
@@ -203,7 +182,7 @@ def _reconstruct(capture_dir, scans, ids, priors, config, out, plan_doc, max_hop
         fallback = rec.consecutive or rec.prior_distance_m <= max_hop
         jobs.append((str(store.dir), ids[s], ids[t], prior, rec, config, s * 7919 + t, fallback))
     records: list[PairRecord] = []
-    for k, rec in enumerate(_map(_register_job, jobs, pool)):
+    for k, rec in enumerate(ex.map(_register_job, jobs)):
         records.append(rec)
         tick("registration", k + 1, len(jobs))
     timings["registration_s"] = time.perf_counter() - t0
@@ -222,8 +201,7 @@ def _reconstruct(capture_dir, scans, ids, priors, config, out, plan_doc, max_hop
     timings["pose_graph_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    mesh_path = fuse_scans(capture_dir, scans, poses, store, config, out / formats.MESH_PLY,
-                           lambda d, n: tick("fusion", d, n))
+    mesh_path = fuse_scans(capture_dir, scans, poses, store, config, out, ex, lambda d, n: tick("fusion", d, n))
     timings["fusion_s"] = time.perf_counter() - t0
 
     write_outputs(out, scans, poses, records, verdict, timings, config, n_points)
@@ -231,24 +209,33 @@ def _reconstruct(capture_dir, scans, ids, priors, config, out, plan_doc, max_hop
 
 
 def fuse_scans(capture_dir: Path, scans: list[dict], poses: dict[int, np.ndarray], store: CloudStore,
-               config: ReconConfig, mesh_path: Path, tick) -> Path | None:
-    import open3d as o3d
-
-    from scanbot.geometry import transform_points
-    from scanbot.recon.fuse import Fuser, estimate_block_count
+               config: ReconConfig, out: Path, executor: Executor, tick) -> Path | None:
+    """Fuse the connected scans tile by tile (recon/tiles/, one job per tile) and stitch mesh.ply."""
+    from scanbot.recon.fuse import fuse_tile, plan_tiles, stitch
 
     if not poses:
         return None
-    # one scan's points at a time (a generator), so memory does not grow with the number of scans
-    world_pts = (transform_points(poses[k], store.get(scans[k]["id"])["points"]) for k in poses)
-    fuser = Fuser(estimate_block_count(world_pts, config), config)
-    for n, k in enumerate(sorted(poses)):
-        s = scans[k]
-        fuser.integrate(formats.read_rgb(capture_dir / s["rgb"]), formats.read_depth_png(capture_dir / s["depth"]),
-                        poses[k])
-        tick(n + 1, len(poses))
-    mesh = fuser.mesh()
-    o3d.io.write_triangle_mesh(str(mesh_path), mesh)
+    order = sorted(poses)
+    boxes = []
+    for k in order:  # each scan's registered cloud, one at a time: its xy box picks the tiles it reaches
+        pts = store.get(scans[k]["id"])["points"]
+        w = pts @ poses[k][:3, :3].T + poses[k][:3, 3] if len(pts) else pts
+        boxes.append((w[:, 0].min(), w[:, 0].max(), w[:, 1].min(), w[:, 1].max()) if len(w) else None)
+    tiles = plan_tiles(boxes, config)
+    tile_dir = out / formats.RECON_TILES
+    tile_dir.mkdir(parents=True, exist_ok=True)
+    jobs = [(str(capture_dir), [scans[order[i]] for i in members], [poses[order[i]] for i in members],
+             str(store.dir), tile, config, str(tile_dir / f"{tile.name}.npz")) for tile, members in tiles.items()]
+    paths = []
+    for n, path in enumerate(executor.map(fuse_tile, jobs)):
+        if path is not None:
+            paths.append(path)
+        tick(n + 1, len(jobs))
+    import open3d as o3d
+    mesh = stitch(paths)
+    mesh_path = out / formats.MESH_PLY
+    with formats.atomic_path(mesh_path) as tmp:
+        o3d.io.write_triangle_mesh(str(tmp), mesh)
     return mesh_path
 
 
@@ -258,8 +245,8 @@ def write_outputs(out: Path, scans, poses, records, verdict, timings, config, n_
         entry = {"id": s["id"], "connected": k in poses,
                  "world_from_cam": np.round(poses.get(k, np.asarray(s["world_from_cam_prior"])), 9).tolist()}
         pose_doc["scans"].append(entry)
-    (out / formats.POSES_JSON).write_text(json.dumps(pose_doc, indent=1))
     reg_doc = {"format": formats.REGISTRATION_FORMAT, "verdict": verdict, "timings_s": timings,
                "points_per_scan": n_points, "pairs": [r.to_dict() for r in records]}
-    (out / formats.REGISTRATION_JSON).write_text(json.dumps(reg_doc, indent=1))
-    (out / formats.RECON_CONFIG).write_text(json.dumps(config.to_dict(), indent=1))
+    formats.write_json(out / formats.REGISTRATION_JSON, reg_doc)
+    formats.write_json(out / formats.RECON_CONFIG, config.to_dict())
+    formats.write_json(out / formats.POSES_JSON, pose_doc)  # last: the recon is done when this exists

@@ -202,8 +202,8 @@ def make_report(out: Path, mesh_path: Path | None, truth_path: Path | None = Non
                 doc["mesh_quality"]["truth_restricted_to"] = "surface visible from a scan within 6 m"
             else:
                 doc["mesh_quality"] = q
-    (out / formats.REPORT_JSON).write_text(json.dumps(doc, indent=1))
-    (out / formats.REPORT_HTML).write_text(to_html(doc, images))
+    formats.write_text(out / formats.REPORT_HTML, to_html(doc, images))
+    formats.write_json(out / formats.REPORT_JSON, doc)  # last: a run's report is done when this exists
     return doc
 
 

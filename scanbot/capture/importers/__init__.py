@@ -56,7 +56,7 @@ def write_import(scans: list[RawScan], out: Path, source: dict) -> tuple[Path, l
         if doc is None:
             doc = formats.capture_header(rgb.shape[1], rgb.shape[0])
         entry = formats.scan_entry(s.scan_id, s.world_from_cam)
-        Image.fromarray(rgb).save(out / entry["rgb"], compress_level=formats.PNG_COMPRESS)
+        formats.write_rgb(out / entry["rgb"], rgb)
         formats.write_depth_png(out / entry["depth"], depth)
         doc["scans"].append(entry)
     if doc is None:

@@ -1,0 +1,227 @@
+"""``scanbot batch SITES.yaml -o OUT/``: many sites, each a plan-and-scan run folder ``OUT/<name>/``.
+
+Sites are jobs of the executor (one site per worker; inside a site the stages run in that worker's
+process). A site that fails is recorded with its one-line reason and the rest go on. A re-run skips
+the sites whose report exists and resumes the others stage by stage (``plan_and_scan``).
+``OUT/batch.json`` and ``OUT/index.html`` list every site with a summary and a link to its report.
+"""
+
+from __future__ import annotations
+
+import html
+import logging
+import os
+import re
+import socket
+import sys
+import time
+import traceback
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import yaml
+
+from scanbot import formats
+from scanbot.errors import ScanbotError
+from scanbot.executor import Executor, LocalExecutor
+
+log = logging.getLogger(__name__)
+
+SITES_FORMAT = "scanbot.sites/1"
+SITE_KEYS = {"name", "map", "scene", "world", "captures", "preset"}
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+
+
+@dataclass(frozen=True)
+class Site:
+    name: str
+    map: str
+    scene: str | None = None
+    world: str | None = None
+    captures: str | None = None
+    preset: str = "default"
+
+
+def read_sites(path: str | Path) -> list[Site]:
+    """Read and check SITES.yaml (docs/formats.md#sites). Paths are relative to the file. Whether a
+    site's inputs exist is not checked here: a site with a missing input fails alone when it runs."""
+    from scanbot.pipeline import RUN_PRESETS
+
+    path = Path(path)
+    if not path.is_file():
+        raise ScanbotError(f"sites file {path} does not exist")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ScanbotError(f"sites file {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("sites"), list) or not doc["sites"]:
+        raise ScanbotError(f"sites file {path} needs a non-empty list under 'sites:'")
+    if doc.get("format", SITES_FORMAT) != SITES_FORMAT:
+        raise ScanbotError(f"sites file {path}: format {doc['format']!r} is not {SITES_FORMAT!r}")
+    default_preset = doc.get("preset", "default")
+    sites, names = [], set()
+    for k, entry in enumerate(doc["sites"]):
+        where = f"sites file {path}, site {k + 1}"
+        if not isinstance(entry, dict):
+            raise ScanbotError(f"{where}: expected a mapping with at least name and map")
+        unknown = set(entry) - SITE_KEYS
+        if unknown:
+            raise ScanbotError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} "
+                               f"(known: {', '.join(sorted(SITE_KEYS))})")
+        name = str(entry.get("name", ""))
+        if not _NAME.match(name):
+            raise ScanbotError(f"{where}: name {name!r} must be letters, digits, '_', '-' or '.', "
+                               "starting with a letter or digit (it names the site's folder)")
+        if name in names:
+            raise ScanbotError(f"{where}: the name {name!r} is used twice")
+        names.add(name)
+        if not entry.get("map"):
+            raise ScanbotError(f"{where} ({name}): 'map:' is required")
+        sources = [key for key in ("scene", "world", "captures") if entry.get(key)]
+        if len(sources) > 1:
+            raise ScanbotError(f"{where} ({name}): give at most one of scene, world and captures")
+        preset = entry.get("preset", default_preset)
+        if preset not in RUN_PRESETS:
+            raise ScanbotError(f"{where} ({name}): preset {preset!r} is not one of {', '.join(RUN_PRESETS)}")
+
+        def rel(key):
+            v = entry.get(key)
+            return None if not v else str((path.parent / str(v)).resolve())
+        sites.append(Site(name, rel("map"), rel("scene"), rel("world"), rel("captures"), preset))
+    return sites
+
+
+def site_done(run: Path) -> bool:
+    return (run / formats.RUN_REPORT / formats.REPORT_JSON).is_file()
+
+
+def run_site(args) -> dict:
+    """One site, a job: its plan-and-scan run folder, in this process. Never raises for the site's own
+    failure: returns its status, timings and this worker's peak memory."""
+    import resource
+
+    from scanbot.pipeline import RUN_PRESETS, plan_and_scan
+
+    site_d, out = args
+    site = Site(**site_d)
+    run = Path(out) / site.name
+    t0 = time.perf_counter()
+    row = {"name": site.name, "preset": site.preset, "host": socket.gethostname(), "pid": os.getpid()}
+    try:
+        for key in ("map", "scene", "world", "captures"):
+            v = getattr(site, key)
+            if v and not Path(v).exists():
+                raise ScanbotError(f"its {key} {v} does not exist")
+        rep = plan_and_scan(Path(site.map), run, RUN_PRESETS[site.preset],
+                            scene=site.scene and Path(site.scene), world=site.world and Path(site.world),
+                            captures=site.captures and Path(site.captures))
+        row.update(status="ok", summary=summary_of(rep))
+    except ScanbotError as exc:
+        row.update(status="failed", error=str(exc))
+    except Exception as exc:  # a bug in one site must not stop the batch; the trace is kept for us
+        row.update(status="failed", error=f"internal error {type(exc).__name__}: {exc}")
+        run.mkdir(parents=True, exist_ok=True)
+        formats.write_text(run / "error.txt", traceback.format_exc())
+    row["seconds"] = time.perf_counter() - t0
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    row["worker_peak_mb"] = rss / 1024 if sys.platform != "darwin" else rss / 2**20
+    return row
+
+
+def summary_of(rep: dict) -> dict:
+    """The few numbers of a site's report.json that the index shows."""
+    p, r, q = rep.get("plan", {}), rep.get("registration", {}), rep.get("mesh_quality") or {}
+    v = r.get("verdict", {})
+    return {"viewpoints": p.get("n_viewpoints"), "coverage": p.get("coverage"),
+            "hop_violations": p.get("hop_violations"), "scans_connected": v.get("n_connected"),
+            "scans": v.get("n_scans"), "all_connected": v.get("all_connected"),
+            "hop_rule_holds": v.get("hop_rule_holds"),
+            "ate_rmse_m": (rep.get("poses") or {}).get("ate_rmse_m"), "f_score": q.get("f_score"),
+            "triangles": (rep.get("mesh_statistics") or {}).get("triangles")}
+
+
+def run_batch(sites: list[Site], out: str | Path, executor: Executor | None = None,
+              progress: Callable[[int, int], None] | None = None) -> dict:
+    """Run the sites not done yet through ``executor`` (default: one by one in this process) and
+    write batch.json and index.html. Returns the batch document."""
+    import json
+
+    out = Path(out).resolve()  # workers may run in another folder
+    out.mkdir(parents=True, exist_ok=True)
+    ex = executor or LocalExecutor(1)
+    rows: dict[str, dict] = {}
+    todo = []
+    for s in sites:
+        run = out / s.name
+        if site_done(run):
+            rep = json.loads((run / formats.RUN_REPORT / formats.REPORT_JSON).read_text())
+            rows[s.name] = {"name": s.name, "preset": s.preset, "status": "ok", "resumed": "done before",
+                            "summary": summary_of(rep), "seconds": 0.0}
+        else:
+            todo.append(s)
+    t0 = time.perf_counter()
+    done = len(rows)
+    if progress:
+        progress(done, len(sites))
+    for row in ex.map(run_site, [(asdict(s), str(out)) for s in todo]):
+        rows[row["name"]] = row
+        done += 1
+        write_index(out, sites, rows, ex.name)  # after every site, so a stopped batch still has its index
+        if progress:
+            progress(done, len(sites))
+    doc = write_index(out, sites, rows, ex.name, wall_s=time.perf_counter() - t0)
+    return doc
+
+
+def write_index(out: Path, sites: list[Site], rows: dict[str, dict], backend: str, wall_s: float | None = None) -> dict:
+    ordered = [rows[s.name] for s in sites if s.name in rows]
+    doc = {"format": formats.BATCH_FORMAT, "backend": backend, "wall_s": wall_s,
+           "n_sites": len(sites), "n_ok": sum(r["status"] == "ok" for r in ordered),
+           "n_failed": sum(r["status"] == "failed" for r in ordered), "sites": ordered}
+    formats.write_json(out / formats.BATCH_JSON, doc)
+    formats.write_text(out / formats.INDEX_HTML, index_html(out, sites, rows, doc))
+    return doc
+
+
+def _fmt(v, spec: str, scale: float | None = None) -> str:
+    return "–" if v is None else format(v if scale is None else v * scale, spec)
+
+
+def index_html(out: Path, sites: list[Site], rows: dict[str, dict], doc: dict) -> str:
+    head = ("<tr><th>site</th><th>status</th><th>plan</th><th>viewpoints</th><th>coverage %</th>"
+            "<th>scans connected</th><th>hop rule</th><th>ATE cm</th><th>F-score</th><th>triangles</th>"
+            "<th>seconds</th></tr>")
+    body = []
+    for s in sites:
+        r = rows.get(s.name)
+        e = html.escape
+        if r is None:
+            body.append(f"<tr><td>{e(s.name)}</td><td>not run yet</td>" + "<td></td>" * 9 + "</tr>")
+            continue
+        link = f"{e(s.name)}/{formats.RUN_REPORT}/{formats.REPORT_HTML}"
+        name = f'<a href="{link}">{e(s.name)}</a>' if r["status"] == "ok" else e(s.name)
+        if r["status"] != "ok":
+            body.append(f'<tr class="failed"><td>{name}</td><td colspan="10">failed: {e(r.get("error", ""))}</td></tr>')
+            continue
+        m = r["summary"]
+        plan_png = out / s.name / formats.RUN_PLAN / formats.PLAN_PNG
+        thumb = (f'<a href="{link}"><img src="{e(s.name)}/{formats.RUN_PLAN}/{formats.PLAN_PNG}" height="90"></a>'
+                 if plan_png.is_file() else "")
+        status = "ok" + (" (done before)" if r.get("resumed") else "")
+        hop = "holds" if m.get("hop_rule_holds") else "broken"
+        body.append(
+            f"<tr><td>{name}</td><td>{status}</td><td>{thumb}</td><td>{_fmt(m.get('viewpoints'), 'd')}</td>"
+            f"<td>{_fmt(m.get('coverage'), '.2f', 100)}</td><td>{m.get('scans_connected')} / {m.get('scans')}</td>"
+            f"<td>{hop}</td><td>{_fmt(m.get('ate_rmse_m'), '.2f', 100)}</td><td>{_fmt(m.get('f_score'), '.3f')}</td>"
+            f"<td>{_fmt(m.get('triangles'), ',d')}</td><td>{_fmt(r.get('seconds'), '.1f')}</td></tr>")
+    wall = "" if doc["wall_s"] is None else f", {doc['wall_s']:.0f} s of wall time this run"
+    return f"""<!doctype html><html><head><meta charset="utf-8"><title>scanbot batch</title>
+<style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}
+td,th{{border:1px solid #ccc;padding:4px 8px;text-align:right}}td:first-child{{text-align:left}}
+tr.failed td{{background:#fee;text-align:left}}</style></head><body>
+<h1>scanbot batch: {doc['n_ok']} of {doc['n_sites']} sites done, {doc['n_failed']} failed</h1>
+<p>backend {html.escape(doc['backend'])}{wall}. Each site links to its report; failed sites say why
+(run the same command again to retry them, finished sites are kept).</p>
+<table>{head}{''.join(body)}</table></body></html>
+"""

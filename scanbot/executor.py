@@ -1,0 +1,138 @@
+"""The one seam through which scanbot's parallel steps run: ``Executor.map(fn, jobs)``.
+
+Per-scan rendering, per-scan cloud preparation, pairwise registration, fusion tiles and the sites of a
+batch all go through it; the stages do not know which backend runs them. Backends:
+
+- ``local`` (the default): in this process for one worker, else a spawned process pool of N workers
+  (spawned, because numba's OpenMP threads and Open3D make ``fork`` unsafe);
+- ``dask``: a ``dask.distributed`` cluster, at ``tcp://HOST:PORT`` or a ``LocalCluster`` started on this
+  machine (``local``). Tasks whose worker dies are rescheduled on another (the scheduler's
+  ``allowed-failures``, 3 by default); a task that raises is not retried, its error reaches the caller.
+
+Jobs are small tuples (paths, configs, 4x4 matrices): the data they work on moves as files in the run
+folder, which on a cluster must be a path every worker sees (docs/cluster.md). ``fn`` must be a
+module-level function, and it must write its files atomically (``formats.atomic_path``) so that a
+retried task never leaves half a file.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any, Callable, Iterable, Iterator, Protocol
+
+from scanbot.errors import ConfigError, ScanbotError
+
+log = logging.getLogger(__name__)
+
+CONNECT_TIMEOUT_S = 10
+
+
+class Executor(Protocol):
+    name: str
+    workers: int
+
+    def map(self, fn: Callable, jobs: Iterable) -> Iterator[Any]:
+        """Results of ``fn(job)`` in the order of ``jobs``, yielded as they become available in that order."""
+
+    def close(self) -> None: ...
+
+
+class LocalExecutor:
+    """In this process (``workers == 1``) or a spawned process pool."""
+
+    name = "local"
+
+    def __init__(self, workers: int = 1):
+        if not (isinstance(workers, int) and workers >= 1):
+            raise ConfigError(f"workers must be a whole number >= 1, got {workers!r}")
+        self.workers = workers
+        self._pool = None
+
+    def map(self, fn, jobs):
+        jobs = list(jobs)
+        if self.workers == 1 or len(jobs) <= 1:
+            yield from map(fn, jobs)
+            return
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
+        yield from self._pool.map(fn, jobs)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class DaskExecutor:
+    """A dask.distributed client; ``scheduler`` is ``tcp://HOST:PORT`` or ``local`` (a LocalCluster of
+    ``workers`` single-threaded worker processes on this machine)."""
+
+    name = "dask"
+
+    def __init__(self, scheduler: str, workers: int | None = None):
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError as exc:  # pragma: no cover - distributed is a dependency
+            raise ScanbotError(f"the dask backend needs dask.distributed: {exc}") from None
+        self.cluster = None
+        if scheduler == "local":
+            n = workers or 2
+            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                        dashboard_address=None, silence_logs=logging.ERROR)
+            address = self.cluster.scheduler_address
+        else:
+            if "://" not in scheduler:
+                raise ScanbotError(f"--scheduler {scheduler!r}: give tcp://HOST:PORT or 'local'")
+            address = scheduler
+        try:
+            self.client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+        except (OSError, TimeoutError) as exc:
+            if self.cluster is not None:
+                self.cluster.close()
+            raise ScanbotError(f"cannot reach the Dask scheduler at {address} within {CONNECT_TIMEOUT_S} s "
+                               f"({type(exc).__name__}); is it running, and is the address right?") from None
+        self.address = address
+        info = self.client.scheduler_info()
+        self.workers = max(1, len(info.get("workers", {})))
+        if self.cluster is None and not info.get("workers"):
+            log.warning("the Dask scheduler at %s has no workers yet; tasks wait until one joins", address)
+
+    def map(self, fn, jobs):
+        jobs = list(jobs)
+        if not jobs:
+            return
+        futures = self.client.map(fn, jobs, pure=False)
+        try:
+            for fut in futures:
+                yield fut.result()
+        finally:
+            for fut in futures:
+                fut.release()
+
+    def close(self) -> None:
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def make_executor(scheduler: str | None = None, workers: int | None = None) -> LocalExecutor | DaskExecutor:
+    """``scheduler`` None: the local backend with ``workers`` processes (1: this process). Otherwise dask."""
+    if workers is not None and not (isinstance(workers, int) and workers >= 1):
+        raise ConfigError(f"workers must be a whole number >= 1, got {workers!r}")
+    if scheduler:
+        return DaskExecutor(scheduler, workers)
+    return LocalExecutor(workers or 1)
