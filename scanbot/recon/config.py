@@ -116,5 +116,5 @@ class ReconConfig:
 
 RECON_PRESETS = {
     "default": ReconConfig(),
-    "tiny": ReconConfig(visual_check=False, tsdf_voxel_m=0.04, tsdf_trunc_m=0.12),
+    "tiny": ReconConfig(visual_check=False, tsdf_voxel_m=0.04, tsdf_trunc_m=0.12, tile_m=2.56),
 }
