@@ -15,7 +15,6 @@ import os
 import tempfile
 from contextlib import nullcontext
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +26,7 @@ from scanbot.capture.scene import scene_from_world
 from scanbot.gridmap import load_map
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.planner import plan
+from scanbot.executor import LocalExecutor
 from scanbot.recon.config import ReconConfig
 from scanbot.recon.reconstruct import reconstruct
 from scanbot.report.metrics import pose_errors
@@ -61,9 +61,10 @@ def main() -> int:
         t_capture = time.perf_counter() - t0
         scans = formats.read_capture(Path(tmp) / "cap")["scans"]
         before = pose_errors_of(scans, lambda k: np.asarray(scans[k]["world_from_cam_prior"]))
-        cfg = replace(ReconConfig(), workers=args.workers)
+        cfg = ReconConfig()
         t0 = time.perf_counter()
-        rec = reconstruct(Path(tmp) / "cap", cfg, Path(tmp) / "rec", plan_doc=doc)
+        with LocalExecutor(args.workers) as ex:
+            rec = reconstruct(Path(tmp) / "cap", cfg, Path(tmp) / "rec", plan_doc=doc, executor=ex)
         t_recon = time.perf_counter() - t0
         after = pose_errors_of(scans, lambda k: rec.poses.get(k, np.asarray(scans[k]["world_from_cam_prior"])))
         import open3d as o3d

@@ -28,10 +28,13 @@ def unproject(depth_m: np.ndarray, rgb: np.ndarray | None = None, max_range_m: f
 
 def prepare_cloud(folder: Path, scan: dict, config: ReconConfig) -> dict:
     """Points, colours and normals (camera frame) of one scan, downsampled to ``cloud_voxel_m``."""
+    return cloud_from_images(formats.read_rgb(folder / scan["rgb"]), formats.read_depth_png(folder / scan["depth"]),
+                             config)
+
+
+def cloud_from_images(rgb: np.ndarray, depth: np.ndarray, config: ReconConfig) -> dict:
     import open3d as o3d
 
-    depth = formats.read_depth_png(folder / scan["depth"])
-    rgb = formats.read_rgb(folder / scan["rgb"])
     # a pixel of a 2048-wide panorama spans 3 mm at 1 m: every second one is still far denser than the
     # voxels of registration, and four times cheaper to unproject and downsample
     step = max(1, depth.shape[1] // 1024)
@@ -74,6 +77,19 @@ class CloudStore:
         from scanbot.formats import atomic_path
         with atomic_path(self.dir / f"{scan_id}_sift.npz") as tmp:
             np.savez(tmp, **feats)
+
+    def put_faces(self, scan_id: str, colour: np.ndarray, z_depth: np.ndarray) -> None:
+        """The six cube faces for fusion (``fuse.face_images``), uncompressed so that a tile job maps
+        them from disk instead of decoding two PNGs for every tile a scan reaches."""
+        from scanbot.formats import atomic_path
+        for name, arr in (("faces_rgb", colour), ("faces_z", z_depth)):
+            with atomic_path(self.dir / f"{scan_id}_{name}.npy") as tmp:
+                np.save(tmp, arr)
+
+    def get_faces(self, scan_id: str) -> tuple[np.ndarray, np.ndarray]:
+        """(colour (6, F, F, 3) uint8, z-depth (6, F, F) float32), memory-mapped."""
+        return (np.load(self.dir / f"{scan_id}_faces_rgb.npy", mmap_mode="r"),
+                np.load(self.dir / f"{scan_id}_faces_z.npy", mmap_mode="r"))
 
     def get_features(self, scan_id: str) -> dict:
         with np.load(self.dir / f"{scan_id}_sift.npz") as z:

@@ -58,11 +58,24 @@ def _face_lookup(w: int, h: int, size: int) -> list:
     return _LOOKUP[key]
 
 
-def face_images(rgb: np.ndarray, range_m: np.ndarray, size: int):
-    """Yield (k, colour (F, F, 3) uint8, z-depth (F, F) float32) for the six faces, nearest-pixel sampling."""
+def faces_seeing(points_in_cam: np.ndarray, slack: float = 0.1) -> list[int]:
+    """The cube faces whose view holds any of these points (camera frame), with a ``slack`` of the
+    direction's length around each face's edges so that points near an edge count for both faces."""
+    if len(points_in_cam) == 0:
+        return []
+    fwd = np.array([f[0] for f in FACES], dtype=float)
+    comp = points_in_cam @ fwd.T                                    # (N, 6) along each face's axis
+    near = comp >= comp.max(axis=1, keepdims=True) - slack * np.linalg.norm(points_in_cam, axis=1, keepdims=True)
+    return [int(k) for k in np.flatnonzero(near.any(axis=0))]
+
+
+def face_images(rgb: np.ndarray, range_m: np.ndarray, size: int, faces=range(6)):
+    """Yield (k, colour (F, F, 3) uint8, z-depth (F, F) float32) for the given faces, nearest-pixel sampling."""
     h, w = range_m.shape
     flat_rgb, flat_rng = rgb.reshape(-1, 3), range_m.ravel()
-    for k, (flat, inv_norm) in enumerate(_face_lookup(w, h, size)):
+    lookup = _face_lookup(w, h, size)
+    for k in faces:
+        flat, inv_norm = lookup[k]
         rng = flat_rng[flat]
         yield k, np.ascontiguousarray(flat_rgb[flat]), (rng * inv_norm).astype(np.float32)
 
@@ -71,16 +84,27 @@ def block_size_m(config: ReconConfig) -> float:
     return BLOCK_RESOLUTION * config.tsdf_voxel_m
 
 
+def face_size(width: int) -> int:
+    return max(16, width // 4)
+
+
+def cube_faces(rgb: np.ndarray, range_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All six faces: colour (6, F, F, 3) uint8 and z-depth (6, F, F) float32."""
+    faces = list(face_images(rgb, range_m, face_size(range_m.shape[1])))
+    return np.stack([f[1] for f in faces]), np.stack([f[2] for f in faces])
+
+
 def estimate_block_count(points_in_world, config: ReconConfig) -> int:
     """Blocks the fused surfaces will touch: those of the registered points and their neighbours.
     ``points_in_world`` is any iterable of (N, 3) arrays, consumed one at a time."""
     block = block_size_m(config)
     offsets = np.stack(np.meshgrid(*[[-1, 0, 1]] * 3, indexing="ij"), -1).reshape(-1, 3)
+    off_keys = (offsets[:, 0] << 42) + (offsets[:, 1] << 21) + offsets[:, 2]
     keys = np.zeros(0, dtype=np.int64)
     for pts in points_in_world:
-        b = np.unique(np.floor(pts / block).astype(np.int64), axis=0)
-        c = (b[:, None, :] + offsets[None, :, :]).reshape(-1, 3) + (1 << 20)
-        keys = np.union1d(keys, (c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2])
+        c = np.floor(pts / block).astype(np.int64) + (1 << 20)
+        k = np.unique((c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2])    # 1-D keys: far cheaper than rows
+        keys = np.union1d(keys, (k[:, None] + off_keys[None, :]).ravel())
     return int(len(keys) * 1.3) + 64
 
 
@@ -144,10 +168,17 @@ class Fuser:
         return self.o3d.core.Tensor(np.ascontiguousarray(c[keep]))
 
     def integrate(self, rgb: np.ndarray, range_m: np.ndarray, world_from_cam: np.ndarray) -> None:
+        """A panorama: its six faces."""
+        colour, z = cube_faces(rgb, range_m)
+        self.integrate_faces(colour, z, world_from_cam)
+
+    def integrate_faces(self, colours, z_depths, world_from_cam: np.ndarray, faces=range(6)) -> None:
+        """Faces of ``cube_faces`` (arrays or memory maps), only those listed in ``faces``."""
         o3d, c = self.o3d, self.config
-        size = max(16, range_m.shape[1] // 4)
+        size = z_depths.shape[-1]
         intr = o3d.core.Tensor([[size / 2, 0, size / 2], [0, size / 2, size / 2], [0, 0, 1]], o3d.core.float64)
-        for k, colour, z in face_images(rgb, range_m, size):
+        for k in faces:
+            colour, z = np.ascontiguousarray(colours[k]), np.ascontiguousarray(z_depths[k])
             if not (z > 0).any():
                 continue
             extr = o3d.core.Tensor(np.linalg.inv(world_from_cam @ cam_from_face(k)), o3d.core.float64)
@@ -187,16 +218,25 @@ def fuse_tile(args) -> str | None:
     store = CloudStore(Path(cache_dir), 1)
     block = block_size_m(config)
     x0, x1, y0, y1 = tile.bounds_m(block, margin_blocks=1)
+    pad = config.tsdf_trunc_m + config.cloud_voxel_m  # a surface this close may still write into the tile
 
-    def in_tile(pts):
-        return pts[(pts[:, 0] >= x0) & (pts[:, 0] < x1) & (pts[:, 1] >= y0) & (pts[:, 1] < y1)]
+    def inside(w, d):
+        return (w[:, 0] >= x0 - d) & (w[:, 0] < x1 + d) & (w[:, 1] >= y0 - d) & (w[:, 1] < y1 + d)
 
-    count = estimate_block_count((in_tile(transform_points(p, store.get(s["id"])["points"]))
-                                  for s, p in zip(scans, poses)), config)
-    fuser = Fuser(count, config, tile)
-    for s, p in zip(scans, poses):
-        fuser.integrate(formats.read_rgb(Path(capture_dir) / s["rgb"]),
-                        formats.read_depth_png(Path(capture_dir) / s["depth"]), p)
+    work, in_tile = [], []
+    for s, p in zip(scans, poses):  # one cloud at a time: which scans, and which of their faces, reach the tile
+        pts = store.get(s["id"])["points"]
+        w = transform_points(p, pts)
+        near = inside(w, pad)
+        if near.any():
+            work.append((s, p, faces_seeing(pts[near])))
+            in_tile.append(w[inside(w, 0.0)])
+    if not work:
+        return None
+    fuser = Fuser(estimate_block_count(in_tile, config), config, tile)
+    del in_tile
+    for s, p, faces in work:
+        fuser.integrate_faces(*store.get_faces(s["id"]), p, faces)
     v, f, col = fuser.mesh_arrays()
     if len(f) == 0:
         return None

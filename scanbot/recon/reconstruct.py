@@ -20,7 +20,7 @@ from scanbot import formats
 from scanbot.errors import ScanbotError
 from scanbot.executor import Executor, LocalExecutor
 from scanbot.geometry import invert
-from scanbot.recon.clouds import CloudStore, prepare_cloud
+from scanbot.recon.clouds import CloudStore, cloud_from_images
 from scanbot.recon.config import ReconConfig
 from scanbot.recon.register import PairRecord, register_pair
 
@@ -72,11 +72,17 @@ def candidate_pairs(priors: list[np.ndarray], radius_m: float) -> list[tuple[int
 
 
 def _prepare_job(args) -> tuple[str, int]:
-    """One scan: its cloud (and SIFT features for the visual check) into the disk cache."""
+    """One scan: its cloud, its cube faces for fusion (and SIFT features for the visual check) into
+    the disk cache."""
+    from scanbot.recon.fuse import cube_faces
+
     capture_dir, scan, config, cache_dir = args
     store = CloudStore(Path(cache_dir), 1)
-    cloud = prepare_cloud(Path(capture_dir), scan, config)
+    rgb = formats.read_rgb(Path(capture_dir) / scan["rgb"])
+    depth = formats.read_depth_png(Path(capture_dir) / scan["depth"])
+    cloud = cloud_from_images(rgb, depth, config)
     store.put(scan["id"], cloud)
+    store.put_faces(scan["id"], *cube_faces(rgb, depth))
     if config.visual_check:
         from scanbot.recon.visual import extract_features
         store.put_features(scan["id"], extract_features(Path(capture_dir) / scan["rgb"], config))
