@@ -1,7 +1,7 @@
 """Batch scaling benchmark: the same batch of sites on the local backend and on Dask, and an estimate
 for 100 sites on 10 workers from the measured per-site times.
 
-    .venv/bin/python benchmarks/scale_bench.py [--sites 6] [--workers 2] [--preset tiny] [--keep DIR]
+    .venv/bin/python benchmarks/scale_bench.py [--sites 6] [--workers 2] [--preset demo] [--keep DIR]
 
 Sites are generated office floors of different sizes (scanbot.synthetic), so the benchmark needs
 nothing beside the package. Both backends get ``--workers`` single-threaded worker processes and run
@@ -16,7 +16,6 @@ import argparse
 import heapq
 import os
 import platform
-import resource
 import tempfile
 import time
 from contextlib import nullcontext
@@ -72,7 +71,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sites", type=int, default=6, help="number of generated sites (default 6)")
     ap.add_argument("--workers", type=int, default=2, help="worker processes of both backends (default 2)")
-    ap.add_argument("--preset", default="tiny", help="plan-and-scan preset of every site (default tiny)")
+    ap.add_argument("--preset", default="demo", help="plan-and-scan preset of every site (default demo: 1024x512)")
     ap.add_argument("--keep", type=Path, help="keep the batch folders here (default: a temporary folder)")
     args = ap.parse_args()
     with (nullcontext(str(args.keep)) if args.keep else tempfile.TemporaryDirectory()) as tmp:
@@ -81,7 +80,6 @@ def main() -> int:
         # warm-up: one site in this process, so that numba's on-disk cache is filled for both backends
         run_batch(read_sites(sites_yaml)[:1], root / "warmup", LocalExecutor(1))
         results = [run(b, sites_yaml, root / b, args.workers) for b in ("local", "dask")]
-        client_peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
     local, dask = results
     print(f"# scale benchmark: {args.sites} generated sites, preset {args.preset}, {args.workers} workers, "
@@ -101,8 +99,9 @@ def main() -> int:
     print()
     print(f"Dask overhead on the batch: {100 * over:+.1f} % of the local run "
           f"({100 * over_start:+.1f} % with the cluster's start-up); target < 15 %: "
-          f"{'met' if over < 0.15 else 'MISSED'}. Client + scheduler process peak: {client_peak_mb:.0f} MB.")
-    # per-task scheduling cost: wall time beyond a perfect schedule of the measured task times
+          f"{'met' if over < 0.15 else 'MISSED'}.")
+    # per-task cost: the wall time beyond a longest-first schedule of the measured task times
+    # (dispatch, result collection, and the tail of an in-order schedule)
     ideal = lpt_makespan(dask["task_s"], args.workers)
     per_task = max(0.0, dask["wall_s"] - ideal) / max(1, dask["n"])
     draws = [dask["task_s"][k % len(dask["task_s"])] for k in range(100)]
@@ -113,8 +112,8 @@ def main() -> int:
     print(f"| 100 sites on 10 workers | 100 | 10 | {np.mean(draws):.1f} | {lpt_makespan(draws, 10):.0f} | "
           f"{per_task * 10 + dask['start_s']:.0f} | {est:.0f} s ({est / 60:.1f} min) |")
     print()
-    print(f"(the 100 sites repeat the measured ones; measured per-site cost beyond the ideal schedule: "
-          f"{per_task:.2f} s per task on Dask)")
+    print(f"(the 100 sites repeat the measured ones; the measured wall time beyond a longest-first schedule "
+          f"of the task times was {per_task:.2f} s per task on Dask, counted again for every task)")
     return 0
 
 

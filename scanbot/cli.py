@@ -80,7 +80,7 @@ def _add_backend(p, workers_help: str) -> None:
     p.add_argument("--workers", type=int, metavar="N", help=workers_help)
     p.add_argument("--scheduler", metavar="ADDR",
                    help="run the parallel steps on a Dask cluster: tcp://HOST:PORT, or 'local' to start one on "
-                        "this machine with --workers processes (docs/cluster.md)")
+                        "this machine with --workers processes, one per core by default (docs/cluster.md)")
 
 
 def _prepare_out(out: Path, names: list[str], overwrite: bool) -> None:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import os
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, Callable, Iterable, Iterator, Protocol
 
@@ -84,7 +85,7 @@ class DaskExecutor:
             raise ScanbotError(f"the dask backend needs dask.distributed: {exc}") from None
         self.cluster = None
         if scheduler == "local":
-            n = workers or 2
+            n = workers or os.cpu_count() or 2
             self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                         dashboard_address=None, silence_logs=logging.ERROR)
             address = self.cluster.scheduler_address

@@ -195,3 +195,14 @@ def test_one_site_fans_out_over_dask_like_over_local_processes(local_batch, clus
         plan_and_scan(doc["map"], tmp_path / "room", replace(cfg), executor=ex)
     assert len(list((tmp_path / "room" / "recon" / "tiles").glob("*.npz"))) > 1
     _same_site(out_local / "room", tmp_path / "room")
+
+
+def test_cli_batch_says_which_site_failed_and_exits_1(local_batch, sites_file, tmp_path, capsys):
+    import shutil
+    out_local, _ = local_batch
+    shutil.copytree(out_local, tmp_path / "out")
+    code = main(["batch", str(sites_file), "-o", str(tmp_path / "out"), "-q"])
+    text = capsys.readouterr().out
+    assert code == 1 and "3 of 4 sites done, 1 failed" in text and "failed  missing: its map" in text
+    doc = json.loads((tmp_path / "out" / formats.BATCH_JSON).read_text())
+    assert [r.get("resumed") for r in doc["sites"]] == ["done before"] * 3 + [None]

@@ -201,3 +201,15 @@ def test_tiled_fusion_stitches_into_the_same_mesh_as_one_volume(room_capture, tm
         _, counts = np.unique(e, axis=0, return_counts=True)
         return int((counts == 1).sum())
     assert boundary_edges(b) == boundary_edges(a)
+
+
+def test_a_tile_that_no_surface_reaches_is_empty_not_an_error(room_capture):
+    from scanbot.recon.fuse import Fuser, Tile
+
+    folder, true = room_capture
+    scan = formats.read_capture(folder)["scans"][0]
+    far = Tile(9, 9, 900, 910, 900, 910)  # ~290 m away
+    fuser = Fuser(1000, CFG, far)
+    fuser.integrate(formats.read_rgb(folder / scan["rgb"]), formats.read_depth_png(folder / scan["depth"]), true[0])
+    v, f, c = fuser.mesh_arrays()
+    assert fuser.n_faces == 0 and len(v) == len(f) == len(c) == 0

@@ -116,5 +116,6 @@ class ReconConfig:
 
 RECON_PRESETS = {
     "default": ReconConfig(),
-    "tiny": ReconConfig(visual_check=False, tsdf_voxel_m=0.04, tsdf_trunc_m=0.12, tile_m=2.56),
+    # 256-px panoramas sample a wall 7 cm apart at 3 m: their point-to-point RMSE is sampling, not misfit
+    "tiny": ReconConfig(visual_check=False, tsdf_voxel_m=0.04, tsdf_trunc_m=0.12, tile_m=2.56, max_rmse_m=0.045),
 }

@@ -155,6 +155,7 @@ class Fuser:
         self.o3d = o3d
         self.config = config
         self.tile = tile
+        self.n_faces = 0  # faces integrated so far (Open3D cannot mesh an empty grid)
         self.vbg = o3d.t.geometry.VoxelBlockGrid(
             attr_names=("tsdf", "weight", "color"), attr_dtypes=(o3d.core.float32,) * 3,
             attr_channels=((1), (1), (3)), voxel_size=config.tsdf_voxel_m, block_resolution=BLOCK_RESOLUTION,
@@ -190,14 +191,18 @@ class Fuser:
                 continue
             self.vbg.integrate(coords, depth, color, intr, intr, extr, 1.0, c.tsdf_depth_max_m,
                                c.tsdf_trunc_m / c.tsdf_voxel_m)
+            self.n_faces += 1
 
     def mesh_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(vertices (V, 3) float32, triangles (T, 3) int64, colours (V, 3) float32); with a tile, only
         the triangles whose centroid lies in the tile (its margin dropped)."""
+        empty = np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), np.zeros((0, 3), np.float32)
+        if self.n_faces == 0:
+            return empty
         m = self.vbg.extract_triangle_mesh(weight_threshold=self.config.tsdf_weight_threshold)
         v = m.vertex.positions.numpy() if "positions" in m.vertex else np.zeros((0, 3), np.float32)
         if len(v) == 0 or "indices" not in m.triangle:
-            return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), np.zeros((0, 3), np.float32)
+            return empty
         f = m.triangle.indices.numpy().astype(np.int64)
         col = m.vertex.colors.numpy().astype(np.float32) if "colors" in m.vertex else np.zeros_like(v)
         if self.tile is not None:
