@@ -1,7 +1,7 @@
 """The one seam through which scanbot's parallel steps run: ``Executor.map(fn, jobs)``.
 
-Per-scan rendering, per-scan cloud preparation, pairwise registration, fusion tiles and the sites of a
-batch all go through it; the stages do not know which backend runs them. Backends:
+Per-scan rendering, per-scan cloud preparation, pairwise registration and visual checks, fusion
+tiles and the sites of a batch all go through it; the stages do not know which backend runs them. Backends:
 
 - ``local`` (the default): in this process for one worker, else a spawned process pool of N workers
   (spawned, because numba's OpenMP threads and Open3D make ``fork`` unsafe);

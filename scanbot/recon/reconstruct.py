@@ -2,8 +2,11 @@
 
 1. clouds (cached on disk), 2. candidate pairs (consecutive + priors within a radius; line of sight
 when the plan's map is known), 3. pairwise registration, 4. visual check (pycolmap), 5. the overlap
-verdict (the hop rule, end to end), 6. pose graph, 7. TSDF fusion, 8. mesh.ply, poses.json,
+verdict (the hop rule, end to end), 6. pose graph, 7. TSDF fusion in tiles, 8. mesh.ply, poses.json,
 registration.json, config.json.
+
+Steps 1, 3, 4 and 7 are jobs of an ``Executor`` (one per scan, pair, pair and tile); they read and
+write the recon folder's cache, never pass clouds or images through the executor.
 """
 
 from __future__ import annotations
@@ -141,8 +144,8 @@ def verdict_of(records: list[PairRecord], ids: list[str], max_hop_m: float) -> t
 
 def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, plan_doc: dict | None = None,
                 progress: Progress | None = None, executor: Executor | None = None) -> Reconstruction:
-    """Reconstruct a capture folder into ``out``. Cloud preparation, pairwise registration and fusion
-    tiles run through ``executor`` (default: this process); poses.json is written last."""
+    """Reconstruct a capture folder into ``out``. Cloud preparation, pairwise registration, the visual
+    check and fusion tiles run through ``executor`` (default: this process); poses.json is written last."""
     capture_dir, out = Path(capture_dir).resolve(), Path(out).resolve()  # jobs may run in another folder
     cap = formats.read_capture(capture_dir)
     scans = cap["scans"]
@@ -195,8 +198,11 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
 
     if config.visual_check:
         t0 = time.perf_counter()
-        from scanbot.recon.visual import visual_matches
-        visual_matches(capture_dir, scans, records, config, lambda d, n: tick("visual check", d, n), store)
+        from scanbot.recon.visual import visual_pair_job
+        jobs = [(str(store.dir), r.source_id, r.target_id, config.visual_width) for r in records]
+        for n, (r, matches) in enumerate(zip(records, ex.map(visual_pair_job, jobs))):
+            r.visual_matches = matches
+            tick("visual check", n + 1, len(records))
         timings["visual_check_s"] = time.perf_counter() - t0
 
     verdict, connected = verdict_of(records, ids, max_hop)

@@ -73,19 +73,13 @@ def verified_matches(fa: dict, fb: dict, width: int) -> np.ndarray:
     return inl
 
 
-def visual_matches(capture_dir: Path, scans: list[dict], records: list, config, tick, store=None) -> None:
-    """Fill ``record.visual_matches`` for every pair; features are cached in ``store`` when given."""
-    feats: dict[int, dict] = {}
+def visual_pair_job(args) -> int:
+    """One pair, a job: the verified SIFT matches of two scans whose features are in the disk cache."""
+    from scanbot.recon.clouds import CloudStore
 
-    def get(k: int) -> dict:
-        if k not in feats:
-            feats[k] = store.get_features(scans[k]["id"]) if store is not None else \
-                extract_features(Path(capture_dir) / scans[k]["rgb"], config)
-        return feats[k]
-
-    for n, r in enumerate(records):
-        r.visual_matches = int(len(verified_matches(get(r.source_idx), get(r.target_idx), config.visual_width)))
-        tick(n + 1, len(records))
+    cache_dir, source_id, target_id, width = args
+    store = CloudStore(Path(cache_dir), 1)
+    return int(len(verified_matches(store.get_features(source_id), store.get_features(target_id), width)))
 
 
 def _kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
