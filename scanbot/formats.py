@@ -39,6 +39,20 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
             tmp.unlink()
 
 
+TEMP_GLOB = ".*.tmp*"
+
+
+def sweep_temps(folder: str | Path) -> int:
+    """Remove the temporary files that a killed writer left behind (``atomic_path`` names), anywhere
+    under ``folder``. Call it only when no writer is at work there. Returns how many were removed."""
+    n = 0
+    for p in Path(folder).rglob(TEMP_GLOB):
+        if p.is_file():
+            p.unlink(missing_ok=True)
+            n += 1
+    return n
+
+
 def write_text(path: str | Path, text: str) -> Path:
     """Write a text file atomically (``atomic_path``)."""
     with atomic_path(path) as tmp:

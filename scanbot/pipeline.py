@@ -65,6 +65,7 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
     from scanbot.report.report import make_report
 
     run.mkdir(parents=True, exist_ok=True)
+    formats.sweep_temps(run)  # half-written files of a run that was killed
     tick = progress or (lambda *a: None)
     log_path = run / formats.STAGE_LOG
     stage_s = json.loads(log_path.read_text()) if log_path.is_file() and not overwrite else {}
@@ -95,6 +96,7 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
             raise ScanbotError(f"stage {name} failed: {exc}. The earlier stages are kept in {run}; fix the "
                                "cause and run the same command again to resume") from None
         stage_s[name] = time.perf_counter() - t0
+        formats.sweep_temps(run)  # the stage's jobs are all done: what a killed worker left is stale
         formats.write_json(log_path, stage_s)
         tick(name, STAGES.index(name) + 1, len(STAGES))
 

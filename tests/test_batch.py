@@ -206,3 +206,19 @@ def test_cli_batch_says_which_site_failed_and_exits_1(local_batch, sites_file, t
     assert code == 1 and "3 of 4 sites done, 1 failed" in text and "failed  missing: its map" in text
     doc = json.loads((tmp_path / "out" / formats.BATCH_JSON).read_text())
     assert [r.get("resumed") for r in doc["sites"]] == ["done before"] * 3 + [None]
+
+
+def test_atomic_writes_leave_the_old_file_or_the_new_one(tmp_path):
+    target = tmp_path / "poses.json"
+    formats.write_text(target, "old")
+    with pytest.raises(RuntimeError):
+        with formats.atomic_path(target) as tmp:
+            tmp.write_text("half of the new")
+            raise RuntimeError("the writer fails half way")
+    assert target.read_text() == "old" and not _leftovers(tmp_path)
+    # a writer killed outright leaves its temporary file; the next run sweeps it, and only it
+    (tmp_path / "rgb").mkdir()
+    (tmp_path / "rgb" / ".scan_003.4242-deadbeef.tmp.png").write_bytes(b"\x89PNG half")
+    (tmp_path / "rgb" / "scan_003.png").write_bytes(b"\x89PNG whole")
+    assert formats.sweep_temps(tmp_path) == 1
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["poses.json", "rgb", "scan_003.png"]
