@@ -67,6 +67,25 @@ def run(backend: str, sites_yaml: Path, out: Path, workers: int) -> dict:
             "n_ok": len(ok), "n": len(doc["sites"]), "peak_mb": peak}
 
 
+def run_single(backend: str, map_yaml: Path, out: Path, workers: int, preset: str) -> dict:
+    """One site fanned out: its scans, pairs and fusion tiles are the tasks."""
+    import json
+
+    from scanbot import formats
+    from scanbot.pipeline import RUN_PRESETS, plan_and_scan
+
+    ex = LocalExecutor(workers) if backend == "local" else DaskExecutor("local", workers)
+    try:
+        t0 = time.perf_counter()
+        rep = plan_and_scan(map_yaml, out, RUN_PRESETS[preset], executor=ex)
+        wall = time.perf_counter() - t0
+    finally:
+        ex.close()
+    stages = json.loads((out / formats.STAGE_LOG).read_text())
+    return {"backend": backend, "wall_s": wall, "stages": stages, "scans": rep["registration"]["verdict"]["n_scans"],
+            "pairs": rep["registration"]["n_pairs"]}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sites", type=int, default=6, help="number of generated sites (default 6)")
@@ -80,6 +99,9 @@ def main() -> int:
         # warm-up: one site in this process, so that numba's on-disk cache is filled for both backends
         run_batch(read_sites(sites_yaml)[:1], root / "warmup", LocalExecutor(1))
         results = [run(b, sites_yaml, root / b, args.workers) for b in ("local", "dask")]
+        big = read_sites(sites_yaml)[-1]  # the last generated site, fanned out instead of run as one task
+        single = [run_single(b, Path(big.map), root / f"single_{b}", args.workers, args.preset)
+                  for b in ("local", "dask")]
 
     local, dask = results
     print(f"# scale benchmark: {args.sites} generated sites, preset {args.preset}, {args.workers} workers, "
@@ -100,6 +122,18 @@ def main() -> int:
     print(f"Dask overhead on the batch: {100 * over:+.1f} % of the local run "
           f"({100 * over_start:+.1f} % with the cluster's start-up); target < 15 %: "
           f"{'met' if over < 0.15 else 'MISSED'}.")
+    print()
+    print(f"One site fanned out ({big.name}: {single[0]['scans']} scans, {single[0]['pairs']} pairs; "
+          f"its scans, pairs and tiles are the tasks, {args.workers} workers):")
+    print()
+    print("| backend | wall s | capture s | recon s | other stages s | overhead vs local |")
+    print("|---|---|---|---|---|---|")
+    for r in single:
+        st = r["stages"]
+        other = sum(v for k, v in st.items() if k not in ("capture", "recon"))
+        over = (r["wall_s"] - single[0]["wall_s"]) / single[0]["wall_s"]
+        print(f"| {r['backend']} | {r['wall_s']:.1f} | {st.get('capture', 0):.1f} | {st.get('recon', 0):.1f} | "
+              f"{other:.1f} | {'–' if r is single[0] else f'{100 * over:+.1f} %'} |")
     # per-task cost: the wall time beyond a longest-first schedule of the measured task times
     # (dispatch, result collection, and the tail of an in-order schedule)
     ideal = lpt_makespan(dask["task_s"], args.workers)

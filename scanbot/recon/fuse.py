@@ -130,7 +130,7 @@ class Tile:
 
 def plan_tiles(boxes_xy: list[tuple[float, float, float, float] | None], config: ReconConfig) -> dict[Tile, list[int]]:
     """The tiles the scans reach, each with the scans (indices into ``boxes_xy``) whose world xy box
-    (x0, x1, y0, y1), widened by the truncation, meets the tile and its one-block margin."""
+    (x0, x1, y0, y1), widened by the truncation and one block, meets the tile and its one-block margin."""
     block = block_size_m(config)
     nb = max(1, int(round(config.tile_m / block)))
     pad = config.tsdf_trunc_m + block  # the margin block and the truncation band
@@ -216,8 +216,8 @@ class Fuser:
 
 def fuse_tile(args) -> str | None:
     """One tile job: fuse its scans, write its triangles to ``out_path`` (npz). Returns the path, or
-    None when the tile holds no surface. Clouds come from the disk cache, images from the capture."""
-    capture_dir, scans, poses, cache_dir, tile, config, out_path = args
+    None when the tile holds no surface. Clouds and cube faces come from the recon cache."""
+    scans, poses, cache_dir, tile, config, out_path = args
     from scanbot.recon.clouds import CloudStore
 
     store = CloudStore(Path(cache_dir), 1)

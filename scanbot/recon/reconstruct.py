@@ -213,14 +213,14 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
     timings["pose_graph_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    mesh_path = fuse_scans(capture_dir, scans, poses, store, config, out, ex, lambda d, n: tick("fusion", d, n))
+    mesh_path = fuse_scans(scans, poses, store, config, out, ex, lambda d, n: tick("fusion", d, n))
     timings["fusion_s"] = time.perf_counter() - t0
 
     write_outputs(out, scans, poses, records, verdict, timings, config, n_points)
     return Reconstruction(out, poses, records, verdict, timings, mesh_path)
 
 
-def fuse_scans(capture_dir: Path, scans: list[dict], poses: dict[int, np.ndarray], store: CloudStore,
+def fuse_scans(scans: list[dict], poses: dict[int, np.ndarray], store: CloudStore,
                config: ReconConfig, out: Path, executor: Executor, tick) -> Path | None:
     """Fuse the connected scans tile by tile (recon/tiles/, one job per tile) and stitch mesh.ply."""
     from scanbot.recon.fuse import fuse_tile, plan_tiles, stitch
@@ -236,7 +236,9 @@ def fuse_scans(capture_dir: Path, scans: list[dict], poses: dict[int, np.ndarray
     tiles = plan_tiles(boxes, config)
     tile_dir = out / formats.RECON_TILES
     tile_dir.mkdir(parents=True, exist_ok=True)
-    jobs = [(str(capture_dir), [scans[order[i]] for i in members], [poses[order[i]] for i in members],
+    for old in tile_dir.glob("*.npz"):  # tiles of an earlier fusion (other poses, other tiles)
+        old.unlink()
+    jobs = [([scans[order[i]] for i in members], [poses[order[i]] for i in members],
              str(store.dir), tile, config, str(tile_dir / f"{tile.name}.npz")) for tile, members in tiles.items()]
     paths = []
     for n, path in enumerate(executor.map(fuse_tile, jobs)):
