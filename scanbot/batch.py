@@ -49,6 +49,8 @@ def read_sites(path: str | Path) -> list[Site]:
     from scanbot.pipeline import RUN_PRESETS
 
     path = Path(path)
+    if path.is_dir():
+        raise ScanbotError(f"{path} is a folder; give the sites file (SITES.yaml)")
     if not path.is_file():
         raise ScanbotError(f"sites file {path} does not exist")
     try:

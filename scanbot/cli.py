@@ -577,7 +577,7 @@ def build_parser() -> argparse.ArgumentParser:
     ca.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     ca.set_defaults(func=cmd_capture)
 
-    ci = sub.add_parser("capture-import", help=argparse.SUPPRESS,
+    ci = sub.add_parser("capture-import",
                         description="Convert a folder of real panoramas into a scanbot capture folder.")
     ci.prog = "scanbot capture import"
     ci.add_argument("layout", choices=("2d3ds", "structured3d", "generic"),
@@ -592,6 +592,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="structured3d: turn every panorama by this (default 0)")
     ci.add_argument("--overwrite", action="store_true", help="replace capture files already in OUT")
     ci.set_defaults(func=cmd_capture_import)
+    # "scanbot capture import" is listed under capture; argparse has no public way to hide a subcommand
+    sub._choices_actions = [a for a in sub._choices_actions if a.dest != "capture-import"]
 
     rc = sub.add_parser("recon", help="register the scans, check that they overlap, fuse a TSDF mesh",
                         description="Register neighbouring scans (multi-scale ICP, colour ICP, gated FPFH+RANSAC "

@@ -92,6 +92,11 @@ class DaskExecutor:
         else:
             if "://" not in scheduler:
                 raise ScanbotError(f"--scheduler {scheduler!r}: give tcp://HOST:PORT or 'local'")
+            from distributed.comm import parse_address, registry
+            try:  # before a Client exists: a half-made one hangs for 20 s when it is collected
+                registry.get_backend(parse_address(scheduler)[0])
+            except ValueError as exc:
+                raise ScanbotError(f"--scheduler {scheduler!r}: {exc}") from None
             address = scheduler
         try:
             self.client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)

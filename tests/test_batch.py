@@ -96,6 +96,8 @@ def test_an_unreachable_scheduler_is_a_clear_error_not_a_hang(monkeypatch, sites
     code = main(["batch", str(sites_file), "-o", str(tmp_path / "out"), "--scheduler", "127.0.0.1:9"])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "tcp://HOST:PORT" in err
+    with pytest.raises(ScanbotError, match="unknown address scheme 'udp'"):
+        make_executor("udp://127.0.0.1:9")
 
 
 def test_sites_file_errors(tmp_path):
@@ -112,6 +114,8 @@ def test_sites_file_errors(tmp_path):
             read_sites(tmp_path / name)
     with pytest.raises(ScanbotError, match="does not exist"):
         read_sites(tmp_path / "nope.yaml")
+    with pytest.raises(ScanbotError, match="is a folder"):
+        read_sites(tmp_path)
 
 
 def test_local_batch_runs_every_site_and_a_missing_input_fails_alone(local_batch):
