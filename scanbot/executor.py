@@ -44,9 +44,9 @@ class Executor(Protocol):
 @contextmanager
 def _worker_threads(workers: int):
     """Worker processes started inside this block get ``cores // workers`` OpenMP threads each (Open3D
-    and numba use OpenMP): with a full thread pool in every process they fight for the cores
-    (recon_bench's 30 panoramas, 2 workers on 2 cores: 81 s without, 74-76 s with). A value the user
-    set is kept."""
+    and numba use OpenMP): otherwise every process starts a thread per core and they fight for the
+    cores (recon of 30 panoramas, 2 workers on 2 cores: 81 s as it was, 74-76 s with one thread per
+    process, on a VM whose speed drifts by 10-30 %). A value the user set is kept."""
     if "OMP_NUM_THREADS" in os.environ:
         yield
         return
