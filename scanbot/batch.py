@@ -30,7 +30,6 @@ log = logging.getLogger(__name__)
 
 SITES_FORMAT = "scanbot.sites/1"
 SITE_KEYS = {"name", "map", "scene", "world", "captures", "preset"}
-ERROR_TXT = "error.txt"  # in a site's run folder, after an internal error
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 
@@ -111,7 +110,7 @@ def run_site(args) -> dict:
     run = Path(out) / site.name
     t0 = time.perf_counter()
     row = {"name": site.name, "preset": site.preset, "host": socket.gethostname(), "pid": os.getpid()}
-    (run / ERROR_TXT).unlink(missing_ok=True)  # from an earlier failed try
+    (run / formats.SITE_ERROR_TXT).unlink(missing_ok=True)  # from an earlier failed try
     try:
         for key in ("map", "scene", "world", "captures"):
             v = getattr(site, key)
@@ -126,7 +125,7 @@ def run_site(args) -> dict:
     except Exception as exc:  # a bug in one site must not stop the batch; the trace is kept for us
         row.update(status="failed", error=f"internal error {type(exc).__name__}: {exc}")
         run.mkdir(parents=True, exist_ok=True)
-        formats.write_text(run / ERROR_TXT, traceback.format_exc())
+        formats.write_text(run / formats.SITE_ERROR_TXT, traceback.format_exc())
     row["seconds"] = time.perf_counter() - t0
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
     row["worker_peak_mb"] = rss / 1024 if sys.platform != "darwin" else rss / 2**20

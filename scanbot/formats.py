@@ -280,6 +280,7 @@ RUN_CONFIG = "config.json"
 BATCH_FORMAT = "scanbot.batch/1"
 BATCH_JSON = "batch.json"
 INDEX_HTML = "index.html"
+SITE_ERROR_TXT = "error.txt"  # in a site's run folder, after an internal error
 SCENE_PLY = "scene.ply"
 REPORT_JSON = "report.json"
 REPORT_HTML = "report.html"
