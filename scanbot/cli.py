@@ -634,7 +634,7 @@ def build_parser() -> argparse.ArgumentParser:
     ps.set_defaults(func=cmd_plan_and_scan)
 
     bt = sub.add_parser("batch", help="plan-and-scan many sites from a SITES.yaml, with an index page",
-                        description="Run plan-and-scan for every site of SITES.yaml (docs/formats.md, "Sites file") into "
+                        description="Run plan-and-scan for every site of SITES.yaml (docs/formats.md, 'Sites file') into "
                                     "OUT/<name>/ and write OUT/index.html and OUT/batch.json. Sites run in "
                                     "parallel on --workers local processes or a Dask cluster (--scheduler). A "
                                     "failing site is reported and the rest go on; a re-run resumes. Exit code 1 "
