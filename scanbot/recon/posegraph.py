@@ -23,18 +23,21 @@ def optimise(priors: list[np.ndarray], records: list, nodes: list[int], config: 
     """Optimised world_from_cam for the scans in ``nodes`` (one connected set holding scan nodes[0]).
     Loop closures whose residual stays above the limits are dropped (``record.pruned``) and the graph
     is optimised again, up to three times."""
-    poses = {n: priors[n] for n in nodes}
+    def too_far(r) -> bool:
+        d = residual(r, poses)
+        return d[0] > config.residual_limit_m or d[1] > config.residual_limit_deg
+
+    poses = _optimise_once(priors, records, nodes, config)
     for _ in range(3):
-        poses = _optimise_once(priors, [r for r in records if not getattr(r, "pruned", False)], nodes, config)
-        bad = [r for r in records if r.accepted and not r.consecutive and not getattr(r, "pruned", False)
-               and r.source_idx in poses and r.target_idx in poses
-               and (lambda d: d[0] > config.residual_limit_m or d[1] > config.residual_limit_deg)(residual(r, poses))]
+        bad = [r for r in records if r.accepted and not r.consecutive and not r.pruned
+               and r.source_idx in poses and r.target_idx in poses and too_far(r)]
         if not bad:
             break
         worst = max(bad, key=lambda r: residual(r, poses)[0])
         worst.pruned = True
         worst.reason = "dropped by the pose graph: disagrees with the other pairs by %.1f cm / %.2f deg" % (
             100 * residual(worst, poses)[0], residual(worst, poses)[1])
+        poses = _optimise_once(priors, records, nodes, config)  # the poses never keep a dropped edge
     return poses
 
 
@@ -47,7 +50,7 @@ def _optimise_once(priors, records, nodes, config):
     for n in nodes:
         graph.nodes.append(reg.PoseGraphNode(priors[n]))
     for r in records:
-        if not r.accepted or r.source_idx not in index or r.target_idx not in index:
+        if not r.accepted or r.pruned or r.source_idx not in index or r.target_idx not in index:
             continue
         info = np.asarray(r.information) if r.information else np.eye(6)
         graph.edges.append(reg.PoseGraphEdge(index[r.source_idx], index[r.target_idx],
