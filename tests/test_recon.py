@@ -175,6 +175,7 @@ def test_tiled_fusion_stitches_into_the_same_mesh_as_one_volume(room_capture, tm
     from dataclasses import replace
 
     from scanbot.recon.fuse import Fuser, estimate_block_count, stitch
+    from scanbot.report.metrics import mesh_statistics
 
     folder, true = room_capture
     cfg = replace(CFG, tile_m=1.5)
@@ -196,10 +197,7 @@ def test_tiled_fusion_stitches_into_the_same_mesh_as_one_volume(room_capture, tm
     assert np.abs(va - vb).max() < 1e-6  # both sorted by stitch's vertex merge
 
     def boundary_edges(m):  # no seams: the tiled mesh has no more open edges than the one volume's
-        f = np.asarray(m.triangles)
-        e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-        _, counts = np.unique(e, axis=0, return_counts=True)
-        return int((counts == 1).sum())
+        return mesh_statistics(np.asarray(m.vertices), np.asarray(m.triangles))["boundary_edges"]
     assert boundary_edges(b) == boundary_edges(a)
 
 

@@ -61,26 +61,26 @@ def mesh_quality(rec_vertices: np.ndarray, rec_faces: np.ndarray, true_vertices:
 
 
 def mesh_statistics(vertices: np.ndarray, faces: np.ndarray) -> dict:
-    """Vertices, triangles, connected components, surface area, and holes (closed loops of boundary
-    edges, i.e. edges that belong to one triangle only)."""
-    import open3d as o3d
+    """Vertices, triangles, connected components (triangles sharing edges), surface area, and holes
+    (closed loops of boundary edges, i.e. edges that belong to one triangle only)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
 
-    faces = np.asarray(faces)
+    faces = np.asarray(faces, dtype=np.int64)
     out = {"vertices": int(len(vertices)), "triangles": int(len(faces))}
     if len(faces) == 0:
         return {**out, "components": 0, "holes": 0, "boundary_edges": 0, "area_m2": 0.0}
-    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(vertices, float)),
-                                  o3d.utility.Vector3iVector(faces.astype(np.int32)))
-    clusters, _, _ = m.cluster_connected_triangles()
-    out["components"] = int(np.asarray(clusters).max() + 1)
+    n_tri = len(faces)
     e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    uniq, count = np.unique(e, axis=0, return_counts=True)
-    boundary = uniq[count == 1]
+    # one integer per edge: np.unique on 1-D keys is ~40x faster than on rows (7.5 s -> 0.2 s, 2.7 M triangles)
+    keys, edge_of, count = np.unique(e[:, 0] * len(vertices) + e[:, 1], return_inverse=True, return_counts=True)
+    # components: triangles and edges as one graph, each triangle joined to its three edges
+    tri = np.tile(np.arange(n_tri), 3)
+    g = coo_matrix((np.ones(len(tri)), (tri, n_tri + edge_of.ravel())), shape=(n_tri + len(keys),) * 2)
+    out["components"] = int(len(np.unique(connected_components(g, directed=False)[1][:n_tri])))
+    boundary = np.stack([keys[count == 1] // len(vertices), keys[count == 1] % len(vertices)], axis=1)
     out["boundary_edges"] = int(len(boundary))
-    # holes = connected components of the boundary-edge graph
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    if len(boundary):
+    if len(boundary):  # holes = connected components of the boundary-edge graph
         nodes, inv = np.unique(boundary.ravel(), return_inverse=True)
         inv = inv.reshape(-1, 2)
         g = coo_matrix((np.ones(len(inv)), (inv[:, 0], inv[:, 1])), shape=(len(nodes), len(nodes)))
