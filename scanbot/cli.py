@@ -13,6 +13,9 @@ from scanbot.errors import ConfigError, ScanbotError
 
 log = logging.getLogger("scanbot")
 
+EXIT_TARGET_MISSED = 3
+"""Exit code of `scanbot plan` when the plan is written but misses its coverage target (2: bad input)."""
+
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 DEFAULT_MAP = DATA_DIR / "office.yaml"
 
@@ -100,7 +103,7 @@ def _minutes(seconds: float) -> str:
 # --------------------------------------------------------------------------- plan
 
 def _add_plan_options(p: argparse.ArgumentParser, method: bool = True) -> None:
-    from scanbot.plan.config import METHOD_NAMES, PlanConfig
+    from scanbot.plan.config import EFFORTS, METHOD_NAMES, PlanConfig
     d = PlanConfig()
     g = p.add_argument_group("planner")
     if method:
@@ -128,6 +131,22 @@ def _add_plan_options(p: argparse.ArgumentParser, method: bool = True) -> None:
     g.add_argument("--tsp-time", type=float, default=d.tsp_time_limit_s, metavar="S",
                    help="seconds of guided local search for the tour (default 0: local optimum only)")
     g.add_argument("--no-prune", action="store_true", help="keep the greedy cover as it is (no local search)")
+    g.add_argument("--min-gain", type=float, default=d.min_gain_m2, metavar="M2",
+                   help=f"add no scan that newly sees less than this target area, unless the hop rule needs it "
+                        f"(default {d.min_gain_m2} m2; 0: any gain, as the paper)")
+    g.add_argument("--effort", choices=EFFORTS, default=d.effort,
+                   help="fast (default): greedy cover and local search; thorough: then a CP-SAT search over the "
+                        "hop graph, warm-started from the greedy cover (seconds to a minute)")
+    c = p.add_argument_group("map cleaning (docs/formats.md, 'Map cleaning')")
+    c.add_argument("--clean", dest="clean", action="store_true", default=d.clean,
+                   help="clean the map before planning (default): speckle in open floor becomes free; free "
+                        "slivers, spray fans and gaps in walls narrower than --clean-sliver are ignored")
+    c.add_argument("--no-clean", dest="clean", action="store_false", help="plan on the map exactly as given")
+    c.add_argument("--clean-speck", type=float, default=d.clean_speck_m, metavar="M",
+                   help=f"non-free clusters in open floor that fit in a square this wide are speckle "
+                        f"(default {d.clean_speck_m})")
+    c.add_argument("--clean-sliver", type=float, default=None, metavar="M",
+                   help="free parts narrower than this are ignored (default: the robot radius)")
     b = p.add_argument_group("baselines")
     b.add_argument("--grid-spacing", type=float, default=d.grid_spacing_m, metavar="M",
                    help=f"grid: spacing of the scan grid (default {d.grid_spacing_m})")
@@ -152,18 +171,48 @@ def _plan_config(args):
                       coverage=args.coverage, start_xy_m=args.start, eta=args.eta,
                       capture_time_s=args.capture_time, speed_mps=args.speed,
                       candidate_spacing_m=args.candidate_spacing, tsp_time_limit_s=args.tsp_time,
-                      prune=not args.no_prune)
+                      prune=not args.no_prune, min_gain_m2=args.min_gain, effort=args.effort,
+                      clean=args.clean, clean_speck_m=args.clean_speck, clean_sliver_m=args.clean_sliver)
+
+
+def coverage_shortfall(plan) -> str | None:
+    """Why a plan ends below its coverage target, in one line (None when it meets it)."""
+    m, c = plan.metrics, plan.config
+    if m["coverage"] >= c.coverage - 1e-12:
+        return None
+    a = plan.grid_resolution_m ** 2
+    parts = []
+    if m.get("unseen_unseeable_cells") is not None:
+        parts.append(f"{m['unseen_unseeable_cells'] * a:.1f} m2 no drivable position can see within "
+                     f"{c.scan_range_m:g} m")
+        parts.append(f"{m['unseen_below_gain_cells'] * a:.1f} m2 only in pieces below the minimum gain of "
+                     f"{c.min_gain_m2:g} m2 per scan")
+    return (f"coverage {100 * m['coverage']:.2f} % is below the target {100 * c.coverage:g} %"
+            + (": of the rest, " + ", ".join(parts) if parts else f": {plan.stats.get('cover_stop', '')}"))
 
 
 def _print_plan_summary(plan, out: Path, written: list[Path]) -> None:
     m, c, r = plan.metrics, plan.config, plan.region
+    a = plan.grid_resolution_m ** 2
+    cl = plan.cleaning
+    start = r.get("start_xy_m")
     lines = [
         f"scanbot plan ({plan.method}): {plan.map_source}",
         f"  region       {r['target_area_m2']:.1f} m2 of target cells"
         + (f"; left out {r['left_out_area_m2']:.1f} m2 in {r['n_drivable_regions'] - 1} other region(s)"
            if r["left_out_target_cells"] else ""),
-        f"  viewpoints   {m['n_viewpoints']} ({m['n_steiner']} Steiner)",
-        f"  coverage     {100 * m['coverage']:.2f} % (target {100 * c.coverage:g} %)",
+        ("  cleaning     off" if cl is None else
+         f"  cleaning     {cl.dropped.sum() * a:.1f} m2 of free slivers, fans and gaps ignored, "
+         f"{cl.made_free.sum() * a:.2f} m2 of speckle made free ({cl.cleaned_cells} cells)"),
+        ("" if start is None else f"  start        ({start[0]:.2f}, {start[1]:.2f}) m: "
+         + {"given": "--start", "map origin": "the reachable cell nearest the map origin (0, 0)",
+            "largest open area": "the most open spot of the largest region ((0, 0) is not in it)"}
+         .get(r.get("start_source"), r.get("start_source", ""))),
+        f"  viewpoints   {m['n_viewpoints']} ({m['n_steiner']} Steiner)"
+        + (f"; lower bound {m['lower_bound']}, gap {100 * m['gap']:.0f} %" if m.get("lower_bound") else ""),
+        f"  coverage     {100 * m['coverage']:.2f} % (target {100 * c.coverage:g} %)"
+        + (f"; {100 * m['coverage_raw']:.2f} % of the map's targets before cleaning"
+           if cl is not None and m.get("coverage_raw") is not None else ""),
         f"  hop rule     {m['hop_violations']} violations (max hop {c.max_hop_m:g} m)",
         f"  path         {m['path_length_m']:.1f} m",
         f"  scan time    {_minutes(m['est_scan_time_s'])} ({m['n_viewpoints']} x {c.capture_time_s:g} s"
@@ -171,7 +220,10 @@ def _print_plan_summary(plan, out: Path, written: list[Path]) -> None:
         f"  planning     {m['planning_time_s']:.2f} s",
         "  wrote        " + ", ".join(str(p) for p in written),
     ]
-    print("\n".join(lines))
+    short = coverage_shortfall(plan)
+    if short:
+        lines.append(f"  MISSED       {short}")
+    print("\n".join(line for line in lines if line))
 
 
 def run_plan(map_path: Path, image: Path | None, out: Path, config, overwrite: bool, quiet: bool) -> int:
@@ -194,11 +246,12 @@ def run_plan(map_path: Path, image: Path | None, out: Path, config, overwrite: b
     cfg_path.write_text(json.dumps({"map": str(map_path), "image": str(image) if image else None,
                                     "plan": config.to_dict()}, indent=1))
     written.append(cfg_path)
-    if result.metrics["coverage"] < config.coverage:
-        log.warning("coverage %.4f is below the target %.4f: %s", result.metrics["coverage"],
-                    config.coverage, result.stats.get("cover_stop", ""))
+    short = coverage_shortfall(result)
     if not quiet:
         _print_plan_summary(result, out, written)
+    if short:
+        print(f"scanbot plan: {short} (plan written; exit code {EXIT_TARGET_MISSED})", file=sys.stderr)
+        return EXIT_TARGET_MISSED
     return 0
 
 

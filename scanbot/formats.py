@@ -81,6 +81,7 @@ def plan_to_dict(plan) -> dict:
         "approach": None if plan.approach is None else {"path": _round(plan.approach)},
         "metrics": plan.metrics,
         "region": plan.region,
+        "cleaning": plan.cleaning.summary() if plan.cleaning is not None else None,
         "stats": plan.stats,
     }
 

@@ -9,7 +9,7 @@ from scanbot.plan.methods.base import cut_path
 from scanbot.plan.methods.bcd import decompose
 from scanbot.plan.methods.gkvm import gkvm_select
 from scanbot.plan.metrics import evaluate, viewpoint_cells
-from scanbot.plan.planner import plan
+from scanbot.plan.planner import plan, working_map
 from scanbot.plan.region import find_region
 from scanbot.synthetic import box_room, office_floor
 
@@ -23,7 +23,8 @@ def office():
 def test_every_method_keeps_the_shared_invariants(office, method):
     cfg = PlanConfig(method=method)
     p = plan(office, cfg)
-    region = find_region(office, cfg.robot_radius_m, None)
+    work, _ = working_map(office, cfg)  # every method plans on the cleaned map
+    region = find_region(work, cfg.robot_radius_m, None)
     cells = viewpoint_cells(office, p.xy_m)
     assert len(cells) >= 1
     assert region.drivable[cells[:, 1], cells[:, 0]].all()              # viewpoints reachable
@@ -31,7 +32,7 @@ def test_every_method_keeps_the_shared_invariants(office, method):
     for k, leg in enumerate(p.legs):
         assert np.allclose(leg[0], p.xy_m[k]) and np.allclose(leg[-1], p.xy_m[k + 1])
     # the metrics, recomputed from the saved geometry by the one shared function, agree
-    again, _ = evaluate(office, region, cfg, p.xy_m, p.legs)
+    again, _ = evaluate(work, region, cfg, p.xy_m, p.legs)
     for key in ("coverage", "n_viewpoints", "path_length_m", "est_scan_time_s", "hop_violations"):
         assert again[key] == pytest.approx(p.metrics[key]), key
     assert p.method == method

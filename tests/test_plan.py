@@ -8,7 +8,7 @@ from scanbot.errors import ConfigError, PlanError
 from scanbot.gridmap import OCCUPIED, GridMap, load_map
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.metrics import viewpoint_cells
-from scanbot.plan.planner import plan
+from scanbot.plan.planner import plan, working_map
 from scanbot.plan.region import find_region
 from scanbot.plan.tour import build_roadmap, repair_order
 from scanbot.synthetic import box_room, office_floor
@@ -25,6 +25,7 @@ def dense_line_of_sight(grid: GridMap, a, b, step=0.01) -> bool:
 def check_invariants(grid: GridMap, p, config: PlanConfig):
     xy = p.xy_m
     m = p.metrics
+    grid, _ = working_map(grid, config)  # the plan is made on the cleaned map
     region = find_region(grid, config.robot_radius_m, config.start_xy_m)
     # coverage at or above the target (or the planner says why not)
     assert m["coverage"] >= config.coverage - 1e-12, p.stats
@@ -57,14 +58,14 @@ def check_invariants(grid: GridMap, p, config: PlanConfig):
 def test_small_room_needs_one_scan():
     # 2.4 m x 2.4 m: every cell centre is within 1.7 m of the centre, all in plain sight
     grid = box_room(2.4, 2.4, resolution_m=0.1)
-    p = plan(grid, PlanConfig(coverage=1.0))
+    p = plan(grid, PlanConfig(coverage=1.0, min_gain_m2=0))
     assert p.metrics["n_viewpoints"] == 1
     assert p.metrics["coverage"] == 1.0
 
 
 def test_long_corridor_scans_at_most_two_metres_apart():
     grid = box_room(12.0, 1.0, resolution_m=0.05)
-    cfg = PlanConfig(coverage=1.0)
+    cfg = PlanConfig(coverage=1.0, min_gain_m2=0)
     p = plan(grid, cfg)
     check_invariants(grid, p, cfg)
     xs = np.sort(p.xy_m[:, 0])
@@ -78,7 +79,7 @@ def test_long_corridor_scans_at_most_two_metres_apart():
 
 def test_full_coverage_target_works():
     grid = office_floor(8.0, 6.0, 0.05, seed=3)
-    cfg = PlanConfig(coverage=1.0)
+    cfg = PlanConfig(coverage=1.0, min_gain_m2=0)
     p = plan(grid, cfg)
     # 1.0 is met unless some target cell cannot be seen from any reachable cell at all
     if p.metrics["coverage"] < 1.0:

@@ -11,6 +11,8 @@ from scanbot.errors import ConfigError
 METHOD_NAMES = ("scanbot", "bcd", "contour", "grid", "gkvm", "nbv")
 """``scanbot`` is the paper's planner; the others are its baselines (Tables I-II)."""
 
+EFFORTS = ("fast", "thorough")
+
 
 @dataclass(frozen=True)
 class PlanConfig:
@@ -41,6 +43,21 @@ class PlanConfig:
     """0: OR-Tools local search to a local optimum. >0: guided local search for this long."""
     prune: bool = True
     """After the greedy cover, drop viewpoints whose scans are redundant (keeps the hop chain)."""
+    clean: bool = True
+    """Clean the map before planning (plan/clean.py, docs/formats.md "Map cleaning"): speckle in open
+    floor becomes free, free slivers, spray fans and gaps in walls narrower than clean_sliver_m go."""
+    clean_speck_m: float = 0.15
+    """Cleaning: a cluster of non-free cells that fits in a square of this side, in open floor, is speckle."""
+    clean_sliver_m: float | None = None
+    """Cleaning: free parts narrower than this go. None: the robot radius (at least 3 cells)."""
+    min_gain_m2: float = 0.25
+    """The set cover adds no viewpoint that newly sees less than this much target area (m2), unless the
+    hop rule needs it as a relay. 0: any gain counts (the paper's rule)."""
+    effort: str = "fast"
+    """fast: greedy cover and local search. thorough: then a CP-SAT search over the hop graph, warm
+    started from the greedy cover, for up to thorough_time_s."""
+    thorough_time_s: float = 30.0
+    """thorough: time limit of the CP-SAT search, seconds."""
     grid_spacing_m: float = 2.0
     """grid: spacing of the square grid of scans (Matterport advises 1.5-2.5 m)."""
     lane_spacing_m: float | None = None
@@ -67,6 +84,16 @@ class PlanConfig:
             raise ConfigError(f"robot_radius_m must be >= 0, got {self.robot_radius_m!r}")
         if not (0 < self.coverage <= 1):
             raise ConfigError(f"coverage must be in (0, 1], got {self.coverage!r}")
+        for name in ("clean_speck_m", "min_gain_m2"):
+            val = getattr(self, name)
+            if not (isinstance(val, (int, float)) and math.isfinite(val) and val >= 0):
+                raise ConfigError(f"{name} must be a number >= 0, got {val!r}")
+        if self.clean_sliver_m is not None and not (math.isfinite(self.clean_sliver_m) and self.clean_sliver_m >= 0):
+            raise ConfigError(f"clean_sliver_m must be a number >= 0, got {self.clean_sliver_m!r}")
+        if self.effort not in EFFORTS:
+            raise ConfigError(f"effort must be one of {', '.join(EFFORTS)}, got {self.effort!r}")
+        if not (math.isfinite(self.thorough_time_s) and self.thorough_time_s > 0):
+            raise ConfigError(f"thorough_time_s must be a positive number, got {self.thorough_time_s!r}")
         if self.eta is not None and not (0 <= self.eta < 1):
             raise ConfigError(f"eta must be in [0, 1), got {self.eta!r}")
         if not (math.isfinite(self.tsp_time_limit_s) and self.tsp_time_limit_s >= 0):
@@ -91,16 +118,21 @@ class PlanConfig:
         metres_per_scan = self.capture_time_s * self.speed_mps
         return metres_per_scan / (1.0 + metres_per_scan)
 
+    @property
+    def clean_sliver_resolved_m(self) -> float:
+        return self.robot_radius_m if self.clean_sliver_m is None else self.clean_sliver_m
+
     def to_dict(self) -> dict:
         d = asdict(self)
         d["start_xy_m"] = list(self.start_xy_m) if self.start_xy_m is not None else None
         d["eta_resolved"] = self.eta_resolved
+        d["clean_sliver_resolved_m"] = self.clean_sliver_resolved_m
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "PlanConfig":
         names = {f.name for f in fields(cls)}
-        kw = {k: v for k, v in d.items() if k in names}
+        kw = {k: v for k, v in d.items() if k in names}  # older files lack the newer fields: defaults
         if kw.get("start_xy_m") is not None:
             kw["start_xy_m"] = tuple(kw["start_xy_m"])
         return cls(**kw)

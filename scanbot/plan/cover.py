@@ -7,8 +7,10 @@
    Every such candidate keeps the hop rule with some chosen viewpoint, so the viewpoints form a
    connected visibility graph G_v. Candidates are scored with phi (Eq. 6), where |S_i| is read as the
    marginal gain |S_i minus covered| (the gain of the set-cover step), normalised by max_i |S_i|:
-       phi(x) = gain(x) / max_i |S_i| - exp(-d_obs(x)),  d_obs in cells, as the paper's grid cells x_i
-4. Repeat until the coverage target is met or no candidate of H sees anything new.
+       phi(x) = gain(x) / max_i |S_i| - exp(-d_obs(x)),  d_obs in metres, as in the paper
+4. Repeat until the coverage target is met or no candidate of H newly sees at least ``min_gain_m2``
+   (when a candidate outside H still does, relays are added: the candidate of H nearest to it along
+   the drivable space, until it is in H; the hop rule needs them, whatever they see).
 5. Prune: drop viewpoints whose unique cells fit into the coverage slack, while G_v stays connected.
 """
 
@@ -16,18 +18,24 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 from scipy import ndimage, sparse
 
 from scanbot.gridmap import GridMap
+from scanbot.plan.bound import lower_bound
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.region import EIGHT, Region
 from scanbot.plan.visibility import VisibilityKernel, segments_clear
 
 log = logging.getLogger(__name__)
 
+import os
+_ANYWHERE = os.environ.get("SB_ANY") == "1"
+_PW = float(os.environ.get("SB_PW", "1"))
 VISIBLE_SET_BUDGET = 80_000_000
 """Upper bound on the stored visible-set entries (about 5 bytes each, twice): the lattice is thinned
 until the candidates fit, which keeps a 600,000-cell map well under 4 GB."""
@@ -40,6 +48,11 @@ class CoverResult:
     n_candidates: int
     lattice_stride: int
     stop_reason: str
+    n_relays: int = 0
+    seeable: np.ndarray | None = None  # (H, W) bool, the region targets some candidate sees
+    lower_bound: int = 0               # proven: fewer candidates cannot see as much (plan/bound.py)
+    lower_bound_dual: float = 0.0
+    bound_time_s: float = 0.0
 
 
 def candidate_lattice(region: Region, grid: GridMap, config: PlanConfig, n_offsets: int):
@@ -77,7 +90,8 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     gain = np.diff(S.indptr).astype(np.int64)
     max_s = max(int(gain.max()), 1)
     seers = S.T.tocsr()                                                  # (H*W, n_c): who sees a cell
-    penalty = np.exp(-region.clearance_m[ciy, cix] / res)               # the obstacle term of phi
+    penalty = _PW * np.exp(-region.clearance_m[ciy, cix])                     # the obstacle term of phi (metres)
+    min_gain = max(1, int(math.ceil(config.min_gain_m2 / (res * res) - 1e-9)))
 
     # the hop region H on the lattice: candidates within max hop and in sight of a chosen viewpoint
     cand_mask = np.zeros((h, w), dtype=bool)
@@ -89,6 +103,7 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     lat_drive = np.zeros(lat_shape, dtype=bool)
     lat_drive[ciy // s, cix // s] = True
     in_hop = np.zeros(lat_shape, dtype=bool)
+    contour = np.zeros(lat_shape, dtype=bool)  # cells of H with a lattice neighbour outside H
 
     covered = np.zeros(h * w, dtype=bool)
     seen_count = np.zeros(h * w, dtype=np.int32)
@@ -97,6 +112,9 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     chosen: list[int] = []
     k = int(np.argmax(gain))
     stop = "coverage target met"
+    relays = 0
+    given_up = np.zeros(n_c, dtype=bool)  # goals that relays cannot bring into H
+    goal, goal_dist, last_d = -1, None, np.inf
     while True:
         chosen.append(k)
         cells = S.indices[S.indptr[k]:S.indptr[k + 1]]
@@ -109,28 +127,89 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
         hop_cells = hop.seen([cix[k]], [ciy[k]])
         hc = cand_id[hop_cells]
         hc = hc[hc >= 0]
-        in_hop[ciy[hc] // s, cix[hc] // s] = True
+        ly, lx = ciy[hc] // s, cix[hc] // s
+        in_hop[ly, lx] = True
+        if len(hc):  # the contour changes only around the new hop cells: redo it in their window
+            y0, y1 = max(int(ly.min()) - 1, 0), min(int(ly.max()) + 2, lat_shape[0])
+            x0, x1 = max(int(lx.min()) - 1, 0), min(int(lx.max()) + 2, lat_shape[1])
+            py0, px0 = max(y0 - 1, 0), max(x0 - 1, 0)
+            slab = in_hop[py0:min(y1 + 1, lat_shape[0]), px0:min(x1 + 1, lat_shape[1])]
+            inner = ndimage.binary_erosion(slab, structure=EIGHT, border_value=0)
+            inner = inner[y0 - py0:y1 - py0, x0 - px0:x1 - px0]
+            contour[y0:y1, x0:x1] = in_hop[y0:y1, x0:x1] & ~inner & lat_drive[y0:y1, x0:x1]
         if n_cov >= need:
             break
-        contour = in_hop & ~ndimage.binary_erosion(in_hop, structure=EIGHT, border_value=0)
-        contour &= lat_drive
-        ok = contour[ciy // s, cix // s] & (gain > 0)
-        if not ok.any():  # nothing new on the contour: any candidate of H that still sees something
-            ok = in_hop[ciy // s, cix // s] & (gain > 0)
-            if not ok.any():
-                stop = "no viewpoint within the hop limit sees anything new"
+        worth = gain >= min_gain
+        in_h = in_hop[ciy // s, cix // s]
+        ok = (in_h if _ANYWHERE else contour[ciy // s, cix // s]) & worth
+        if not ok.any():  # nothing worth a scan on the contour: anywhere in H
+            ok = in_h & worth
+        if ok.any():
+            k = int(np.argmax(np.where(ok, gain / max_s - penalty, -np.inf)))
+            goal = -1
+            continue
+        # a relay: the candidate of H nearest (driving) to the best candidate outside H worth a scan
+        k = -1
+        while k < 0:
+            far = worth & ~given_up
+            if not far.any():
                 break
-        phi = np.where(ok, gain / max_s - penalty, -np.inf)
-        k = int(np.argmax(phi))
+            if goal < 0 or given_up[goal]:
+                goal = int(np.argmax(np.where(far, gain / max_s - penalty, -np.inf)))
+                goal_dist, last_d = drive_distance(region.drivable, int(cix[goal]), int(ciy[goal])), np.inf
+            d = np.where(in_h, goal_dist[ciy, cix], np.inf)
+            d[chosen] = np.inf
+            best = int(np.argmin(d))
+            if np.isfinite(d[best]) and d[best] < last_d:
+                k, last_d = best, d[best]
+            else:  # no progress towards this goal: leave it
+                given_up[goal] = True
+                goal = -1
+        if k < 0:
+            stop = (f"no drivable position newly sees {config.min_gain_m2:g} m2 or more"
+                    if config.min_gain_m2 > 0 else "no drivable position sees anything new")
+            break
+        relays += 1
     coverage = n_cov / max(region.n_region_targets, 1)
-    log.info("greedy cover: %d viewpoints, coverage %.4f (%s)", len(chosen), coverage, stop)
+    log.info("greedy cover: %d viewpoints (%d relays), coverage %.4f (%s)", len(chosen), relays, coverage, stop)
     chosen_arr = np.array(chosen, dtype=np.int64)
     if config.prune:
         chosen_arr = improve(grid, config, S, seers, chosen_arr, cix, ciy, region.clearance_m,
                              seen_count, gain, n_cov - need)
     cells = np.stack([cix[chosen_arr], ciy[chosen_arr]], axis=1)
+    seeable = (np.diff(seers.indptr) > 0).reshape(h, w)
+    t_b = time.perf_counter()
+    n_seen = int((seen_count > 0).sum())
+    bound, dual = lower_bound(S, region.region_targets.ravel(), min(need, n_seen), seers)
     return CoverResult(cells=cells, seen_count=seen_count, n_candidates=n_c, lattice_stride=s,
-                       stop_reason=stop)
+                       stop_reason=stop, n_relays=relays, seeable=seeable, lower_bound=bound,
+                       lower_bound_dual=dual, bound_time_s=time.perf_counter() - t_b)
+
+
+def drive_distance(drivable: np.ndarray, ix: int, iy: int) -> np.ndarray:
+    """(H, W) float, 4-connected steps from cell (ix, iy) through drivable cells (inf where not reached)."""
+    return _bfs(drivable, ix, iy)
+
+
+@nb.njit(cache=True)
+def _bfs(drivable, ix, iy):
+    h, w = drivable.shape
+    dist = np.full((h, w), np.inf)
+    qx = np.empty(h * w, dtype=np.int64)
+    qy = np.empty(h * w, dtype=np.int64)
+    dist[iy, ix] = 0.0
+    qx[0], qy[0] = ix, iy
+    head, tail = 0, 1
+    while head < tail:
+        x, y = qx[head], qy[head]
+        head += 1
+        for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            nx, ny = x + dx, y + dy
+            if 0 <= nx < w and 0 <= ny < h and drivable[ny, nx] and dist[ny, nx] == np.inf:
+                dist[ny, nx] = dist[y, x] + 1.0
+                qx[tail], qy[tail] = nx, ny
+                tail += 1
+    return dist
 
 
 def hop_adjacency(grid: GridMap, config: PlanConfig, cells: np.ndarray) -> sparse.csr_matrix:
@@ -184,9 +263,9 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
 
     nbrs = {a: set(linked(a, [b for b in alive if b != a])) for a in alive}
 
-    def connected_after(drop: int, add_node: int | None = None) -> bool:
-        """Is the hop graph connected once ``drop`` leaves (and ``add_node`` joins)?"""
-        nodes = set(alive) - {drop}
+    def connected_after(drop, add_node: int | None = None) -> bool:
+        """Is the hop graph connected once ``drop`` (a node or a set of nodes) leaves (and ``add_node`` joins)?"""
+        nodes = set(alive) - (drop if isinstance(drop, set) else {drop})
         extra: set[int] = set()
         if add_node is not None:
             extra = set(linked(add_node, list(nodes)))
@@ -204,10 +283,11 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
                     todo.append(b)
         return len(seen) == len(nodes)
 
-    def commit(drop: int, add_node: int | None = None) -> None:
-        alive.remove(drop)
-        for b in nbrs.pop(drop):
-            nbrs[b].discard(drop)
+    def commit(drop, add_node: int | None = None) -> None:
+        for d in (drop if isinstance(drop, set) else {drop}):
+            alive.remove(d)
+            for b in nbrs.pop(d):
+                nbrs[b].discard(d)
         if add_node is not None:
             nbrs[add_node] = set(linked(add_node, alive))
             for b in nbrs[add_node]:

@@ -9,21 +9,36 @@ import numpy as np
 from scanbot.gridmap import GridMap
 
 
-def map_rgb(grid: GridMap, seen: np.ndarray | None = None) -> np.ndarray:
-    """(H, W, 3) float image in grid order: free white, occupied black, unknown grey, seen green."""
+DROPPED_RGB = (1.0, 0.55, 0.1)
+MADE_FREE_RGB = (0.1, 0.75, 0.95)
+
+
+def map_rgb(grid: GridMap, seen: np.ndarray | None = None, cleaning=None) -> np.ndarray:
+    """(H, W, 3) float image in grid order: free white, occupied black, unknown grey, seen green;
+    with ``cleaning`` (plan.clean.Cleaning), the free cells it dropped orange, the speckle it made free cyan."""
     img = np.full(grid.shape + (3,), 0.78)
     img[grid.free] = 1.0
     img[grid.occupied] = 0.08
     if seen is not None:
         img[seen] = (0.72, 0.90, 0.72)
+    if cleaning is not None:
+        img[cleaning.dropped] = DROPPED_RGB
+        img[cleaning.made_free] = MADE_FREE_RGB
     return img
 
 
 def draw_on(ax, grid: GridMap, xy: np.ndarray, kinds: list[str], legs: list[np.ndarray],
-            seen: np.ndarray | None, title: str, numbers: bool = True, approach=None) -> None:
-    """Draw one plan on a matplotlib axis, in map-frame metres (yaw shown as in the grid's own frame)."""
+            seen: np.ndarray | None, title: str, numbers: bool = True, approach=None, cleaning=None) -> None:
+    """Draw one plan on a matplotlib axis, in map-frame metres (yaw shown as in the grid's own frame).
+    ``grid`` is the map as given; ``cleaning`` (or None) marks what map cleaning changed."""
     x0, x1, y0, y1 = grid.extent_m()
-    ax.imshow(map_rgb(grid, seen), origin="lower", extent=(x0, x1, y0, y1), interpolation="nearest")
+    ax.imshow(map_rgb(grid, seen, cleaning), origin="lower", extent=(x0, x1, y0, y1), interpolation="nearest")
+    if cleaning is not None and cleaning.cleaned_cells:
+        a = grid.resolution_m ** 2
+        if cleaning.dropped.any():
+            ax.plot([], [], "s", color=DROPPED_RGB, label=f"free, ignored by cleaning ({cleaning.dropped.sum() * a:.1f} m2)")
+        if cleaning.made_free.any():
+            ax.plot([], [], "s", color=MADE_FREE_RGB, label=f"speckle made free ({cleaning.made_free.sum() * a:.2f} m2)")
     for leg in legs:
         ax.plot(leg[:, 0], leg[:, 1], "-", color="#1f5fbf", lw=1.0, alpha=0.9)
     if approach is not None and len(approach) > 1:
@@ -68,7 +83,7 @@ def save_plan_figure(grid: GridMap, plan, path: str | Path) -> Path:
     aspect = (iy.max() - iy.min() + 4) / max(ix.max() - ix.min() + 4, 1)
     fig, ax = plt.subplots(figsize=(8, float(np.clip(8 * aspect + 0.8, 3, 12))), dpi=150)
     draw_on(ax, grid, plan.xy_m, [v.kind for v in plan.viewpoints], plan.legs, plan.seen, title,
-            approach=plan.approach)
+            approach=plan.approach, cleaning=plan.cleaning)
     ax.set_xlabel("x (m)", fontsize=7)
     ax.set_ylabel("y (m)", fontsize=7)
     ax.legend(loc="upper right", fontsize=6, framealpha=0.8)

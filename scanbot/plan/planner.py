@@ -11,8 +11,9 @@ import numpy as np
 
 from scanbot.errors import PlanError
 from scanbot.gridmap import GridMap
+from scanbot.plan.clean import Cleaning, clean_map
 from scanbot.plan.config import PlanConfig
-from scanbot.plan.metrics import evaluate
+from scanbot.plan.metrics import evaluate, seen_cells, viewpoint_cells
 from scanbot.plan.paths import PathFinder
 from scanbot.plan.region import Region, find_region
 
@@ -43,6 +44,11 @@ class Plan:
     stats: dict = field(default_factory=dict)
     map_source: str = ""
     seen: np.ndarray | None = None  # (H, W) bool, region targets seen; not saved in plan.json
+    cleaning: Cleaning | None = None  # what map cleaning did (its summary is saved in plan.json)
+
+    @property
+    def grid_resolution_m(self) -> float:
+        return float(self.region.get("resolution_m", 0.0))
 
     @property
     def xy_m(self) -> np.ndarray:
@@ -51,15 +57,41 @@ class Plan:
 
 def region_summary(grid: GridMap, region: Region) -> dict:
     a = grid.resolution_m ** 2
-    return {"n_drivable_regions": region.n_regions,
+    return {"resolution_m": grid.resolution_m,
+            "n_drivable_regions": region.n_regions,
             "target_cells": region.n_region_targets,
             "target_area_m2": region.n_region_targets * a,
             "left_out_target_cells": region.left_out_targets,
-            "left_out_area_m2": region.left_out_targets * a}
+            "left_out_area_m2": region.left_out_targets * a,
+            "start_xy_m": (None if region.start_cell is None else
+                           [round(float(v), 4) for v in grid.cell_to_world(*region.start_cell)]),
+            "start_source": region.start_source}
+
+
+def working_map(grid: GridMap, config: PlanConfig) -> tuple[GridMap, Cleaning | None]:
+    """The map a plan is made on: ``grid`` cleaned (config.clean, the default) or as it is."""
+    if not config.clean:
+        return grid, None
+    cleaning = clean_map(grid, config.clean_speck_m, config.clean_sliver_resolved_m)
+    if cleaning.cleaned_cells:
+        log.info("map cleaning: %d specks made free, %d free cells dropped", int(cleaning.made_free.sum()),
+                 int(cleaning.dropped.sum()))
+    return cleaning.grid, cleaning
+
+
+def raw_coverage(raw: GridMap, config: PlanConfig, xy_m: np.ndarray) -> float | None:
+    """Coverage of the target cells of the map as given (before cleaning), with sight on that map."""
+    try:
+        region = find_region(raw, config.robot_radius_m, config.start_xy_m, quiet=True)
+    except PlanError:
+        return None
+    seen = seen_cells(raw, region.region_targets, viewpoint_cells(raw, xy_m), config.scan_range_m)
+    return float(seen.sum() / max(region.n_region_targets, 1))
 
 
 def finish_plan(grid: GridMap, region: Region, config: PlanConfig, method: str, cells: np.ndarray,
-                kinds: list[str], t0: float, stats: dict | None = None) -> Plan:
+                kinds: list[str], t0: float, stats: dict | None = None, raw: GridMap | None = None,
+                cleaning: Cleaning | None = None, seeable: np.ndarray | None = None) -> Plan:
     """Shared tail of every method: A* legs between consecutive viewpoint cells, metrics, the record."""
     finder = PathFinder(region.drivable)
     legs = []
@@ -78,10 +110,21 @@ def finish_plan(grid: GridMap, region: Region, config: PlanConfig, method: str, 
     metrics, seen = evaluate(grid, region, config, xy, legs_m)
     metrics["planning_time_s"] = planning_time
     metrics["n_steiner"] = sum(k == "steiner" for k in kinds)
+    metrics["cleaned_cells"] = cleaning.cleaned_cells if cleaning is not None else 0
+    bound = (stats or {}).get("lower_bound")
+    metrics["lower_bound"] = bound or None
+    metrics["gap"] = (len(cells) / bound - 1.0) if bound else None
+    if seeable is not None:  # why the rest is unseen: nothing drivable sees it, or only below the min gain
+        unseen = region.region_targets & ~seen
+        metrics["unseen_unseeable_cells"] = int((unseen & ~seeable).sum())
+        metrics["unseen_below_gain_cells"] = int((unseen & seeable).sum())
+    metrics["coverage_raw"] = (raw_coverage(raw, config, xy) if cleaning is not None and raw is not None
+                               else metrics["coverage"])
     vps = [Viewpoint(float(x), float(y), k) for (x, y), k in zip(xy, kinds)]
     return Plan(method=method, config=config, viewpoints=vps, legs=legs_m,
                 approach=to_m(approach) if approach is not None else None, metrics=metrics,
-                region=region_summary(grid, region), stats=stats or {}, map_source=grid.source, seen=seen)
+                region=region_summary(grid, region), stats=stats or {}, map_source=grid.source, seen=seen,
+                cleaning=cleaning)
 
 
 def plan(grid: GridMap, config: PlanConfig = PlanConfig(), progress: Progress | None = None) -> Plan:
@@ -91,9 +134,11 @@ def plan(grid: GridMap, config: PlanConfig = PlanConfig(), progress: Progress | 
     from scanbot.plan.methods import METHODS
 
     t0 = time.perf_counter()
-    region = find_region(grid, config.robot_radius_m, config.start_xy_m)
-    tour = METHODS[config.method](grid, region, config, progress)
-    result = finish_plan(grid, region, config, config.method, tour.cells, tour.kinds, t0, tour.stats)
+    work, cleaning = working_map(grid, config)
+    region = find_region(work, config.robot_radius_m, config.start_xy_m)
+    tour = METHODS[config.method](work, region, config, progress)
+    result = finish_plan(work, region, config, config.method, tour.cells, tour.kinds, t0, tour.stats,
+                         raw=grid, cleaning=cleaning, seeable=tour.seeable)
     log.info("plan (%s): %d viewpoints (%d Steiner), coverage %.4f, %.1f s", config.method,
              len(tour.cells), result.metrics["n_steiner"], result.metrics["coverage"],
              result.metrics["planning_time_s"])

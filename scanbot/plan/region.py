@@ -60,14 +60,17 @@ class Region:
     start_cell: tuple[int, int] | None
     n_regions: int
     left_out_targets: int
+    start_source: str = "given"  # "given" (--start), "map origin" (nearest (0, 0)), "largest open area"
 
     @property
     def n_region_targets(self) -> int:
         return int(self.region_targets.sum())
 
 
-def find_region(grid: GridMap, robot_radius_m: float, start_xy_m: tuple[float, float] | None) -> Region:
-    """Pick the region to plan. Raises PlanError for an empty free space or a bad start."""
+def find_region(grid: GridMap, robot_radius_m: float, start_xy_m: tuple[float, float] | None,
+                quiet: bool = False) -> Region:
+    """Pick the region to plan. Raises PlanError for an empty free space or a bad start.
+    ``quiet``: no warnings (for a second look at a map already planned)."""
     if not grid.free.any():
         raise PlanError(f"map {grid.source or '(in memory)'} has no free cells: nothing to scan")
     clr = clearance_m(grid)
@@ -98,26 +101,51 @@ def find_region(grid: GridMap, robot_radius_m: float, start_xy_m: tuple[float, f
             cy, cx = np.nonzero(same)
             k = int(np.argmin((cx - ix) ** 2 + (cy - iy) ** 2))
             d = float(np.hypot(cx[k] - ix, cy[k] - iy)) * grid.resolution_m
-            log.warning("start (%g, %g) is %.2f m from a wall, closer than the robot radius; "
+            (log.debug if quiet else log.warning)("start (%g, %g) is %.2f m from a wall, closer than the robot radius; "
                         "starting from the nearest reachable cell, %.2f m away", x, y, clr[iy, ix], d)
             ix, iy = int(cx[k]), int(cy[k])
         start_cell = (ix, iy)
         region_label = labels[iy, ix]
     else:
-        sizes = np.bincount(labels.ravel())
-        sizes[0] = 0
-        region_label = int(np.argmax(sizes))
+        start_cell, region_label, start_source = default_start(grid, reach, labels, clr)
     drivable = labels == region_label
 
     free_lab, _ = ndimage.label(grid.free, structure=EIGHT)
     touched = np.unique(free_lab[drivable])
     region_targets = np.isin(free_lab, touched[touched > 0]) & targets
     left_out = int((targets & ~region_targets).sum())
-    if n_regions > 1:
+    if n_regions > 1 and not quiet:
         log.warning("map has %d separate drivable regions for a robot of radius %g m; planning the one "
                     "%s (%.1f m2 of targets), leaving out %.1f m2 of targets elsewhere", n_regions,
                     robot_radius_m, "of the start" if start_xy_m is not None else "that is largest",
                     region_targets.sum() * grid.resolution_m ** 2, left_out * grid.resolution_m ** 2)
     return Region(clearance_m=clr, reachable=reach, targets=targets, drivable=drivable,
                   region_targets=region_targets, start_cell=start_cell, n_regions=int(n_regions),
-                  left_out_targets=left_out)
+                  left_out_targets=left_out, start_source="given" if start_xy_m is not None else start_source)
+
+
+def default_start(grid: GridMap, reach: np.ndarray, labels: np.ndarray,
+                  clearance: np.ndarray) -> tuple[tuple[int, int], int, str]:
+    """Where a robot starts when no --start is given: ((ix, iy), region label, why).
+
+    A robot that built the map with SLAM started at the map frame's (0, 0). If that point lies in a
+    free cell, the start is the nearest reachable cell of the same free component, provided its drivable
+    region holds at least half the drivable area of the largest region (so never a patch in a spray
+    fan). Otherwise the start is the cell of largest clearance in the largest drivable region.
+    """
+    sizes = np.bincount(labels.ravel())
+    sizes[0] = 0
+    largest = int(np.argmax(sizes))
+    ix, iy = (int(v) for v in grid.world_to_cell(0.0, 0.0))
+    if grid.contains(ix, iy) and grid.free[iy, ix]:
+        free_lab, _ = ndimage.label(grid.free, structure=EIGHT)
+        same = reach & (free_lab == free_lab[iy, ix])
+        if same.any():
+            cy, cx = np.nonzero(same)
+            k = int(np.argmin((cx - ix) ** 2 + (cy - iy) ** 2))
+            lab = int(labels[cy[k], cx[k]])
+            if sizes[lab] >= 0.5 * sizes[largest]:
+                return (int(cx[k]), int(cy[k])), lab, "map origin"
+    masked = np.where(labels == largest, clearance, -1.0)
+    cy, cx = np.unravel_index(int(np.argmax(masked)), masked.shape)
+    return (int(cx), int(cy)), largest, "largest open area"

@@ -114,12 +114,7 @@ def solve_open_tsp(cost_m: np.ndarray, start: int | None, time_limit_s: float) -
     else:
         manager = pywrapcp.RoutingIndexManager(n + 1, 1, [start], [dummy])
     routing = pywrapcp.RoutingModel(manager)
-    table = big.tolist()
-
-    def arc(i, j):
-        return table[manager.IndexToNode(i)][manager.IndexToNode(j)]
-
-    cb = routing.RegisterTransitCallback(arc)
+    cb = routing.RegisterTransitMatrix(big.tolist())
     routing.SetArcCostEvaluatorOfAllVehicles(cb)
     params = pywrapcp.DefaultRoutingSearchParameters()
     params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC

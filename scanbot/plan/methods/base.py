@@ -20,6 +20,7 @@ class Tour:
     cells: np.ndarray
     kinds: list[str]
     stats: dict = field(default_factory=dict)
+    seeable: np.ndarray | None = None  # (H, W) bool, region targets any candidate sees (None: not known)
 
 
 def tsp_order(grid: GridMap, region: Region, config: PlanConfig, cells: np.ndarray,

@@ -27,5 +27,7 @@ def plan_scanbot(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     seq, rstats = repair_order(grid, config, roadmap, order)
     kinds = ["cover" if i < roadmap.n_viewpoints else "steiner" for i in seq]
     stats = {"candidates": cover.n_candidates, "lattice_stride": cover.lattice_stride,
-             "cover_stop": cover.stop_reason, "cover_time_s": t_cover, "tsp_time_s": t_tsp, **rstats}
-    return Tour(roadmap.cells[seq], kinds, stats)
+             "cover_stop": cover.stop_reason, "relays": cover.n_relays, "cover_time_s": t_cover,
+             "tsp_time_s": t_tsp, "lower_bound": cover.lower_bound, "lower_bound_dual": cover.lower_bound_dual,
+             "bound_time_s": cover.bound_time_s, **rstats}
+    return Tour(roadmap.cells[seq], kinds, stats, seeable=cover.seeable)

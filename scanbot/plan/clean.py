@@ -1,0 +1,133 @@
+"""Map cleaning: the documented step that turns a real robot's map into the map a plan is made on.
+
+Real SLAM maps carry noise that a surveyor ignores but a set cover chases: single occupied or grey
+pixels in open floor, free pixels inside shelves drawn as speckle, one-cell gaps in walls, and fans of
+free rays that the laser sprayed through doors, glass and gaps into space the robot never entered.
+Two steps, in this order (docs/formats.md, "Map cleaning"):
+
+1. **Speckle to free.** (a) An unknown speck: an 8-connected group of unknown cells that fits in a
+   ``speck_m`` x ``speck_m`` box (two cells at least) and whose every neighbour is free (a cell nobody looked at, inside
+   floor that was seen all round) becomes free. (b) Occupied speckle: non-free cells are grouped into
+   clusters, two of them in one cluster when they lie within ``sliver`` cells of each other (so a
+   shelf drawn as speckle stays one obstacle). A cluster whose cells fit in a ``speck_m`` x ``speck_m``
+   box and which does not touch the map border is isolated speckle in open floor and becomes free;
+   anything larger stays a (small) obstacle.
+2. **Slivers off.** The free space is opened (eroded, then dilated) with a disk ``sliver`` cells
+   across, the largest odd number of cells not wider than ``sliver_m`` (3 at least). Free parts
+   narrower than the disk go: slivers, the thin rays of spray fans, free pixels between speckle of
+   an obstacle, and one- or two-cell gaps in walls (the disk is an odd number of cells across, so it
+   never touches a gap in a single cell). A spray fan behind a gap narrower than the disk is cut off
+   from the floor and is then no target (targets need a reachable cell in their free component).
+   The dropped cells become unknown: they block sight, as the wall they belong to does.
+
+The default ``sliver_m`` is the robot radius: half the robot's width is the narrowest space worth a
+scan's attention (a camera on the robot cannot look into a slot narrower than that from a useful
+angle), and it sits well below the robot's own width, so no space the robot can enter is lost.
+Disks of that size only clip the single corner cell of a right-angled room corner.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from scanbot.gridmap import FREE, UNKNOWN, GridMap
+
+
+@dataclass(frozen=True)
+class Cleaning:
+    """What cleaning did. Masks are (H, W) bool in grid order."""
+
+    grid: GridMap               # the cleaned map
+    made_free: np.ndarray       # non-free cells (speckle) that became free
+    dropped: np.ndarray         # free cells that became unknown (slivers, fans, gaps)
+    speck_m: float
+    sliver_cells: int
+
+    @property
+    def cleaned_cells(self) -> int:
+        return int(self.made_free.sum() + self.dropped.sum())
+
+    def summary(self) -> dict:
+        a = self.grid.resolution_m ** 2
+        return {"speck_m": self.speck_m, "sliver_cells": self.sliver_cells,
+                "sliver_m": self.sliver_cells * self.grid.resolution_m,
+                "specks_made_free_cells": int(self.made_free.sum()),
+                "free_dropped_cells": int(self.dropped.sum()),
+                "cleaned_cells": self.cleaned_cells,
+                "cleaned_area_m2": self.cleaned_cells * a}
+
+
+def disk(diameter_cells: int) -> np.ndarray:
+    """(d, d) bool disk of an odd diameter d: the cells whose centres lie within d / 2 of the middle."""
+    r = diameter_cells // 2
+    oy, ox = np.mgrid[-r:r + 1, -r:r + 1]
+    return ox * ox + oy * oy <= (diameter_cells / 2.0) ** 2
+
+
+def sliver_cells(sliver_m: float, resolution_m: float) -> int:
+    """The largest odd number of cells not wider than ``sliver_m``, at least 3."""
+    n = int(math.floor(sliver_m / resolution_m + 1e-9))
+    if n % 2 == 0:
+        n -= 1
+    return max(n, 3)
+
+
+def clean_map(grid: GridMap, speck_m: float, sliver_m: float) -> Cleaning:
+    """Clean ``grid`` (see the module docstring). Deterministic; the input is not changed."""
+    res = grid.resolution_m
+    free = grid.free
+    n = sliver_cells(sliver_m, res)
+    structure = disk(n)
+
+    h, w = grid.shape
+    side = max(2, int(math.ceil(speck_m / res - 1e-9)))  # cells; two at least, so that a speck of two counts
+
+    def small_boxes(labels: np.ndarray, n_lab: int) -> np.ndarray:
+        """(n_lab + 1,) bool: the labels whose cells fit in a side x side box off the map border."""
+        small = np.zeros(n_lab + 1, dtype=bool)
+        for k, box in enumerate(ndimage.find_objects(labels, max_label=n_lab), start=1):
+            if box is None:
+                continue
+            ys, xs = box
+            small[k] = (ys.stop - ys.start <= side and xs.stop - xs.start <= side and ys.start > 0
+                        and xs.start > 0 and ys.stop < h and xs.stop < w)
+        return small
+
+    # 1a. unknown specks with only free neighbours
+    unknown = grid.unknown
+    ulab, n_u = ndimage.label(unknown, structure=np.ones((3, 3), dtype=bool))
+    made_free = np.zeros_like(free)
+    if n_u:
+        small = small_boxes(ulab, n_u)
+        beside_occupied = ndimage.binary_dilation(grid.occupied, structure=np.ones((3, 3), dtype=bool)) & unknown
+        small[np.unique(ulab[beside_occupied])] = False
+        small[0] = False
+        made_free = unknown & small[ulab]
+    free = free | made_free
+
+    # 1b. occupied speckle: clusters of non-free cells within n cells of each other, small, off the border
+    nonfree = ~free
+    reach = ndimage.binary_dilation(nonfree, structure=np.ones((n, n), dtype=bool))
+    labels, n_lab = ndimage.label(reach, structure=np.ones((3, 3), dtype=bool))
+    if n_lab:
+        lab_nf = np.where(nonfree, labels, 0)
+        made_free |= nonfree & small_boxes(lab_nf, n_lab)[lab_nf]
+    free1 = free | made_free
+
+    # 2. slivers: open the free space with the disk (cells outside the map count as non-free)
+    padded = np.pad(free1, n, constant_values=False)
+    opened = ndimage.binary_opening(padded, structure=structure)[n:-n, n:-n]
+    free = grid.free
+    dropped = free & ~opened
+    made_free &= opened  # a speck inside a sliver that goes keeps its value
+
+    occ = grid.occupancy.copy()
+    occ[made_free] = FREE
+    occ[dropped] = UNKNOWN
+    cleaned = GridMap(occupancy=occ, resolution_m=res, origin_x_m=grid.origin_x_m,
+                      origin_y_m=grid.origin_y_m, origin_yaw_rad=grid.origin_yaw_rad, source=grid.source)
+    return Cleaning(grid=cleaned, made_free=made_free, dropped=dropped, speck_m=speck_m, sliver_cells=n)
