@@ -195,6 +195,8 @@ def results_markdown(runs: list[Run], names: list[str], methods: list[str]) -> s
            "3DMR, `contour` for CLCPP; `grid` is the hand-laid grid the paper does not run.", ""]
     out += table("Table I: coverage % / viewpoints",
                  lambda m: f"{100 * m['coverage']:.1f} / {m['n_viewpoints']}", _paper1)
+    out += table("Certificate: lower bound on the viewpoints (plan.json `lower_bound`) / gap = viewpoints / bound - 1",
+                 lambda m: (f"{m['lower_bound']} / {100 * m['gap']:.0f} %" if m.get("lower_bound") else "–"))
     out += table("Table II: planning time (s)", lambda m: f"{m['planning_time_s']:.2f}", _paper2)
     out += table("Path length (m) / estimated scan time (min)",
                  lambda m: f"{m['path_length_m']:.0f} / {m['est_scan_time_s'] / 60:.0f}")
@@ -213,11 +215,13 @@ def draw_map_figure(map_path: Path, name: str, runs: list[Run], out: Path, confi
 
     from scanbot.plan.figure import draw_on
     from scanbot.plan.metrics import seen_cells, viewpoint_cells
+    from scanbot.plan.planner import working_map
     from scanbot.plan.region import find_region
 
     try:
         grid: GridMap = load_map(map_path)
-        region = find_region(grid, config.robot_radius_m, config.start_xy_m)
+        work, cleaning = working_map(grid, config)
+        region = find_region(work, config.robot_radius_m, config.start_xy_m, quiet=True)
     except ScanbotError:
         return None
     n = len(runs)
@@ -232,10 +236,11 @@ def draw_map_figure(map_path: Path, name: str, runs: list[Run], out: Path, confi
         doc = formats.read_plan(out / run.plan_path)
         xy = np.array([[v["x"], v["y"]] for v in doc["viewpoints"]]).reshape(-1, 2)
         legs = [np.asarray(leg["path"]) for leg in doc["legs"]]
-        seen = seen_cells(grid, region.region_targets, viewpoint_cells(grid, xy), config.scan_range_m)
+        seen = seen_cells(work, region.region_targets, viewpoint_cells(work, xy), config.scan_range_m)
         m = run.metrics
         title = f"{run.method}: {m['n_viewpoints']} VPs, cov {100 * m['coverage']:.1f} %"
-        draw_on(ax, grid, xy, [v["kind"] for v in doc["viewpoints"]], legs, seen, title, numbers=False)
+        draw_on(ax, grid, xy, [v["kind"] for v in doc["viewpoints"]], legs, seen, title, numbers=False,
+                cleaning=cleaning)
     for ax in axes.ravel()[n:]:
         ax.set_axis_off()
     fig.suptitle(f"{name}: scan range {config.scan_range_m:g} m, max hop {config.max_hop_m:g} m", fontsize=10)

@@ -27,7 +27,7 @@ from scipy import sparse
 
 log = logging.getLogger(__name__)
 
-CAPS = (4.0, 8.0, 12.0)
+CAPS = (6.0, 10.0)
 """Caps t on y, in units of 1 / max_i |S_i| (on the paper maps the best cap lies between 6 and 12)."""
 
 
@@ -65,7 +65,9 @@ def lower_bound(S: sparse.csr_matrix, target_flat: np.ndarray, n_needed: int,
     if n_needed <= 0:
         return 0, 0.0
     n_cand = S.shape[0]
-    seers = S.T.tocsr() if seers is None else seers  # (n_cells, n_cand)
+    if seers is None:
+        from scanbot.plan.visibility import transpose_sets
+        seers = transpose_sets(S)  # (n_cells, n_cand)
     cells = np.flatnonzero(target_flat)
     n_t = len(cells)
     slack_cells = n_t - n_needed

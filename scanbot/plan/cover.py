@@ -29,7 +29,7 @@ from scanbot.gridmap import GridMap
 from scanbot.plan.bound import lower_bound
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.region import EIGHT, Region
-from scanbot.plan.visibility import VisibilityKernel, segments_clear
+from scanbot.plan.visibility import VisibilityKernel, segments_clear, transpose_sets
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +89,7 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     S = sight.sets(cix, ciy, progress=tick)                             # (n_c, H*W)
     gain = np.diff(S.indptr).astype(np.int64)
     max_s = max(int(gain.max()), 1)
-    seers = S.T.tocsr()                                                  # (H*W, n_c): who sees a cell
+    seers = transpose_sets(S)                                            # (H*W, n_c): who sees a cell
     penalty = _PW * np.exp(-region.clearance_m[ciy, cix])                     # the obstacle term of phi (metres)
     min_gain = max(1, int(math.ceil(config.min_gain_m2 / (res * res) - 1e-9)))
 

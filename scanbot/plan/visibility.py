@@ -269,3 +269,39 @@ class VisibilityKernel:
     def seen(self, cand_ix, cand_iy) -> np.ndarray:
         """Flat indices of the targets seen from a single cell (or the union over several)."""
         return np.unique(self.sets(cand_ix, cand_iy).indices)
+
+
+@nb.njit(cache=True, parallel=True)
+def _transpose(indptr, indices, n_cols, n_parts):
+    """CSR (rows -> cols) to CSR (cols -> rows), rows split into n_parts parallel blocks."""
+    n_rows = indptr.shape[0] - 1
+    bounds = np.linspace(0, n_rows, n_parts + 1).astype(np.int64)
+    part_counts = np.zeros((n_parts, n_cols), dtype=np.int64)
+    for p in nb.prange(n_parts):
+        for k in range(indptr[bounds[p]], indptr[bounds[p + 1]]):
+            part_counts[p, indices[k]] += 1
+    ptr = np.zeros(n_cols + 1, dtype=np.int64)
+    start = np.empty((n_parts, n_cols), dtype=np.int64)
+    total = 0
+    for c in range(n_cols):
+        ptr[c] = total
+        for p in range(n_parts):
+            start[p, c] = total
+            total += part_counts[p, c]
+    ptr[n_cols] = total
+    out = np.empty(indices.shape[0], dtype=np.int32)
+    for p in nb.prange(n_parts):
+        pos = start[p]
+        for r in range(bounds[p], bounds[p + 1]):
+            for k in range(indptr[r], indptr[r + 1]):
+                c = indices[k]
+                out[pos[c]] = r
+                pos[c] += 1
+    return ptr, out
+
+
+def transpose_sets(S: sparse.csr_matrix) -> sparse.csr_matrix:
+    """S transposed, as CSR (who sees each cell): scipy's S.T.tocsr() without its copies, compiled."""
+    indptr, indices = _transpose(S.indptr, S.indices, S.shape[1], max(1, nb.get_num_threads()))
+    return sparse.csr_matrix((np.ones(len(indices), dtype=np.bool_), indices, indptr),
+                             shape=(S.shape[1], S.shape[0]))
