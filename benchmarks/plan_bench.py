@@ -1,11 +1,23 @@
-"""Benchmark of `scanbot plan` on the paper's six Explore-Bench maps and on a large generated floor.
+"""Benchmark of `scanbot plan`: the paper's six Explore-Bench maps, real-robot-style maps, a large floor.
 
-    .venv/bin/python benchmarks/plan_bench.py [--maps DIR] [--no-large] [--markdown]
+    .venv/bin/python benchmarks/plan_bench.py [--maps DIR] [--no-large] [--no-real] [--seeds N]
 
-Each map runs in a fresh child process that first warms up (numba loads its compiled kernels) on a
-tiny room, so "plan s" is the planner's own time and "peak MB" the child's peak resident memory.
-Targets per paper map: coverage >= 99 %, no hop violations, viewpoints <= the paper's, plan < 2 s.
-Large floor (50 m x 30 m at 0.05 m, 600,000 cells): plan < 60 s and < 4 GB.
+Every map runs in a fresh child process that first warms up (numba loads its compiled kernels) on a
+tiny room, so "plan s" is the planner's own time and "peak MB" the child's peak resident memory. All
+runs use the defaults a user gets (`PlanConfig()`: cleaning on, minimum gain 0.25 m2, fast effort).
+
+1. The paper's six maps. Targets: coverage >= 99 %, no hop violations, viewpoints <= the paper's,
+   planning < 1 s (aim 0.5 s); the gap to the lower bound is printed. Aim (issue 14): 55 / 46 / 31 /
+   54 / 67 / 75 viewpoints.
+2. Real-style maps: clean floors (the paper's maps, generated office floors at 0.03-0.1 m) and the same
+   floors through `scanbot.synthetic.robot_noise` (speckle, spray fans through doors and glass, ragged
+   walls, speckled furniture; the model is documented there), one as a raw probability image
+   (`synthetic.save_probability_map`, walls mostly mid-grey). Each noisy map is also planned as the
+   planner did before cleaning existed (`--no-clean --min-gain 0`, labelled "uncleaned"), for the raw
+   coverage it reached. Targets: scans per m2 of cleaned target within 30 % of the clean floor's,
+   cleaned coverage >= 99 %, raw coverage within 5 points of the uncleaned run's, a 1,000 m2 floor at
+   0.1 m in < 20 s (aim 5 s).
+3. A 50 m x 30 m floor at 0.05 m (600,000 cells): plan < 60 s and < 4 GB.
 """
 
 from __future__ import annotations
@@ -17,6 +29,7 @@ import platform
 import resource
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -32,25 +45,53 @@ PAPER = {
     "room": (99.6, 127, 65.68),
     "room_with_corner": (98.9, 89, 10.37),
 }
+AIM = {"corner": 55, "corridor": 46, "loop": 31, "loop_with_corridor": 54, "room": 67, "room_with_corner": 75}
+
+
+def make_grid(spec: dict):
+    """The map of a spec: a ROS YAML, a generated office floor, either through the noise model, or its
+    raw probability picture read back by the map loader."""
+    from scanbot.gridmap import load_map
+    from scanbot.synthetic import office_floor, resample, robot_noise, save_probability_map
+
+    base = spec["base"]
+    if base["kind"] == "yaml":
+        grid = load_map(base["yaml"], image=base.get("image"))
+    else:
+        grid = office_floor(base["width"], base["height"], base["res"], seed=base.get("seed", 0))
+    if spec.get("res") and abs(spec["res"] - grid.resolution_m) > 1e-9:
+        grid = resample(grid, spec["res"])
+    if spec.get("noise") is not None:
+        grid = robot_noise(grid, seed=spec["noise"])
+    if spec.get("probability"):
+        with tempfile.TemporaryDirectory() as tmp:
+            grid = load_map(save_probability_map(grid, Path(tmp) / "map.yaml", seed=spec["noise"] or 0))
+    return grid
 
 
 def child(spec: dict) -> dict:
     """Plan one map (in this process) and return its figures."""
-    from scanbot.gridmap import load_map
+    import time
+
     from scanbot.plan.config import PlanConfig
     from scanbot.plan.planner import plan
-    from scanbot.synthetic import box_room, office_floor
+    from scanbot.synthetic import box_room
 
     plan(box_room(3.0, 2.0, 0.1), PlanConfig())  # warm-up: load the compiled kernels
-    if spec["kind"] == "yaml":
-        grid = load_map(spec["yaml"], image=spec.get("image"))
-    else:
-        grid = office_floor(spec["width"], spec["height"], spec["res"], seed=spec.get("seed", 0))
-    p = plan(grid, PlanConfig())
+    grid = make_grid(spec)
+    cfg = PlanConfig(**spec.get("config", {}))
+    t0 = time.perf_counter()
+    p = plan(grid, cfg)
+    wall = time.perf_counter() - t0
     m = p.metrics
-    return {"cells": int(grid.occupancy.size), "coverage": m["coverage"], "n": m["n_viewpoints"],
-            "steiner": m["n_steiner"], "hops": m["hop_violations"], "length": m["path_length_m"],
-            "time": m["planning_time_s"], "stride": p.stats["lattice_stride"],
+    return {"cells": int(grid.occupancy.size), "res": grid.resolution_m, "coverage": m["coverage"],
+            "coverage_raw": m["coverage_raw"], "n": m["n_viewpoints"], "steiner": m["n_steiner"],
+            "hops": m["hop_violations"], "length": m["path_length_m"], "time": m["planning_time_s"],
+            "wall": wall, "area": p.region["target_area_m2"], "bound": m["lower_bound"], "gap": m["gap"],
+            "unseeable_m2": m.get("unseen_unseeable_cells", 0) * grid.resolution_m ** 2,
+            "below_gain_m2": m.get("unseen_below_gain_cells", 0) * grid.resolution_m ** 2,
+            "cleaned_m2": (p.cleaning.cleaned_cells * grid.resolution_m ** 2) if p.cleaning else 0.0,
+            "stride": p.stats["lattice_stride"],
             "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
@@ -61,51 +102,130 @@ def run_child(spec: dict) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+def table(head: list[str]) -> None:
+    print("| " + " | ".join(head) + " |")
+    print("|" + "|".join("---" for _ in head) + "|")
+
+
+def paper_section(paper_maps: list[tuple[str, dict]]) -> bool:
+    print("## 1. The paper's six maps (0.1 m), defaults")
+    print()
+    table(["map", "coverage %", "viewpoints (Steiner)", "paper", "aim", "lower bound", "gap", "hop viol.",
+           "path m", "plan s", "paper s", "peak MB"])
+    ok = True
+    total = {"n": 0, "paper": 0, "aim": 0}
+    for name, base in paper_maps:
+        r = run_child({"base": base})
+        if "error" in r:
+            print(f"| {name} | – | – | – | – | – | – | – | – | – | – | {r['error']} |")
+            ok = False
+            continue
+        paper = PAPER.get(name)
+        print(f"| {name} | {100 * r['coverage']:.2f} | {r['n']} ({r['steiner']}) | {paper[1] if paper else '–'} "
+              f"| {AIM.get(name, '–')} | {r['bound']} | {100 * r['gap']:.0f} % | {r['hops']} | {r['length']:.1f} "
+              f"| {r['time']:.2f} | {paper[2] if paper else '–'} | {r['peak_mb']:.0f} |")
+        total["n"] += r["n"]
+        total["paper"] += paper[1] if paper else 0
+        total["aim"] += AIM.get(name, 0)
+        ok &= r["coverage"] >= 0.99 and r["hops"] == 0 and r["time"] < 1.0
+        ok &= (paper is None) or r["n"] <= paper[1]
+    if paper_maps:
+        print(f"| all | | {total['n']} | {total['paper']} | {total['aim']} | | | | | | | |")
+    print()
+    return ok
+
+
+def real_section(paper_maps: list[tuple[str, dict]], seeds: int) -> bool:
+    print("## 2. Real-robot-style maps (`synthetic.robot_noise`), defaults")
+    print()
+    print("clean = the floor without noise; noisy = through the noise model, cleaned by default; "
+          "uncleaned = the noisy map planned with `--no-clean --min-gain 0`, as before cleaning existed. "
+          "Scans per m2 are per m2 of the (cleaned) target area.")
+    print()
+    floors = [(f"{n} @ 0.1", {"base": b}) for n, b in paper_maps[:3]]
+    floors += [
+        ("office 24x16 @ 0.05 (lab)", {"base": {"kind": "office", "width": 24.0, "height": 16.0, "res": 0.05, "seed": 11}}),
+        ("office 12x8 @ 0.03", {"base": {"kind": "office", "width": 12.0, "height": 8.0, "res": 0.03, "seed": 12}}),
+        ("office 30x20 @ 0.1", {"base": {"kind": "office", "width": 30.0, "height": 20.0, "res": 0.1, "seed": 13}}),
+        ("office 40x28 @ 0.1, probability image", {"base": {"kind": "office", "width": 40.0, "height": 28.0,
+                                                            "res": 0.1, "seed": 14}, "probability": True}),
+    ]
+    table(["map", "seed", "clean scans/m2", "noisy target m2", "viewpoints", "scans/m2", "vs clean",
+           "coverage %", "unseeable m2", "below gain m2", "raw cov. %", "uncleaned: VPs / raw cov. %",
+           "bound / gap", "plan s"])
+    ok = True
+    for name, spec in floors:
+        clean = run_child({"base": spec["base"]})
+        if "error" in clean:
+            print(f"| {name} | – | {clean['error']} |")
+            ok = False
+            continue
+        c_per = clean["n"] / max(clean["area"], 1e-9)
+        for seed in range(seeds):
+            noisy_spec = {**spec, "noise": 100 + seed}
+            r = run_child(noisy_spec)
+            u = run_child({**noisy_spec, "config": {"clean": False, "min_gain_m2": 0.0}})
+            if "error" in r or "error" in u:
+                print(f"| {name} | {seed} | {r.get('error', u.get('error'))} |")
+                ok = False
+                continue
+            per = r["n"] / max(r["area"], 1e-9)
+            print(f"| {name} | {100 + seed} | {c_per:.3f} | {r['area']:.1f} | {r['n']} | {per:.3f} "
+                  f"| {100 * (per / c_per - 1):+.0f} % | {100 * r['coverage']:.2f} | {r['unseeable_m2']:.1f} "
+                  f"| {r['below_gain_m2']:.1f} | {100 * r['coverage_raw']:.2f} "
+                  f"| {u['n']} / {100 * u['coverage_raw']:.2f} | {r['bound']} / {100 * r['gap']:.0f} % "
+                  f"| {r['time']:.2f} |")
+            ok &= per <= 1.3 * c_per and r["coverage"] >= 0.99 and r["coverage_raw"] >= u["coverage_raw"] - 0.05
+            if r["area"] >= 900 and r["res"] >= 0.1 - 1e-9:
+                ok &= r["time"] < 20.0
+    print()
+    return ok
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--maps", type=Path, default=DEFAULT_MAPS, help="Explore-Bench maps folder (paper/, blueprints/)")
     ap.add_argument("--no-large", action="store_true", help="skip the 600,000-cell floor")
+    ap.add_argument("--no-real", action="store_true", help="skip the real-robot-style maps")
+    ap.add_argument("--no-paper", action="store_true", help="skip the paper's maps")
+    ap.add_argument("--seeds", type=int, default=2, help="noise seeds per real-style floor (default 2)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         print(json.dumps(child(json.loads(args.child))))
         return 0
 
-    specs = []
+    paper_maps = []
     paper_dir = args.maps / "paper"
     for y in sorted(paper_dir.glob("*.yaml")) if paper_dir.is_dir() else []:
         img = args.maps / "blueprints" / f"{y.stem}.pgm"  # three paper YAMLs name a missing image
-        specs.append((y.stem, {"kind": "yaml", "yaml": str(y), "image": str(img) if img.is_file() else None}))
-    if not specs:
+        paper_maps.append((y.stem, {"kind": "yaml", "yaml": str(y), "image": str(img) if img.is_file() else None}))
+    if not paper_maps:
         print(f"(no paper maps under {args.maps}; pass --maps)", file=sys.stderr)
-    if not args.no_large:
-        specs.append(("office 50x30 m @ 0.05", {"kind": "office", "width": 50.0, "height": 30.0, "res": 0.05}))
 
     print(f"# scanbot plan benchmark on {platform.node() or 'this machine'}: {os.cpu_count()} cores, "
-          f"Python {platform.python_version()}, defaults (range 2 m, hop 2 m, radius 0.3 m, coverage 0.99)")
+          f"Python {platform.python_version()}, defaults (range 2 m, hop 2 m, radius 0.3 m, coverage 0.99, "
+          f"cleaning on, min gain 0.25 m2, effort fast)")
     print()
-    head = ("| map | cells | coverage % | viewpoints (Steiner) | paper viewpoints | vs paper | hop viol. "
-            "| path m | plan s | paper s | peak MB |")
-    print(head)
-    print("|" + "|".join("---" for _ in range(head.count("|") - 1)) + "|")
     ok = True
-    for name, spec in specs:
-        r = run_child(spec)
+    if not args.no_paper:
+        ok &= paper_section(paper_maps)
+    if not args.no_real:
+        ok &= real_section(paper_maps, args.seeds)
+    if not args.no_large:
+        print("## 3. Large floor")
+        print()
+        table(["map", "cells", "coverage %", "viewpoints", "lower bound / gap", "plan s", "peak MB"])
+        r = run_child({"base": {"kind": "office", "width": 50.0, "height": 30.0, "res": 0.05}})
         if "error" in r:
-            print(f"| {name} | – | – | – | – | – | – | – | – | – | {r['error']} |")
+            print(f"| office 50x30 m @ 0.05 | – | {r['error']} |")
             ok = False
-            continue
-        paper = PAPER.get(name)
-        pv = f"{paper[1]}" if paper else "–"
-        vs = f"{100 * (r['n'] - paper[1]) / paper[1]:+.0f} %" if paper else "–"
-        ps = f"{paper[2]:.2f}" if paper else "–"
-        print(f"| {name} | {r['cells']:,} | {100 * r['coverage']:.2f} | {r['n']} ({r['steiner']}) | {pv} | {vs} "
-              f"| {r['hops']} | {r['length']:.1f} | {r['time']:.2f} | {ps} | {r['peak_mb']:.0f} |")
-        limit = 2.0 if paper else 60.0
-        ok &= r["coverage"] >= 0.99 and r["hops"] == 0 and r["time"] < limit and r["peak_mb"] < 4096
-        ok &= (paper is None) or r["n"] <= paper[1]
-    print()
-    print("all targets met" if ok else "some targets missed (see the table)")
+        else:
+            print(f"| office 50x30 m @ 0.05 | {r['cells']:,} | {100 * r['coverage']:.2f} | {r['n']} "
+                  f"| {r['bound']} / {100 * r['gap']:.0f} % | {r['time']:.2f} | {r['peak_mb']:.0f} |")
+            ok &= r["coverage"] >= 0.99 and r["hops"] == 0 and r["time"] < 60 and r["peak_mb"] < 4096
+        print()
+    print("all targets met" if ok else "some targets missed (see the tables)")
     return 0
 
 

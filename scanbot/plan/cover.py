@@ -36,6 +36,8 @@ log = logging.getLogger(__name__)
 import os
 _ANYWHERE = os.environ.get("SB_ANY") == "1"
 _PW = float(os.environ.get("SB_PW", "1"))
+_TOP = int(os.environ.get("SB_TOP", "4"))
+_FIRST = os.environ.get("SB_FIRST", "gain")
 VISIBLE_SET_BUDGET = 80_000_000
 """Upper bound on the stored visible-set entries (about 5 bytes each, twice): the lattice is thinned
 until the candidates fit, which keeps a 600,000-cell map well under 4 GB."""
@@ -110,7 +112,7 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     need = math.ceil(config.coverage * region.n_region_targets - 1e-9)
     n_cov = 0
     chosen: list[int] = []
-    k = int(np.argmax(gain))
+    k = int(np.argmax(gain)) if _FIRST == "gain" else int(np.argmax(gain / max_s - penalty))
     stop = "coverage target met"
     relays = 0
     given_up = np.zeros(n_c, dtype=bool)  # goals that relays cannot bring into H
@@ -264,24 +266,39 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
     nbrs = {a: set(linked(a, [b for b in alive if b != a])) for a in alive}
 
     def connected_after(drop, add_node: int | None = None) -> bool:
-        """Is the hop graph connected once ``drop`` (a node or a set of nodes) leaves (and ``add_node`` joins)?"""
-        nodes = set(alive) - (drop if isinstance(drop, set) else {drop})
+        """Does the hop graph stay connected once ``drop`` (a node or a set of nodes) leaves (and
+        ``add_node`` joins)? It does when the dropped nodes' neighbours (and the new node) still reach
+        each other: a search from one of them that stops as soon as it has met them all."""
+        drops = drop if isinstance(drop, set) else {drop}
+        nodes = set(alive) - drops
         extra: set[int] = set()
         if add_node is not None:
             extra = set(linked(add_node, list(nodes)))
-            nodes.add(add_node)
-        if len(nodes) <= 1:
+            if not extra and nodes:
+                return False
+        must = set().union(*(nbrs[d] for d in drops)) - drops
+        if add_node is not None:
+            must.add(add_node)
+        if len(must) <= 1:
             return True
-        first = next(iter(nodes))
+        first = next(iter(must))
         todo, seen = [first], {first}
-        while todo:
+        left = len(must) - 1
+        while todo and left:
             a = todo.pop()
-            nxt = extra if a == add_node else (nbrs[a] & nodes) | ({add_node} if a in extra else set())
+            if a == add_node:
+                nxt = extra
+            else:
+                nxt = nbrs[a] - drops
+                if a in extra:
+                    nxt = nxt | {add_node}
             for b in nxt:
                 if b not in seen:
                     seen.add(b)
+                    if b in must:
+                        left -= 1
                     todo.append(b)
-        return len(seen) == len(nodes)
+        return left == 0
 
     def commit(drop, add_node: int | None = None) -> None:
         for d in (drop if isinstance(drop, set) else {drop}):
@@ -326,7 +343,7 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
             u = only_by(k)
             value = gain + np.bincount(seers[u].indices, minlength=n_c) + tie  # what c would see anew
             value[alive] = -1
-            top = np.argpartition(-value, 4)[:4] if n_c > 4 else np.arange(n_c)
+            top = np.argpartition(-value, _TOP)[:_TOP] if n_c > _TOP else np.arange(n_c)
             for c in top[np.argsort(-value[top])]:
                 if value[c] <= len(u) + 1e-3:
                     break

@@ -72,14 +72,16 @@ def _astar(drivable, sx, sy, gx, gy, g_buf, parent, stamp, run):
 
 @nb.njit(cache=True)
 def _string_pull(drivable, xs, ys):
-    """Indices of the cells kept when the cell path is shortened by line of sight."""
+    """Indices of the cells kept when the cell path is shortened by line of sight: from each kept cell,
+    the path goes straight to the last cell of the run that it sees without a break (linear in the
+    path length, where looking back from the far end was quadratic)."""
     n = xs.shape[0]
     keep = [0]
     i = 0
     while i < n - 1:
-        j = n - 1
-        while j > i + 1 and not segment_clear(drivable, xs[i], ys[i], xs[j], ys[j]):
-            j -= 1
+        j = i + 1
+        while j + 1 < n and segment_clear(drivable, xs[i], ys[i], xs[j + 1], ys[j + 1]):
+            j += 1
         keep.append(j)
         i = j
     return keep
