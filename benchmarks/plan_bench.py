@@ -4,7 +4,7 @@
 
 Every map runs in a fresh child process that first warms up (numba loads its compiled kernels) on a
 tiny room, so "plan s" is the planner's own time and "peak MB" the child's peak resident memory. All
-runs use the defaults a user gets (`PlanConfig()`: cleaning on, minimum gain 0.25 m2, fast effort).
+runs use the defaults a user gets (`PlanConfig()`: cleaning on, minimum gain 0.25 m2).
 
 1. The paper's six maps. Targets: coverage >= 99 %, no hop violations, viewpoints <= the paper's,
    planning < 1 s (aim 0.5 s); the gap to the lower bound is printed. Aim (issue 14): 55 / 46 / 31 /
@@ -205,7 +205,7 @@ def main() -> int:
 
     print(f"# scanbot plan benchmark on {platform.node() or 'this machine'}: {os.cpu_count()} cores, "
           f"Python {platform.python_version()}, defaults (range 2 m, hop 2 m, radius 0.3 m, coverage 0.99, "
-          f"cleaning on, min gain 0.25 m2, effort fast)")
+          f"cleaning on, min gain 0.25 m2)")
     print()
     ok = True
     if not args.no_paper:

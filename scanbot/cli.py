@@ -103,7 +103,7 @@ def _minutes(seconds: float) -> str:
 # --------------------------------------------------------------------------- plan
 
 def _add_plan_options(p: argparse.ArgumentParser, method: bool = True) -> None:
-    from scanbot.plan.config import EFFORTS, METHOD_NAMES, PlanConfig
+    from scanbot.plan.config import METHOD_NAMES, PlanConfig
     d = PlanConfig()
     g = p.add_argument_group("planner")
     if method:
@@ -134,9 +134,6 @@ def _add_plan_options(p: argparse.ArgumentParser, method: bool = True) -> None:
     g.add_argument("--min-gain", type=float, default=d.min_gain_m2, metavar="M2",
                    help=f"add no scan that newly sees less than this target area, unless the hop rule needs it "
                         f"(default {d.min_gain_m2} m2; 0: any gain, as the paper)")
-    g.add_argument("--effort", choices=EFFORTS, default=d.effort,
-                   help="fast (default): greedy cover and local search; thorough: then a CP-SAT search over the "
-                        "hop graph, warm-started from the greedy cover (seconds to a minute)")
     c = p.add_argument_group("map cleaning (docs/formats.md, 'Map cleaning')")
     c.add_argument("--clean", dest="clean", action="store_true", default=d.clean,
                    help="clean the map before planning (default): speckle in open floor becomes free; free "
@@ -171,7 +168,7 @@ def _plan_config(args):
                       coverage=args.coverage, start_xy_m=args.start, eta=args.eta,
                       capture_time_s=args.capture_time, speed_mps=args.speed,
                       candidate_spacing_m=args.candidate_spacing, tsp_time_limit_s=args.tsp_time,
-                      prune=not args.no_prune, min_gain_m2=args.min_gain, effort=args.effort,
+                      prune=not args.no_prune, min_gain_m2=args.min_gain,
                       clean=args.clean, clean_speck_m=args.clean_speck, clean_sliver_m=args.clean_sliver)
 
 

@@ -11,8 +11,6 @@ from scanbot.errors import ConfigError
 METHOD_NAMES = ("scanbot", "bcd", "contour", "grid", "gkvm", "nbv")
 """``scanbot`` is the paper's planner; the others are its baselines (Tables I-II)."""
 
-EFFORTS = ("fast", "thorough")
-
 
 @dataclass(frozen=True)
 class PlanConfig:
@@ -53,11 +51,6 @@ class PlanConfig:
     min_gain_m2: float = 0.25
     """The set cover adds no viewpoint that newly sees less than this much target area (m2), unless the
     hop rule needs it as a relay. 0: any gain counts (the paper's rule)."""
-    effort: str = "fast"
-    """fast: greedy cover and local search. thorough: then a CP-SAT search over the hop graph, warm
-    started from the greedy cover, for up to thorough_time_s."""
-    thorough_time_s: float = 30.0
-    """thorough: time limit of the CP-SAT search, seconds."""
     grid_spacing_m: float = 2.0
     """grid: spacing of the square grid of scans (Matterport advises 1.5-2.5 m)."""
     lane_spacing_m: float | None = None
@@ -90,10 +83,6 @@ class PlanConfig:
                 raise ConfigError(f"{name} must be a number >= 0, got {val!r}")
         if self.clean_sliver_m is not None and not (math.isfinite(self.clean_sliver_m) and self.clean_sliver_m >= 0):
             raise ConfigError(f"clean_sliver_m must be a number >= 0, got {self.clean_sliver_m!r}")
-        if self.effort not in EFFORTS:
-            raise ConfigError(f"effort must be one of {', '.join(EFFORTS)}, got {self.effort!r}")
-        if not (math.isfinite(self.thorough_time_s) and self.thorough_time_s > 0):
-            raise ConfigError(f"thorough_time_s must be a positive number, got {self.thorough_time_s!r}")
         if self.eta is not None and not (0 <= self.eta < 1):
             raise ConfigError(f"eta must be in [0, 1), got {self.eta!r}")
         if not (math.isfinite(self.tsp_time_limit_s) and self.tsp_time_limit_s >= 0):

@@ -33,11 +33,11 @@ from scanbot.plan.visibility import VisibilityKernel, segments_clear, transpose_
 
 log = logging.getLogger(__name__)
 
-import os
-_ANYWHERE = os.environ.get("SB_ANY") == "1"
-_PW = float(os.environ.get("SB_PW", "1"))
-_TOP = int(os.environ.get("SB_TOP", "4"))
-_FIRST = os.environ.get("SB_FIRST", "gain")
+RELOCATE_TRIES = 8
+"""Local search: a viewpoint is offered the candidates that would see the most in its place, best first,
+until one keeps the hop graph connected (4 gave 59 viewpoints on the paper's corner map, 8 gives 58;
+the other five maps are the same)."""
+
 VISIBLE_SET_BUDGET = 80_000_000
 """Upper bound on the stored visible-set entries (about 5 bytes each, twice): the lattice is thinned
 until the candidates fit, which keeps a 600,000-cell map well under 4 GB."""
@@ -92,7 +92,7 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     gain = np.diff(S.indptr).astype(np.int64)
     max_s = max(int(gain.max()), 1)
     seers = transpose_sets(S)                                            # (H*W, n_c): who sees a cell
-    penalty = _PW * np.exp(-region.clearance_m[ciy, cix])                     # the obstacle term of phi (metres)
+    penalty = np.exp(-region.clearance_m[ciy, cix])                     # the obstacle term of phi (metres)
     min_gain = max(1, int(math.ceil(config.min_gain_m2 / (res * res) - 1e-9)))
 
     # the hop region H on the lattice: candidates within max hop and in sight of a chosen viewpoint
@@ -112,7 +112,7 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     need = math.ceil(config.coverage * region.n_region_targets - 1e-9)
     n_cov = 0
     chosen: list[int] = []
-    k = int(np.argmax(gain)) if _FIRST == "gain" else int(np.argmax(gain / max_s - penalty))
+    k = int(np.argmax(gain))
     stop = "coverage target met"
     relays = 0
     given_up = np.zeros(n_c, dtype=bool)  # goals that relays cannot bring into H
@@ -143,7 +143,7 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
             break
         worth = gain >= min_gain
         in_h = in_hop[ciy // s, cix // s]
-        ok = (in_h if _ANYWHERE else contour[ciy // s, cix // s]) & worth
+        ok = contour[ciy // s, cix // s] & worth
         if not ok.any():  # nothing worth a scan on the contour: anywhere in H
             ok = in_h & worth
         if ok.any():
@@ -343,7 +343,7 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
             u = only_by(k)
             value = gain + np.bincount(seers[u].indices, minlength=n_c) + tie  # what c would see anew
             value[alive] = -1
-            top = np.argpartition(-value, _TOP)[:_TOP] if n_c > _TOP else np.arange(n_c)
+            top = np.argpartition(-value, RELOCATE_TRIES)[:RELOCATE_TRIES] if n_c > RELOCATE_TRIES else np.arange(n_c)
             for c in top[np.argsort(-value[top])]:
                 if value[c] <= len(u) + 1e-3:
                     break
