@@ -140,7 +140,8 @@ def real_section(paper_maps: list[tuple[str, dict]], seeds: int) -> bool:
     print()
     print("clean = the floor without noise; noisy = through the noise model, cleaned by default; "
           "uncleaned = the noisy map planned with `--no-clean --min-gain 0`, as before cleaning existed. "
-          "Scans per m2 are per m2 of the (cleaned) target area.")
+          "Scans per m2 are per m2 of the (cleaned) target area. \"of the seeable\" divides the seen cells "
+          "by the target cells some drivable position sees within the scan range.")
     print()
     floors = [(f"{n} @ 0.1", {"base": b}) for n, b in paper_maps[:3]]
     floors += [
@@ -150,9 +151,9 @@ def real_section(paper_maps: list[tuple[str, dict]], seeds: int) -> bool:
         ("office 40x28 @ 0.1, probability image", {"base": {"kind": "office", "width": 40.0, "height": 28.0,
                                                             "res": 0.1, "seed": 14}, "probability": True}),
     ]
-    table(["map", "seed", "clean scans/m2", "noisy target m2", "viewpoints", "scans/m2", "vs clean",
-           "coverage %", "unseeable m2", "below gain m2", "raw cov. %", "uncleaned: VPs / raw cov. %",
-           "bound / gap", "plan s"])
+    table(["map", "seed", "clean: scans/m2 / cov. %", "noisy target m2", "viewpoints", "scans/m2", "vs clean",
+           "coverage %", "of the seeable %", "unseeable m2", "below gain m2", "raw cov. %",
+           "uncleaned: VPs / raw cov. %", "bound / gap", "plan s"])
     ok = True
     for name, spec in floors:
         clean = run_child({"base": spec["base"]})
@@ -170,8 +171,10 @@ def real_section(paper_maps: list[tuple[str, dict]], seeds: int) -> bool:
                 ok = False
                 continue
             per = r["n"] / max(r["area"], 1e-9)
-            print(f"| {name} | {100 + seed} | {c_per:.3f} | {r['area']:.1f} | {r['n']} | {per:.3f} "
-                  f"| {100 * (per / c_per - 1):+.0f} % | {100 * r['coverage']:.2f} | {r['unseeable_m2']:.1f} "
+            seeable = r["coverage"] * r["area"] / max(r["area"] - r["unseeable_m2"], 1e-9)
+            print(f"| {name} | {100 + seed} | {c_per:.3f} / {100 * clean['coverage']:.2f} | {r['area']:.1f} "
+                  f"| {r['n']} | {per:.3f} | {100 * (per / c_per - 1):+.0f} % | {100 * r['coverage']:.2f} "
+                  f"| {100 * seeable:.2f} | {r['unseeable_m2']:.1f} "
                   f"| {r['below_gain_m2']:.1f} | {100 * r['coverage_raw']:.2f} "
                   f"| {u['n']} / {100 * u['coverage_raw']:.2f} | {r['bound']} / {100 * r['gap']:.0f} % "
                   f"| {r['time']:.2f} |")

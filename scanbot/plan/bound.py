@@ -59,7 +59,8 @@ def lower_bound(S: sparse.csr_matrix, target_flat: np.ndarray, n_needed: int,
     """(bound, dual value): at least ``bound`` candidates are needed to see ``n_needed`` of the target cells.
 
     S : (n_cand, n_cells) bool CSR, the candidates' visible sets. target_flat : (n_cells,) bool, the
-    target cells that count (T). Cells that no candidate sees get y = 0 and still count in |T|.
+    target cells that count. T is those of them that some candidate sees (no set of candidates sees
+    the others, so leaving them out keeps the bound valid and makes it tighter).
     seers : S transposed to CSR, when the caller has it.
     """
     if n_needed <= 0:
@@ -69,13 +70,14 @@ def lower_bound(S: sparse.csr_matrix, target_flat: np.ndarray, n_needed: int,
         from scanbot.plan.visibility import transpose_sets
         seers = transpose_sets(S)  # (n_cells, n_cand)
     cells = np.flatnonzero(target_flat)
-    n_t = len(cells)
-    slack_cells = n_t - n_needed
     cnt = np.diff(seers.indptr)[cells]
     seen_by_some = cells[cnt > 0]
-    order = seen_by_some[np.argsort(cnt[cnt > 0], kind="stable")].astype(np.int64)
-    if len(order) < n_needed:
+    # cells that no candidate sees can never count: T is the cells some candidate sees
+    n_t = len(seen_by_some)
+    if n_t < n_needed:
         return 0, 0.0  # not reachable with these candidates: no useful bound
+    slack_cells = n_t - n_needed
+    order = seen_by_some[np.argsort(cnt[cnt > 0], kind="stable")].astype(np.int64)
     ptr, idx = seers.indptr, seers.indices
     max_set = max(int(np.diff(S.indptr).max()), 1)
     best = 0.0
