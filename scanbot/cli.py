@@ -131,6 +131,9 @@ def _add_plan_options(p: argparse.ArgumentParser, method: bool = True) -> None:
     g.add_argument("--tsp-time", type=float, default=d.tsp_time_limit_s, metavar="S",
                    help="seconds of guided local search for the tour (default 0: local optimum only)")
     g.add_argument("--no-prune", action="store_true", help="keep the greedy cover as it is (no local search)")
+    g.add_argument("--obstacle-length", type=float, default=d.obstacle_length_m, metavar="M",
+                   help=f"length scale of phi's obstacle term exp(-d_obs / L), metres (default {d.obstacle_length_m}: "
+                        "the paper's exp(-d_obs) in metres; smaller values let scans stand in doorways)")
     g.add_argument("--min-gain", type=float, default=d.min_gain_m2, metavar="M2",
                    help=f"add no scan that newly sees less than this target area, unless the hop rule needs it "
                         f"(default {d.min_gain_m2} m2; 0: any gain, as the paper)")
@@ -168,7 +171,7 @@ def _plan_config(args):
                       coverage=args.coverage, start_xy_m=args.start, eta=args.eta,
                       capture_time_s=args.capture_time, speed_mps=args.speed,
                       candidate_spacing_m=args.candidate_spacing, tsp_time_limit_s=args.tsp_time,
-                      prune=not args.no_prune, min_gain_m2=args.min_gain,
+                      prune=not args.no_prune, min_gain_m2=args.min_gain, obstacle_length_m=args.obstacle_length,
                       clean=args.clean, clean_speck_m=args.clean_speck, clean_sliver_m=args.clean_sliver)
 
 

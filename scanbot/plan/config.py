@@ -48,6 +48,9 @@ class PlanConfig:
     """Cleaning: a cluster of non-free cells that fits in a square of this side, in open floor, is speckle."""
     clean_sliver_m: float | None = None
     """Cleaning: free parts narrower than this go. None: the robot radius (at least 3 cells)."""
+    obstacle_length_m: float = 1.0
+    """Length scale of the obstacle term of phi (Eq. 6), exp(-d_obs / obstacle_length_m), d_obs the
+    clearance in metres. 1 m: the paper's exp(-d_obs) in metres."""
     min_gain_m2: float = 0.25
     """The set cover adds no viewpoint that newly sees less than this much target area (m2), unless the
     hop rule needs it as a relay. 0: any gain counts (the paper's rule)."""
@@ -67,7 +70,7 @@ class PlanConfig:
     def __post_init__(self) -> None:
         if self.method not in METHOD_NAMES:
             raise ConfigError(f"method must be one of {', '.join(METHOD_NAMES)}, got {self.method!r}")
-        positive = ("scan_range_m", "max_hop_m", "capture_time_s", "speed_mps", "candidate_spacing_m",
+        positive = ("scan_range_m", "max_hop_m", "capture_time_s", "speed_mps", "candidate_spacing_m", "obstacle_length_m",
                     "roadmap_max_edge_m", "grid_spacing_m", "gkvm_variance_threshold")
         for name in positive:
             val = getattr(self, name)

@@ -92,7 +92,7 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     gain = np.diff(S.indptr).astype(np.int64)
     max_s = max(int(gain.max()), 1)
     seers = transpose_sets(S)                                            # (H*W, n_c): who sees a cell
-    penalty = np.exp(-region.clearance_m[ciy, cix])                     # the obstacle term of phi (metres)
+    penalty = np.exp(-region.clearance_m[ciy, cix] / config.obstacle_length_m)  # the obstacle term of phi
     min_gain = max(1, int(math.ceil(config.min_gain_m2 / (res * res) - 1e-9)))
 
     # the hop region H on the lattice: candidates within max hop and in sight of a chosen viewpoint
