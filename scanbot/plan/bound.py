@@ -10,7 +10,7 @@ By weak duality every dual-feasible (y, t) bounds the LP from below, and the LP 
 solution, so ceil(dual value) viewpoints are needed. The hop rule only adds constraints, so the bound
 holds for hop-feasible plans too. ``y`` comes from dual ascent: cells in order of how few candidates see
 them (the cells that force viewpoints first), each raised to the smallest slack 1 - sum_{j in S_i} y_j
-among the candidates that see it, capped at t; t is the best of a few caps. Feasibility holds by
+among the candidates that see it, capped at t (CAPS). Feasibility holds by
 construction and is checked again before the value is returned, so the bound is exact arithmetic on a
 feasible point, not a solver's tolerance.
 """
@@ -27,7 +27,7 @@ from scipy import sparse
 
 log = logging.getLogger(__name__)
 
-CAPS = (6.0, 10.0)
+CAPS = (8.0,)
 """Caps t on y, in units of 1 / max_i |S_i| (on the paper maps the best cap lies between 6 and 12)."""
 
 

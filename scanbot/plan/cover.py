@@ -29,7 +29,7 @@ from scanbot.gridmap import GridMap
 from scanbot.plan.bound import lower_bound
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.region import EIGHT, Region
-from scanbot.plan.visibility import VisibilityKernel, segments_clear, transpose_sets
+from scanbot.plan.visibility import VisibilityKernel, add_counts, segments_clear, transpose_sets
 
 log = logging.getLogger(__name__)
 
@@ -125,7 +125,7 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
         covered[new] = True
         n_cov += len(new)
         if len(new):
-            gain -= np.bincount(seers[new].indices, minlength=n_c)
+            add_counts(gain, seers.indptr, seers.indices, new, -1)
         hop_cells = hop.seen([cix[k]], [ciy[k]])
         hc = cand_id[hop_cells]
         hc = hc[hc >= 0]
@@ -320,11 +320,11 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
         if sign > 0:
             fresh = c[seen_count[c] == 0]
             seen_count[c] += 1
-            gain[:] -= np.bincount(seers[fresh].indices, minlength=n_c)
+            add_counts(gain, seers.indptr, seers.indices, fresh, -1)
         else:
             seen_count[c] -= 1
             lost = c[seen_count[c] == 0]
-            gain[:] += np.bincount(seers[lost].indices, minlength=n_c)
+            add_counts(gain, seers.indptr, seers.indices, lost, 1)
 
     for _ in range(20):  # passes; each pass either shrinks the set or grows the slack
         changed = False

@@ -268,7 +268,25 @@ class VisibilityKernel:
 
     def seen(self, cand_ix, cand_iy) -> np.ndarray:
         """Flat indices of the targets seen from a single cell (or the union over several)."""
-        return np.unique(self.sets(cand_ix, cand_iy).indices)
+        cand_ix = np.atleast_1d(np.asarray(cand_ix, dtype=np.int64))
+        cand_iy = np.atleast_1d(np.asarray(cand_iy, dtype=np.int64))
+        if len(cand_ix) != 1:
+            return np.unique(self.sets(cand_ix, cand_iy).indices)
+        out = np.empty((1, len(self._off_delta)), dtype=np.bool_)
+        flat_p = (cand_iy + self.pad) * self._wp + (cand_ix + self.pad)
+        _visible_chunk(self._front, self._target, flat_p, self._off_delta, self._win_delta,
+                       self.table.ptr, self.table.hidden, out)
+        o = np.flatnonzero(out[0])  # offsets are distinct, so the cells are too (sorted below)
+        tab = self.table.disk
+        return np.sort((cand_iy[0] + tab.dy[o]) * self.shape[1] + cand_ix[0] + tab.dx[o])
+
+
+@nb.njit(cache=True)
+def add_counts(counts, seers_ptr, seers_idx, cells, sign):
+    """counts[c] += sign for every candidate c that sees one of ``cells`` (the rows of seers)."""
+    for j in cells:
+        for p in range(seers_ptr[j], seers_ptr[j + 1]):
+            counts[seers_idx[p]] += sign
 
 
 @nb.njit(cache=True, parallel=True)
