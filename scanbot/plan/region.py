@@ -6,8 +6,8 @@ Definitions (fixed in DEVELOPERS.md, restated in docs/formats.md):
   non-free cell; cells outside the image count as non-free) is at least the robot radius.
 * target: a free cell in an 8-connected free component that holds at least one reachable cell.
 * region: the robot can only drive inside one 4-connected component of reachable cells (A* does not
-  cut corners, so diagonal-only links are no links). The region is the component of the start, or
-  the largest one when no start is given. Its targets are the target cells of the free components
+  cut corners, so diagonal-only links are no links). The region is the component of the start
+  (``--start``, or else ``default_start``: where a SLAM robot started, or the largest region). Its targets are the target cells of the free components
   that the region touches; every other target is "left out" and reported.
 """
 
@@ -101,27 +101,29 @@ def find_region(grid: GridMap, robot_radius_m: float, start_xy_m: tuple[float, f
             cy, cx = np.nonzero(same)
             k = int(np.argmin((cx - ix) ** 2 + (cy - iy) ** 2))
             d = float(np.hypot(cx[k] - ix, cy[k] - iy)) * grid.resolution_m
-            (log.debug if quiet else log.warning)("start (%g, %g) is %.2f m from a wall, closer than the robot radius; "
-                        "starting from the nearest reachable cell, %.2f m away", x, y, clr[iy, ix], d)
+            (log.debug if quiet else log.warning)(
+                "start (%g, %g) is %.2f m from a wall, closer than the robot radius; starting from the "
+                "nearest reachable cell, %.2f m away", x, y, clr[iy, ix], d)
             ix, iy = int(cx[k]), int(cy[k])
         start_cell = (ix, iy)
         region_label = labels[iy, ix]
     else:
-        start_cell, region_label, start_source = default_start(grid, reach, labels, clr)
+        start_cell, region_label, source = default_start(grid, reach, labels, clr)
     drivable = labels == region_label
 
     free_lab, _ = ndimage.label(grid.free, structure=EIGHT)
     touched = np.unique(free_lab[drivable])
     region_targets = np.isin(free_lab, touched[touched > 0]) & targets
     left_out = int((targets & ~region_targets).sum())
-    if n_regions > 1 and not quiet:
-        log.warning("map has %d separate drivable regions for a robot of radius %g m; planning the one "
-                    "%s (%.1f m2 of targets), leaving out %.1f m2 of targets elsewhere", n_regions,
-                    robot_radius_m, "of the start" if start_xy_m is not None else "that is largest",
-                    region_targets.sum() * grid.resolution_m ** 2, left_out * grid.resolution_m ** 2)
+    if n_regions > 1 and not quiet:  # a warning only when targets are really left out
+        (log.warning if left_out else log.info)(
+            "map has %d separate drivable regions for a robot of radius %g m; planning the one of the start "
+            "(%s: %.1f m2 of targets), leaving out %.1f m2 of targets elsewhere", n_regions, robot_radius_m,
+            "--start" if start_xy_m is not None else source, region_targets.sum() * grid.resolution_m ** 2,
+            left_out * grid.resolution_m ** 2)
     return Region(clearance_m=clr, reachable=reach, targets=targets, drivable=drivable,
                   region_targets=region_targets, start_cell=start_cell, n_regions=int(n_regions),
-                  left_out_targets=left_out, start_source="given" if start_xy_m is not None else start_source)
+                  left_out_targets=left_out, start_source="given" if start_xy_m is not None else source)
 
 
 def default_start(grid: GridMap, reach: np.ndarray, labels: np.ndarray,
