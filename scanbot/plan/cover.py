@@ -300,6 +300,25 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
                     todo.append(b)
         return left == 0
 
+    def parts_without(k: int) -> dict[int, int]:
+        """The parts of the hop graph without ``k`` that hold a neighbour of k: {node: part}. Moving k to
+        a candidate keeps the graph connected iff the candidate links to every part (one part: k may
+        simply go)."""
+        part: dict[int, int] = {}
+        for start in nbrs[k]:
+            if start in part:
+                continue
+            pid = len(set(part.values()))
+            part[start] = pid
+            todo = [start]
+            while todo:
+                a = todo.pop()
+                for b in nbrs[a]:
+                    if b != k and b not in part:
+                        part[b] = pid
+                        todo.append(b)
+        return part
+
     def commit(drop, add_node: int | None = None) -> None:
         for d in (drop if isinstance(drop, set) else {drop}):
             alive.remove(d)
@@ -326,6 +345,7 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
             lost = c[seen_count[c] == 0]
             add_counts(gain, seers.indptr, seers.indices, lost, 1)
 
+    scratch = np.zeros(n_c, dtype=np.int64)
     for _ in range(20):  # passes; each pass either shrinks the set or grows the slack
         changed = False
         for _, k in sorted((len(only_by(k)), k) for k in alive):
@@ -341,13 +361,21 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
             if k not in nbrs:
                 continue
             u = only_by(k)
-            value = gain + np.bincount(seers[u].indices, minlength=n_c) + tie  # what c would see anew
+            add_counts(scratch, seers.indptr, seers.indices, u, 1)
+            value = gain + scratch + tie  # what c would see anew
+            add_counts(scratch, seers.indptr, seers.indices, u, -1)
             value[alive] = -1
             top = np.argpartition(-value, RELOCATE_TRIES)[:RELOCATE_TRIES] if n_c > RELOCATE_TRIES else np.arange(n_c)
+            part = None
             for c in top[np.argsort(-value[top])]:
                 if value[c] <= len(u) + 1e-3:
                     break
-                if connected_after(k, int(c)):
+                if part is None:
+                    part = parts_without(k)
+                    n_parts = len(set(part.values()))
+                others = [b for b in alive if b != k]
+                links = linked(int(c), others) if others else []
+                if not others or (links and len({part[b] for b in links if b in part}) == n_parts):
                     add(k, -1)
                     add(int(c), +1)
                     slack += int(value[c]) - len(u)
