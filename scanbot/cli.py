@@ -186,7 +186,8 @@ def coverage_shortfall(plan) -> str | None:
         parts.append(f"{m['unseen_unseeable_cells'] * a:.1f} m2 no drivable position can see within "
                      f"{c.scan_range_m:g} m")
         parts.append(f"{m['unseen_below_gain_cells'] * a:.1f} m2 only in pieces below the minimum gain of "
-                     f"{c.min_gain_m2:g} m2 per scan")
+                     f"{c.min_gain_m2:g} m2 per scan" if c.min_gain_m2 > 0 else
+                     f"{m['unseen_below_gain_cells'] * a:.1f} m2 that a drivable position sees but the plan does not")
     return (f"coverage {100 * m['coverage']:.2f} % is below the target {100 * c.coverage:g} %"
             + (": of the rest, " + ", ".join(parts) if parts else f": {plan.stats.get('cover_stop', '')}"))
 
