@@ -27,6 +27,9 @@ def test_bench_tolerates_failures_and_timeouts(tmp_path):
     assert doc["format"] == "scanbot.bench/1" and len(doc["runs"]) == 4
     md = (out / RESULTS_MD).read_text()
     assert "Table I" in md and "Table II" in md and "– (" in md
+    bound = by[("room", "scanbot")].metrics["lower_bound"]
+    assert 1 <= bound <= by[("room", "scanbot")].metrics["n_viewpoints"]
+    assert f"| scanbot | {bound} / " in md  # the certificate row: bound / gap
     assert (out / "fig_room.png").is_file()
     assert (out / "plans" / "room" / "scanbot" / "plan.json").is_file()
 

@@ -265,3 +265,21 @@ def test_plan_exit_code_says_the_target_was_missed(tmp_path):
     assert r.returncode == 0, r.stderr
     doc = json.loads((tmp_path / "b" / "plan.json").read_text())
     assert doc["metrics"]["lower_bound"] >= 1 and "cleaned_cells" in doc["metrics"]
+
+
+def test_plan_picture_shows_what_cleaning_ignored(tmp_path):
+    from PIL import Image
+
+    from scanbot.plan.figure import DROPPED_RGB, map_rgb
+
+    g = box_room(4.0, 3.0, resolution_m=0.05, margin_m=3.0)
+    occ = g.occupancy.copy()
+    y = occ.shape[0] // 2
+    occ[y, occ.shape[1] - 61:] = FREE  # a one-cell ray through the right wall
+    noisy = GridMap(occ, 0.05)
+    p = plan(noisy, PlanConfig())
+    img = map_rgb(noisy, p.seen, p.cleaning)
+    assert np.allclose(img[y, -5], DROPPED_RGB)  # the ray is drawn as ignored, not as unseen floor
+    from scanbot.plan.figure import save_plan_figure
+    path = save_plan_figure(noisy, p, tmp_path / "plan.png")
+    assert Image.open(path).size[0] > 500
