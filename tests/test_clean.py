@@ -283,3 +283,9 @@ def test_plan_picture_shows_what_cleaning_ignored(tmp_path):
     from scanbot.plan.figure import save_plan_figure
     path = save_plan_figure(noisy, p, tmp_path / "plan.png")
     assert Image.open(path).size[0] > 500
+
+
+def test_a_map_that_cleaning_empties_says_so():
+    from scanbot.errors import PlanError
+    with pytest.raises(PlanError, match="--no-clean"):
+        plan(box_room(3.0, 0.2, 0.05), PlanConfig())

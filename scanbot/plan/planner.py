@@ -135,7 +135,13 @@ def plan(grid: GridMap, config: PlanConfig = PlanConfig(), progress: Progress | 
 
     t0 = time.perf_counter()
     work, cleaning = working_map(grid, config)
-    region = find_region(work, config.robot_radius_m, config.start_xy_m)
+    try:
+        region = find_region(work, config.robot_radius_m, config.start_xy_m)
+    except PlanError as exc:
+        if cleaning is None or not cleaning.dropped.any():
+            raise
+        raise PlanError(f"{exc} after map cleaning ignored {int(cleaning.dropped.sum())} free cells narrower than "
+                        f"{cleaning.sliver_cells * grid.resolution_m:g} m; try --no-clean or a smaller --clean-sliver") from None
     tour = METHODS[config.method](work, region, config, progress)
     result = finish_plan(work, region, config, config.method, tour.cells, tour.kinds, t0, tour.stats,
                          raw=grid, cleaning=cleaning, seeable=tour.seeable)
