@@ -207,7 +207,7 @@ def _print_plan_summary(plan, out: Path, written: list[Path]) -> None:
          f"{cl.made_free.sum() * a:.2f} m2 of speckle made free ({cl.cleaned_cells} cells)"),
         ("" if start is None else f"  start        ({start[0]:.2f}, {start[1]:.2f}) m: "
          + {"given": "--start", "map origin": "the reachable cell nearest the map origin (0, 0)",
-            "largest open area": "the most open spot of the largest region ((0, 0) is not in it)"}
+            "largest open area": "the most open spot of the largest region ((0, 0) is in no main drivable region)"}
          .get(r.get("start_source"), r.get("start_source", ""))),
         f"  viewpoints   {m['n_viewpoints']} ({m['n_steiner']} Steiner)"
         + (f"; lower bound {m['lower_bound']}, gap {100 * m['gap']:.0f} %" if m.get("lower_bound") else ""),
