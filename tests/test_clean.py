@@ -15,7 +15,7 @@ from scanbot.plan.bound import lower_bound
 from scanbot.plan.clean import clean_map, sliver_cells
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.cover import greedy_cover
-from scanbot.plan.planner import plan, working_map
+from scanbot.plan.planner import plan
 from scanbot.plan.region import find_region
 from scanbot.plan.visibility import VisibilityKernel, transpose_sets
 from scanbot.synthetic import box_room, office_floor, robot_noise
@@ -215,12 +215,10 @@ def test_bound_of_a_corridor_by_hand():
 
 
 def test_transpose_matches_scipy():
-    rng = np.random.default_rng(0)
     from scipy import sparse
     S = sparse.random(40, 300, density=0.1, random_state=1, format="csr").astype(bool)
     T = transpose_sets(S)
-    assert (T != S.T.tocsr()).nnz == 0
-    del rng
+    assert T.shape == (300, 40) and (T != S.T.tocsr()).nnz == 0
 
 
 # --------------------------------------------------------------------------- the default start
