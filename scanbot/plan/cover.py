@@ -265,45 +265,10 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
 
     nbrs = {a: set(linked(a, [b for b in alive if b != a])) for a in alive}
 
-    def connected_after(drop, add_node: int | None = None) -> bool:
-        """Does the hop graph stay connected once ``drop`` (a node or a set of nodes) leaves (and
-        ``add_node`` joins)? It does when the dropped nodes' neighbours (and the new node) still reach
-        each other: a search from one of them that stops as soon as it has met them all."""
-        drops = drop if isinstance(drop, set) else {drop}
-        nodes = set(alive) - drops
-        extra: set[int] = set()
-        if add_node is not None:
-            extra = set(linked(add_node, list(nodes)))
-            if not extra and nodes:
-                return False
-        must = set().union(*(nbrs[d] for d in drops)) - drops
-        if add_node is not None:
-            must.add(add_node)
-        if len(must) <= 1:
-            return True
-        first = next(iter(must))
-        todo, seen = [first], {first}
-        left = len(must) - 1
-        while todo and left:
-            a = todo.pop()
-            if a == add_node:
-                nxt = extra
-            else:
-                nxt = nbrs[a] - drops
-                if a in extra:
-                    nxt = nxt | {add_node}
-            for b in nxt:
-                if b not in seen:
-                    seen.add(b)
-                    if b in must:
-                        left -= 1
-                    todo.append(b)
-        return left == 0
-
     def parts_without(k: int) -> dict[int, int]:
-        """The parts of the hop graph without ``k`` that hold a neighbour of k: {node: part}. Moving k to
-        a candidate keeps the graph connected iff the candidate links to every part (one part: k may
-        simply go)."""
+        """The parts of the hop graph without ``k`` that hold a neighbour of k: {node: part}. k may go
+        when there is at most one part; moving k to a candidate keeps the graph connected iff the
+        candidate links to every part."""
         part: dict[int, int] = {}
         for start in nbrs[k]:
             if start in part:
@@ -319,11 +284,10 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
                         todo.append(b)
         return part
 
-    def commit(drop, add_node: int | None = None) -> None:
-        for d in (drop if isinstance(drop, set) else {drop}):
-            alive.remove(d)
-            for b in nbrs.pop(d):
-                nbrs[b].discard(d)
+    def commit(drop: int, add_node: int | None = None) -> None:
+        alive.remove(drop)
+        for b in nbrs.pop(drop):
+            nbrs[b].discard(drop)
         if add_node is not None:
             nbrs[add_node] = set(linked(add_node, alive))
             for b in nbrs[add_node]:
@@ -352,7 +316,7 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
             u = len(only_by(k))
             if u > slack or len(alive) == 1:
                 continue
-            if connected_after(k):
+            if len(set(parts_without(k).values())) <= 1:
                 add(k, -1)
                 slack -= u
                 commit(k)
