@@ -121,8 +121,7 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float) -> Cleaning:
     # 2. slivers: open the free space with the disk (cells outside the map count as non-free)
     padded = np.pad(free1, n, constant_values=False)
     opened = ndimage.binary_opening(padded, structure=structure)[n:-n, n:-n]
-    free = grid.free
-    dropped = free & ~opened
+    dropped = grid.free & ~opened
     made_free &= opened  # a speck inside a sliver that goes keeps its value
 
     occ = grid.occupancy.copy()

@@ -80,6 +80,7 @@ def find_region(grid: GridMap, robot_radius_m: float, start_xy_m: tuple[float, f
                         f"{clr.max():.2f} m): lower --robot-radius or check the map")
     targets = target_cells(grid, reach)
     labels, n_regions = ndimage.label(reach, structure=FOUR)
+    free_lab, _ = ndimage.label(grid.free, structure=EIGHT)
 
     start_cell = None
     if start_xy_m is not None:
@@ -93,7 +94,6 @@ def find_region(grid: GridMap, robot_radius_m: float, start_xy_m: tuple[float, f
             raise PlanError(f"start ({x:g}, {y:g}) lies in unknown space")
         if not reach[iy, ix]:
             # snap to the nearest reachable cell of the same free component, as a robot would back off
-            free_lab, _ = ndimage.label(grid.free, structure=EIGHT)
             same = reach & (free_lab == free_lab[iy, ix])
             if not same.any():
                 raise PlanError(f"start ({x:g}, {y:g}) is in a free area too narrow for a robot of "
@@ -108,10 +108,9 @@ def find_region(grid: GridMap, robot_radius_m: float, start_xy_m: tuple[float, f
         start_cell = (ix, iy)
         region_label = labels[iy, ix]
     else:
-        start_cell, region_label, source = default_start(grid, reach, labels, clr)
+        start_cell, region_label, source = default_start(grid, reach, labels, free_lab, clr)
     drivable = labels == region_label
 
-    free_lab, _ = ndimage.label(grid.free, structure=EIGHT)
     touched = np.unique(free_lab[drivable])
     region_targets = np.isin(free_lab, touched[touched > 0]) & targets
     left_out = int((targets & ~region_targets).sum())
@@ -126,7 +125,7 @@ def find_region(grid: GridMap, robot_radius_m: float, start_xy_m: tuple[float, f
                   left_out_targets=left_out, start_source="given" if start_xy_m is not None else source)
 
 
-def default_start(grid: GridMap, reach: np.ndarray, labels: np.ndarray,
+def default_start(grid: GridMap, reach: np.ndarray, labels: np.ndarray, free_lab: np.ndarray,
                   clearance: np.ndarray) -> tuple[tuple[int, int], int, str]:
     """Where a robot starts when no --start is given: ((ix, iy), region label, why).
 
@@ -134,13 +133,13 @@ def default_start(grid: GridMap, reach: np.ndarray, labels: np.ndarray,
     free cell, the start is the nearest reachable cell of the same free component, provided its drivable
     region holds at least half the drivable area of the largest region (so never a patch in a spray
     fan). Otherwise the start is the cell of largest clearance in the largest drivable region.
+    labels: the drivable regions (4-connected reachable cells); free_lab: the 8-connected free components.
     """
     sizes = np.bincount(labels.ravel())
     sizes[0] = 0
     largest = int(np.argmax(sizes))
     ix, iy = (int(v) for v in grid.world_to_cell(0.0, 0.0))
     if grid.contains(ix, iy) and grid.free[iy, ix]:
-        free_lab, _ = ndimage.label(grid.free, structure=EIGHT)
         same = reach & (free_lab == free_lab[iy, ix])
         if same.any():
             cy, cx = np.nonzero(same)
