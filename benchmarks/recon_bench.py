@@ -1,11 +1,24 @@
-"""Benchmark of `scanbot recon` on an Explore-Bench world: plan, render with the sensor model, reconstruct.
+"""Benchmark of `scanbot recon` against known truth: plan, render with the sensor model, reconstruct.
 
-    .venv/bin/python benchmarks/recon_bench.py [--world loop] [--scans 30] [--workers 2] [--keep DIR]
+    .venv/bin/python benchmarks/recon_bench.py [--case loop room office real-like visual] [--workers 2]
+                                               [--seeds 0 1] [--keep DIR]
 
-The plan is made on the world's map, the scene from its Gazebo world (the same frame), the panoramas
-rendered at 2048 x 1024 with noise, and priors that drift (about 0.1 m and 3 degrees at the worst scan).
-It prints per-stage times, pose errors against the truth (before and after), the verdict and the mesh's
-accuracy against the true surface. Targets (2 cores): 30 panoramas in under 60 s, ATE RMSE under 2 cm.
+Every case plans with scanbot's defaults, renders the plan with a capture preset at its **default drift**
+(a random walk over the driven path in x, y, z, yaw, roll and pitch: 0.02 m, 0.3 deg, 0.002 m and
+0.03 deg per sqrt(metre)), and reconstructs with `scanbot recon`'s defaults. Cases (issue 11's targets):
+
+| case | input | capture preset | must | aim |
+|---|---|---|---|---|
+| loop | Explore-Bench loop world, first 30 scans of the plan | default (2048 x 1024) | ATE < 2 cm, 0 hop pairs rejected, recon < 60 s | ATE < 5 mm, < 30 s |
+| room | Explore-Bench room world, the whole plan | demo (1024 x 512, as `scanbot bench --e2e`) | all connected, 0 hop pairs rejected, ATE < 2 cm | < 1 cm |
+| office | generated office floors 24 x 16 m and 30 x 20 m, one per seed | demo | all connected, no kept pair > 5 cm off, ATE < 2 cm | < 1 cm |
+| real-like | the bundled office map | real-like (2048 x 1024) | all connected, ATE < 3 cm | < 1.5 cm |
+| visual | the bundled office map, `--priors visual` (no poses used) | demo | all connected, ATE < 5 cm | < 2 cm |
+
+The room and office cases use the demo preset, as the end-to-end bench and the demo do, to keep 70-130
+scans within minutes on 2 cores. Printed: one row per run (scans, pairs tried and kept, kept pairs more
+than 5 cm from the true relative pose, hop pairs rejected, ATE of the priors and of the result, the
+recon's wall time) and whether each target is met.
 """
 
 from __future__ import annotations
@@ -13,91 +26,127 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
-from contextlib import nullcontext
 import time
+from contextlib import nullcontext
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from scanbot import formats
 from scanbot.capture.capture import capture
-from scanbot.capture.render import CaptureConfig
-from scanbot.capture.scene import scene_from_world
-from scanbot.gridmap import load_map
+from scanbot.capture.render import CAPTURE_PRESETS
+from scanbot.capture.scene import save_scene, scene_from_map, scene_from_world
+from scanbot.executor import LocalExecutor
+from scanbot.geometry import invert
+from scanbot.gridmap import load_map, save_map
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.planner import plan
-from scanbot.executor import LocalExecutor
-from scanbot.recon.config import ReconConfig
+from scanbot.recon.config import RECON_PRESETS
 from scanbot.recon.reconstruct import reconstruct
 from scanbot.report.metrics import pose_errors
+from scanbot.synthetic import office_floor
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "explore_bench"
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data" / "explore_bench"
+DEMO = dict(width=1024, height=512)
+TARGETS = {  # case: (must ATE, aim ATE, must seconds or None)
+    "loop": (0.02, 0.005, 60.0), "room": (0.02, 0.01, None), "office": (0.02, 0.01, None),
+    "real-like": (0.03, 0.015, None), "visual": (0.05, 0.02, None),
+}
 
 
-def pose_errors_of(scans, poses_of) -> tuple[float, float, float]:
-    """(ATE RMSE m, max translation m, max rotation deg) of ``poses_of(k)`` against the true poses."""
-    e = pose_errors([np.asarray(s["world_from_cam_true"]) for s in scans], [poses_of(k) for k in range(len(scans))])
-    return e["ate_rmse_m"], e["max_translation_m"], e["max_rotation_deg"]
+def runs_of(case: str, seeds: list[int]):
+    """(name, map path or grid, world or None, capture config, recon config, first n scans or None)."""
+    rc = RECON_PRESETS["default"]
+    if case == "loop":
+        yield ("loop world", SHARED / "maps" / "paper" / "loop.yaml", SHARED / "worlds" / "loop.world",
+               replace(CAPTURE_PRESETS["default"], seed=1), rc, 30)
+    elif case == "room":
+        yield ("room world", SHARED / "maps" / "paper" / "room.yaml", SHARED / "worlds" / "room.world",
+               replace(CAPTURE_PRESETS["default"], seed=1, **DEMO), rc, None)
+    elif case == "office":
+        for w, h in ((24.0, 16.0), (30.0, 20.0)):
+            for seed in seeds:
+                yield (f"office {w:g} x {h:g} m, seed {seed}", office_floor(w, h, seed=seed), None,
+                       replace(CAPTURE_PRESETS["default"], seed=seed, **DEMO), rc, None)
+    elif case == "real-like":
+        yield ("office.yaml, real-like", ROOT / "data" / "office.yaml", None,
+               replace(CAPTURE_PRESETS["real-like"], seed=1), rc, None)
+    elif case == "visual":
+        yield ("office.yaml, --priors visual", ROOT / "data" / "office.yaml", None,
+               replace(CAPTURE_PRESETS["default"], seed=1, **DEMO), replace(rc, priors="visual"), None)
+
+
+def run_one(name, map_src, world, cap_cfg, rec_cfg, first, workers: int, tmp: Path) -> dict:
+    tmp.mkdir(parents=True, exist_ok=True)
+    if isinstance(map_src, Path):
+        map_path = map_src
+    else:
+        map_path = save_map(map_src, tmp / "map.yaml")
+    grid = load_map(map_path)
+    doc = formats.plan_to_dict(plan(grid, PlanConfig()))
+    if first:
+        doc["viewpoints"], doc["legs"] = doc["viewpoints"][:first], doc["legs"][: first - 1]
+    scene = scene_from_world(world) if world else scene_from_map(grid)
+    scene_path = save_scene(scene, tmp / "scene.ply")
+    with LocalExecutor(workers) as ex:
+        capture(doc, scene_path, cap_cfg, tmp / "cap", executor=ex)
+        scans = formats.read_capture(tmp / "cap")["scans"]
+        t0 = time.perf_counter()
+        rec = reconstruct(tmp / "cap", rec_cfg, tmp / "rec", plan_doc=doc, executor=ex)
+        seconds = time.perf_counter() - t0
+    true = [np.asarray(s["world_from_cam_true"]) for s in scans]
+    before = pose_errors(true, [np.asarray(s["world_from_cam_prior"]) for s in scans])
+    # the result in the frame of scan 0's truth (with --priors visual scan 0 is the origin)
+    anchor = true[0] @ invert(rec.poses[0]) if 0 in rec.poses else np.eye(4)
+    after = pose_errors([true[k] for k in sorted(rec.poses)], [anchor @ rec.poses[k] for k in sorted(rec.poses)])
+    kept = [r for r in rec.records if r.accepted and not r.pruned]
+    wrong = []
+    for r in kept:
+        e = invert(invert(true[r.target_idx]) @ true[r.source_idx]) @ np.asarray(r.target_from_source)
+        if np.linalg.norm(e[:3, 3]) > 0.05:
+            wrong.append(f"{r.source_id}-{r.target_id} {np.linalg.norm(e[:3, 3]):.2f} m")
+    v = rec.verdict
+    return {"name": name, "scans": len(scans), "width": cap_cfg.width, "pairs": len(rec.records), "kept": len(kept),
+            "wrong": wrong, "hop_rejected": len(v["hop_pairs_rejected"]), "connected": v["n_connected"],
+            "all_connected": v["all_connected"], "prior_ate": before["ate_rmse_m"], "ate": after["ate_rmse_m"],
+            "max_err": after["max_translation_m"], "seconds": seconds, "timings": rec.timings,
+            "dropped": len(v.get("dropped_by_pose_graph", []))}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--world", default="loop", help="Explore-Bench world (default loop)")
-    ap.add_argument("--scans", type=int, default=30, help="first N scans of the plan's tour (default 30)")
+    ap.add_argument("--case", nargs="+", default=list(TARGETS), choices=list(TARGETS))
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1], help="office floor seeds (default 0 1)")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--width", type=int, default=2048)
-    ap.add_argument("--keep", type=Path, help="keep the capture and recon folders here (default: a temporary folder)")
+    ap.add_argument("--keep", type=Path, help="keep the run folders here (default: a temporary folder)")
     args = ap.parse_args()
-    grid = load_map(SHARED / "maps" / "paper" / f"{args.world}.yaml")
-    p = plan(grid, PlanConfig())
-    doc = formats.plan_to_dict(p)
-    doc["viewpoints"], doc["legs"] = doc["viewpoints"][: args.scans], doc["legs"][: args.scans - 1]
-    scene = scene_from_world(SHARED / "worlds" / f"{args.world}.world")
-    cap_cfg = CaptureConfig(width=args.width, height=args.width // 2, drift_translation_per_m=0.004,
-                            drift_yaw_deg_per_m=0.06, seed=1)
+    print(f"# recon benchmark: {os.cpu_count()} cores, {args.workers} workers; plan, capture and recon at their "
+          "defaults (capture preset per case, default drift)")
+    print()
+    print("| case | run | scans | px | pairs tried | kept | kept > 5 cm off | hop pairs rejected | dropped by graph "
+          "| connected | ATE priors (m) | ATE (cm) | max (cm) | recon (s) | must | aim |")
+    print("|" + "---|" * 16)
+    ok_all = True
     with (nullcontext(str(args.keep)) if args.keep else tempfile.TemporaryDirectory()) as tmp:
-        t0 = time.perf_counter()
-        capture(doc, scene, cap_cfg, Path(tmp) / "cap")
-        t_capture = time.perf_counter() - t0
-        scans = formats.read_capture(Path(tmp) / "cap")["scans"]
-        before = pose_errors_of(scans, lambda k: np.asarray(scans[k]["world_from_cam_prior"]))
-        cfg = ReconConfig()
-        t0 = time.perf_counter()
-        with LocalExecutor(args.workers) as ex:
-            rec = reconstruct(Path(tmp) / "cap", cfg, Path(tmp) / "rec", plan_doc=doc, executor=ex)
-        t_recon = time.perf_counter() - t0
-        after = pose_errors_of(scans, lambda k: rec.poses.get(k, np.asarray(scans[k]["world_from_cam_prior"])))
-        import open3d as o3d
-        mesh = o3d.io.read_triangle_mesh(str(rec.mesh_path))
-        rc = o3d.t.geometry.RaycastingScene()
-        rc.add_triangles(o3d.core.Tensor(scene.vertices.astype(np.float32)), o3d.core.Tensor(scene.faces.astype(np.uint32)))
-        d = rc.compute_distance(o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32))).numpy()
-    n = len(scans)
-    pairs = len(rec.records)
-    acc = sum(r.accepted and not r.pruned for r in rec.records)
-    print(f"# recon benchmark: {args.world}, {n} panoramas {args.width}x{args.width // 2}, {args.workers} workers, "
-          f"{os.cpu_count()} cores")
-    print()
-    print("| stage | seconds |")
-    print("|---|---|")
-    print(f"| (capture, not counted) | {t_capture:.1f} |")
-    for k, v in rec.timings.items():
-        print(f"| {k[:-2]} | {v:.1f} |")
-    print(f"| **recon total** | **{t_recon:.1f}** |")
-    print()
-    print("| poses | ATE RMSE (m) | max (m) | max rotation (deg) |")
-    print("|---|---|---|---|")
-    print(f"| priors | {before[0]:.3f} | {before[1]:.3f} | {before[2]:.2f} |")
-    print(f"| optimised | {after[0]:.4f} | {after[1]:.4f} | {after[2]:.3f} |")
-    print()
-    print(f"pairs: {pairs} candidates, {acc} accepted; verdict: "
-          f"{'all connected' if rec.verdict['all_connected'] else 'NOT all connected'}, hop rule "
-          f"{'holds' if rec.verdict['hop_rule_holds'] else 'broken'}")
-    print(f"mesh: {len(mesh.vertices):,} vertices; distance to the true surface: median {1000 * np.median(d):.1f} mm, "
-          f"90th percentile {1000 * np.percentile(d, 90):.1f} mm")
-    print(f"targets: {n} panoramas in {t_recon:.1f} s ({'meets' if t_recon < 60 else 'misses'} < 60 s); "
-          f"ATE RMSE {100 * after[0]:.2f} cm ({'meets' if after[0] < 0.02 else 'misses'} < 2 cm)")
-    return 0
+        for case in args.case:
+            must_ate, aim_ate, must_s = TARGETS[case]
+            for k, (name, m, world, cc, rc, first) in enumerate(runs_of(case, args.seeds)):
+                r = run_one(name, m, world, cc, rc, first, args.workers, Path(tmp) / f"{case}_{k}")
+                must = (r["all_connected"] and r["hop_rejected"] == 0 and not r["wrong"]
+                        and r["ate"] is not None and r["ate"] < must_ate and (must_s is None or r["seconds"] < must_s))
+                aim = must and r["ate"] < aim_ate and (must_s is None or r["seconds"] < must_s / 2)
+                ok_all &= must
+                print(f"| {case} | {name} | {r['scans']} | {r['width']} | {r['pairs']} | {r['kept']} | {len(r['wrong'])} | "
+                      f"{r['hop_rejected']} | {r['dropped']} | {r['connected']}/{r['scans']} | {r['prior_ate']:.3f} | "
+                      f"{100 * r['ate']:.2f} | {100 * r['max_err']:.2f} | {r['seconds']:.1f} | "
+                      f"{'meets' if must else 'MISSES'} | {'meets' if aim else 'misses'} |", flush=True)
+                if r["wrong"]:
+                    print(f"|  | kept pairs off: {', '.join(r['wrong'][:6])} |" + " |" * 14)
+                print(f"|  | stage seconds: " + ", ".join(f"{k[:-2]} {v:.1f}" for k, v in r["timings"].items())
+                      + " |" + " |" * 14, flush=True)
+    return 0 if ok_all else 1
 
 
 if __name__ == "__main__":

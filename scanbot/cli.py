@@ -617,14 +617,17 @@ def build_parser() -> argparse.ArgumentParser:
     ca.add_argument("plan", metavar="PLAN.json", help="plan.json (or its folder)")
     ca.add_argument("--scene", required=True, metavar="SCENE", help="scene .ply from scanbot scene, a mesh or a .world")
     ca.add_argument("-o", "--output", required=True, metavar="OUT", help="capture folder")
-    ca.add_argument("--preset", choices=("default", "tiny", "perfect"), default="default",
-                    help="default: 2048x1024 with noise and drift; tiny: 256x128; perfect: no noise, no drift")
+    ca.add_argument("--preset", choices=("default", "tiny", "perfect", "real-like"), default="default",
+                    help="default: 2048x1024 with noise, exposure changes and drift; tiny: 256x128; perfect: no "
+                         "noise, no drift; real-like: like a Matterport Pro capture (range in 6.4 cm steps, "
+                         "hole-filled patches, depth within 45 deg of the horizon, tripods at 0.7 and 1.55 m)")
     ca.add_argument("--width", type=int, help="panorama width (height = width / 2)")
     ca.add_argument("--height", type=int, help=argparse.SUPPRESS)
     ca.add_argument("--camera-height", type=float, metavar="M", help="camera above the floor (default 1.5)")
     ca.add_argument("--max-range", type=float, metavar="M", help="no return beyond (default 12)")
-    ca.add_argument("--drift-translation", type=float, metavar="M/M", help="prior drift per metre (default 0.02)")
-    ca.add_argument("--drift-yaw", type=float, metavar="DEG/M", help="prior yaw drift per metre (default 0.3)")
+    ca.add_argument("--drift-translation", type=float, metavar="M/M",
+                    help="prior drift, a random walk: x, y sigma added per metre driven (default 0.02)")
+    ca.add_argument("--drift-yaw", type=float, metavar="DEG/M", help="the same for yaw (default 0.3)")
     ca.add_argument("--seed", type=int, help="sensor and drift seed (default 0)")
     ca.add_argument("--overwrite", action="store_true", help="replace capture files already in OUT")
     _add_backend(ca, "processes that render (default 1)")
@@ -680,8 +683,9 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("--scene", metavar="SCENE", help="scene mesh to render (PLY/OBJ/GLB/DAE)")
     ps.add_argument("--world", metavar="W.world", help="Gazebo world to render")
     ps.add_argument("--captures", metavar="DIR", help="a capture folder of real scans (no rendering)")
-    ps.add_argument("--preset", choices=("default", "demo", "tiny", "perfect"), default="default",
-                    help="default: 2048x1024 panoramas; demo: 1024x512; tiny: 256x128; perfect: no noise or drift")
+    ps.add_argument("--preset", choices=("default", "demo", "tiny", "perfect", "real-like"), default="default",
+                    help="default: 2048x1024 panoramas; demo: 1024x512; tiny: 256x128; perfect: no noise or drift; "
+                         "real-like: 2048x1024 like a Matterport Pro capture (scanbot capture --help)")
     _add_backend(ps, "processes for rendering, clouds, pairs and fusion tiles (default 1)")
     ps.add_argument("--overwrite", action="store_true", help="redo every stage")
     ps.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")

@@ -44,6 +44,7 @@ RUN_PRESETS = {
     "tiny": RunConfig(PLAN_PRESETS["tiny"], CAPTURE_PRESETS["tiny"], RECON_PRESETS["tiny"]),
     "perfect": RunConfig(PLAN_PRESETS["default"], replace(CAPTURE_PRESETS["perfect"], width=512, height=256),
                          replace(RECON_PRESETS["tiny"], tsdf_voxel_m=0.03, tsdf_trunc_m=0.09)),
+    "real-like": RunConfig(PLAN_PRESETS["default"], CAPTURE_PRESETS["real-like"], RECON_PRESETS["default"]),
 }
 
 STAGES = ("plan", "scene", "capture", "recon", "report")

@@ -13,7 +13,7 @@ from scanbot.capture.capture import capture
 from scanbot.capture.render import CAPTURE_PRESETS, CaptureConfig, Renderer, apply_sensor, odometry_priors
 from scanbot.capture.scene import (box_quads, load_scene, save_scene, scene_from_map, scene_from_mesh,
                                    scene_from_quads, scene_from_world)
-from scanbot.geometry import level_pose, pixel_rays, pixel_to_ray, ray_to_pixel
+from scanbot.geometry import invert, level_pose, pixel_rays, pixel_to_ray, ray_to_pixel
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.planner import plan
 from scanbot.synthetic import box_room
@@ -86,6 +86,48 @@ def test_odometry_drift_grows_and_perfect_has_none():
     assert err[-1] > err[1] and err[-1] > 0.02
     perfect = odometry_priors(true, CAPTURE_PRESETS["perfect"], np.random.default_rng(1))
     assert all(np.allclose(p, t) for p, t in zip(perfect, true))
+
+
+def test_drift_is_a_random_walk_over_the_driven_path_in_six_degrees_of_freedom():
+    """The prior's error grows with the square root of the path driven (legs, not straight steps), and
+    has z, roll and pitch as well as x, y and yaw."""
+    from scanbot.geometry import rotation_angle_deg
+    true = [level_pose(1.0 * k, 0.0, 1.5) for k in range(2)]
+    cfg = CaptureConfig(seed=0)
+    ends = {}
+    for driven in (1.0, 16.0):  # the same straight step, 1 m or 16 m of path driven to make it
+        errs = []
+        for seed in range(400):
+            p = odometry_priors(true, cfg, np.random.default_rng(seed), [driven])[1]
+            errs.append(invert(true[1]) @ p)
+        ends[driven] = np.array(errs)
+    sx = {d: e[:, 0, 3].std() for d, e in ends.items()}
+    assert sx[1.0] == pytest.approx(cfg.drift_translation_per_m, rel=0.15)
+    assert sx[16.0] / sx[1.0] == pytest.approx(4.0, rel=0.2)          # sqrt(16)
+    e = ends[16.0]
+    assert e[:, 2, 3].std() == pytest.approx(4 * cfg.drift_vertical_per_m, rel=0.2)
+    tilt = np.degrees(np.arcsin(np.clip(e[:, 2, 0], -1, 1)))          # pitch shows in R[2, 0]
+    assert tilt.std() == pytest.approx(4 * cfg.drift_tilt_deg_per_m, rel=0.2)
+    assert np.median([rotation_angle_deg(m[:3, :3]) for m in e]) > 0.5
+
+
+def test_real_like_sensor_quantises_fills_holes_and_keeps_a_band():
+    cfg = CAPTURE_PRESETS["real-like"]
+    h, w = 256, 512
+    r = np.full((h, w), 3.0, dtype=np.float32) + np.linspace(0, 1, w, dtype=np.float32)[None]
+    out = apply_sensor(r, np.ones_like(r), cfg, np.random.default_rng(0))
+    elevation = 90.0 - 180.0 * (np.arange(h) + 0.5) / h
+    band = np.abs(elevation) <= cfg.depth_band_deg
+    assert (out[~band] == 0).all() and (out[band] > 0).all()
+    steps = out[band] / cfg.depth_step_m
+    assert np.allclose(steps, np.rint(steps), atol=1e-3)              # 6.4 cm steps
+    assert np.abs(out[band] - r[band]).max() < 0.2                     # near the truth all the same
+    heights = set(__import__("scanbot.capture.render", fromlist=["x"]).tripod_heights(40, cfg))
+    assert heights == set(cfg.tripod_heights_m)
+    rgb = np.full((8, 8, 3), 100, dtype=np.uint8)
+    from scanbot.capture.render import apply_colour
+    gains = {int(apply_colour(rgb, cfg, np.random.default_rng(s)).mean()) for s in range(6)}
+    assert len(gains) > 3                                               # the exposure changes per scan
 
 
 def test_capture_folder_from_a_plan(tmp_path):

@@ -127,12 +127,14 @@ def test_a_scan_that_registers_to_nothing_is_named(tmp_path):
 def test_visual_check_counts_verified_matches_and_places_scans(room_capture, tmp_path):
     from dataclasses import replace
 
-    from scanbot.recon.visual import priors_from_features
+    from scanbot.recon.visual import extract_features, priors_from_features
     folder, true = room_capture
     cfg = replace(CFG, visual_check=True, visual_width=512)
     scans = formats.read_capture(folder)["scans"]
     # priors from SIFT matches lifted by the depth: the capture's own priors are not used
-    placed = priors_from_features(folder, scans, cfg)
+    feats = [extract_features(formats.read_rgb(folder / s["rgb"]), formats.read_depth_png(folder / s["depth"]), cfg)
+             for s in scans]
+    placed = priors_from_features(feats, [s["id"] for s in scans], cfg.feature_tol_m, cfg.visual_min_matches)
     for k, t in enumerate(true):
         rel_true, rel = invert(true[0]) @ t, placed[k]
         e = invert(rel_true) @ rel

@@ -15,7 +15,7 @@ from typing import Callable
 import numpy as np
 
 from scanbot import formats
-from scanbot.capture.render import CaptureConfig, Renderer, apply_sensor, odometry_priors
+from scanbot.capture.render import CaptureConfig, Renderer, apply_colour, apply_sensor, odometry_priors, tripod_heights
 from scanbot.capture.scene import Scene
 from scanbot.errors import ScanbotError
 from scanbot.executor import Executor, LocalExecutor
@@ -24,11 +24,12 @@ from scanbot.geometry import level_pose
 log = logging.getLogger(__name__)
 
 
-def scan_poses(plan_doc: dict, camera_height_m: float) -> list[np.ndarray]:
-    """world_from_cam of every viewpoint: a level camera at camera height, facing the way the robot
-    drove in (the first one facing the next scan)."""
+def scan_poses(plan_doc: dict, camera_height_m: float | list[float]) -> list[np.ndarray]:
+    """world_from_cam of every viewpoint: a level camera at camera height (one for all, or one per
+    scan), facing the way the robot drove in (the first one facing the next scan)."""
     vps = plan_doc["viewpoints"]
     legs = plan_doc["legs"]
+    heights = camera_height_m if isinstance(camera_height_m, list) else [camera_height_m] * len(vps)
     poses = []
     for k, v in enumerate(vps):
         if k > 0 and len(legs[k - 1]["path"]) >= 2:
@@ -38,8 +39,17 @@ def scan_poses(plan_doc: dict, camera_height_m: float) -> list[np.ndarray]:
         else:
             a, b = np.zeros(2), np.array([1.0, 0.0])
         yaw = math.atan2(b[1] - a[1], b[0] - a[0]) if np.any(b != a) else 0.0
-        poses.append(level_pose(v["x"], v["y"], camera_height_m, yaw))
+        poses.append(level_pose(v["x"], v["y"], heights[k], yaw))
     return poses
+
+
+def driven_lengths(plan_doc: dict) -> list[float]:
+    """Metres of path driven from each viewpoint to the next (the plan's legs)."""
+    out = []
+    for leg in plan_doc["legs"][: len(plan_doc["viewpoints"]) - 1]:
+        p = np.asarray(leg["path"], dtype=float)
+        out.append(float(leg.get("length_m", np.hypot(*np.diff(p, axis=0).T).sum() if len(p) > 1 else 0.0)))
+    return out
 
 
 _RENDERERS: dict = {}
@@ -62,10 +72,12 @@ def _renderer(scene: Scene | str) -> Renderer:
 
 
 def _render_job(args) -> int:
-    """One panorama: render at the true pose, apply the sensor (its own seed), write both PNGs."""
+    """One panorama: render at the true pose, apply the sensor and the camera (their own seed), write both PNGs."""
     scene, k, world_from_cam, config, rgb_path, depth_path = args
     rgb, rng_m, cos = _renderer(scene).render(world_from_cam, config.width, config.height)
-    depth = apply_sensor(rng_m, cos, config, np.random.default_rng([config.seed, k]))
+    rng = np.random.default_rng([config.seed, k])
+    depth = apply_sensor(rng_m, cos, config, rng)
+    rgb = apply_colour(rgb, config, rng)
     formats.write_rgb(Path(rgb_path), rgb)
     formats.write_depth_png(Path(depth_path), depth)
     return k
@@ -83,9 +95,13 @@ def capture(plan_doc: dict, scene: Scene | str | Path, config: CaptureConfig, ou
     out = Path(out).resolve()  # jobs may run in another folder
     (out / formats.RGB_DIR).mkdir(parents=True, exist_ok=True)
     (out / formats.DEPTH_DIR).mkdir(parents=True, exist_ok=True)
-    true = scan_poses(plan_doc, config.camera_height_m)
-    priors = odometry_priors(true, config, np.random.default_rng(config.seed))
+    true = scan_poses(plan_doc, tripod_heights(len(plan_doc["viewpoints"]), config))
+    legs_ok = len(plan_doc.get("legs", [])) >= len(true) - 1
+    priors = odometry_priors(true, config, np.random.default_rng(config.seed),
+                             driven_lengths(plan_doc) if legs_ok else None)
     doc = formats.capture_header(config.width, config.height)
+    doc["depth"]["step_m"] = max(config.depth_step_m, formats.DEPTH_UNIT_M)
+    doc["prior_drift"] = config.prior_drift()
     doc["source"] = {"kind": "rendered", "config": config.to_dict(), **(source or {})}
     entries = [formats.scan_entry(f"scan_{k:03d}", p_pose, t_pose, kind=plan_doc["viewpoints"][k].get("kind", "cover"))
                for k, (t_pose, p_pose) in enumerate(zip(true, priors))]

@@ -32,6 +32,37 @@ def prepare_cloud(folder: Path, scan: dict, config: ReconConfig) -> dict:
                              config)
 
 
+RANGE_PANO_WIDTH = 512
+"""Width of the small range panorama kept with every cloud for the free-space test (register.free_space)."""
+
+
+def range_panorama(depth: np.ndarray, width: int = RANGE_PANO_WIDTH) -> np.ndarray:
+    """(width / 2, width) float32: the range at the centre sample of every block of the full panorama
+    (nearest sample, never averaged across an edge); 0 = no return."""
+    h, w = depth.shape
+    s = max(1, w // width)
+    return np.ascontiguousarray(depth[s // 2::s, s // 2::s][: h // s, : w // s], dtype=np.float32)
+
+
+def surface_noise_m(points: np.ndarray, radius_m: float, samples: int = 5000) -> float:
+    """Depth noise measured from the cloud itself: the median thickness (sqrt of the smallest eigenvalue
+    of the covariance) of the neighbourhoods within ``radius_m`` of a sample of its points. Quantised or
+    noisy range makes flat walls thick; the median ignores edges and corners."""
+    from scipy.spatial import cKDTree
+
+    if len(points) < 50:
+        return 0.0
+    pick = np.random.default_rng(0).choice(len(points), min(len(points), samples), replace=False)
+    d, idx = cKDTree(points).query(points[pick], k=24, distance_upper_bound=radius_m)
+    full = np.isfinite(d).all(axis=1)
+    if full.sum() < 20:
+        return 0.0
+    q = points[idx[full]].astype(np.float64)
+    q -= q.mean(axis=1, keepdims=True)
+    lam = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", q, q) / q.shape[1])[:, 0]
+    return float(np.sqrt(max(np.median(lam), 0.0)))
+
+
 def cloud_from_images(rgb: np.ndarray, depth: np.ndarray, config: ReconConfig) -> dict:
     import open3d as o3d
 
@@ -39,16 +70,22 @@ def cloud_from_images(rgb: np.ndarray, depth: np.ndarray, config: ReconConfig) -
     # voxels of registration, and four times cheaper to unproject and downsample
     step = max(1, depth.shape[1] // 1024)
     pts, cols = unproject(depth, rgb, config.max_range_m, step)
+    grey = cols.mean() if len(cols) else 0.0
+    if grey > 0.02:  # one exposure for every scan: auto exposure changes between scans scale the colours
+        cols = np.clip(cols * (0.5 / grey), 0.0, 1.0)
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
     pc.colors = o3d.utility.Vector3dVector(cols.astype(np.float64))
     pc = pc.voxel_down_sample(config.cloud_voxel_m)
+    pano = range_panorama(depth)
     if len(pc.points) < 10:  # (almost) no returns: an empty cloud, which registration rejects by name
         empty = np.zeros((0, 3), dtype=np.float32)
-        return {"points": empty, "colors": empty, "normals": empty, "color_gradients": empty}
+        return {"points": empty, "colors": empty, "normals": empty, "color_gradients": empty,
+                "range_pano": pano, "noise_m": np.float32(0.0)}
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=config.normal_radius_m, max_nn=30))
     pc.orient_normals_towards_camera_location(np.zeros(3))
     cloud = {"points": np.asarray(pc.points, dtype=np.float32), "colors": np.asarray(pc.colors, dtype=np.float32),
-             "normals": np.asarray(pc.normals, dtype=np.float32)}
+             "normals": np.asarray(pc.normals, dtype=np.float32), "range_pano": pano,
+             "noise_m": np.float32(surface_noise_m(np.asarray(pc.points), 2 * config.normal_radius_m))}
     # colour ICP needs the colour gradients of its target: compute them once per scan, not once per pair
     tpc = to_tensor_cloud(cloud)
     tpc.estimate_color_gradients(max_nn=30, radius=config.normal_radius_m)

@@ -41,14 +41,29 @@ class ReconConfig:
     """A point overlaps when the other cloud has a point within tau after alignment."""
     min_rough_overlap: float = 0.2
     rough_overlap_tol_m: float = 0.25
-    """A loop-closure candidate is only registered when, from the priors, at least this share of its
-    points lands within the tolerance of the other panorama's range (a cheap z-buffer test)."""
+    """A loop-closure candidate is only registered when, from its start, at least this share of its
+    points lands within the tolerance of the other panorama's range (the free-space test, loosely)."""
     min_overlap: float = 0.3
     """A pair is accepted with an overlap ratio (share of the smaller cloud) of at least this."""
+    min_free_space: float = 0.8
+    """... and when at least this share of the points that meet the other scan's range agree with it
+    rather than lie in front of it (register.free_space)."""
     max_rmse_m: float = 0.03
-    gate_translation_m: float = 1.0
-    """Any result further than this from the prior is rejected (and global results are gated by it)."""
-    gate_rotation_deg: float = 20.0
+    """Inlier RMSE limit for clean depth; overlap_tau_m, max_rmse_m, the finest ICP distance, the colour
+    ICP distance, feature_tol_m and residual_limit_m all grow with the pair's depth noise
+    (register.pair_gates)."""
+    gate_translation_m: float = 0.5
+    gate_rotation_deg: float = 10.0
+    """The least gate: a result further than this from its start is rejected. The gate of a pair grows
+    by 3 sigma of the start's uncertainty (prior drift over the legs no registered pair spans)."""
+    prior_drift_m_per_m: float = 0.02
+    prior_drift_deg_per_m: float = 0.3
+    """The priors' drift (sigma per sqrt(metre driven)) when capture.json does not state it."""
+    registered_sigma_m: float = 0.01
+    registered_sigma_deg: float = 0.2
+    """The uncertainty a registered pair leaves in the composed poses."""
+    loop_rounds: int = 3
+    """Loop-closure rounds after the chain: each picks and starts its pairs from the composed poses."""
     pair_radius_m: float | None = None
     """Candidate pairs: consecutive scans plus all pairs whose priors lie this close. None: 2 x max hop."""
     max_hop_m: float | None = None
@@ -58,12 +73,19 @@ class ReconConfig:
     overlap verdict needs; long loop-closure candidates are simply rejected)."""
     residual_limit_m: float = 0.03
     residual_limit_deg: float = 1.0
-    """After optimising, loop closures that disagree with the graph by more than this are dropped and
-    the graph is optimised again."""
+    """After optimising, pairs that disagree with the graph (its cycles) by more than this are dropped,
+    the worst first, and the graph is optimised again."""
     fpfh_voxel_m: float = 0.1
     ransac_iterations: int = 100000
     visual_check: bool = True
-    """Count verified SIFT matches between the two panoramas of every candidate pair (pycolmap)."""
+    """SIFT features of every scan, lifted by its depth: verified matches judge every pair (a result they
+    contradict is rejected), start pairs whose start is poor, pin corridors, and place --priors visual."""
+    visual_min_matches: int = 15
+    """Verified matches needed before the features have a vote."""
+    visual_min_share: float = 0.5
+    """A result must explain at least this share of the verified matches (when they have a vote)."""
+    feature_tol_m: float = 0.1
+    """Lifted matches agree with a motion within this (it grows with depth noise)."""
     visual_max_features: int = 2000
     visual_width: int = 768
     """Panoramas are resized to this width for the visual check."""

@@ -1,12 +1,13 @@
 """The recon stage: ``reconstruct(capture_dir, ReconConfig, out) -> Reconstruction``.
 
-1. clouds (cached on disk), 2. candidate pairs (consecutive + priors within a radius; line of sight
-when the plan's map is known), 3. pairwise registration, 4. visual check (pycolmap), 5. the overlap
-verdict (the hop rule, end to end), 6. pose graph, 7. TSDF fusion in tiles, 8. mesh.ply, poses.json,
-registration.json, config.json.
+1. clouds, cube faces and lifted SIFT features (cached on disk), 2. incremental registration
+(``incremental``: the tour's chain, composed poses, loop-closure rounds with the cycle check; line of
+sight when the plan's map is known), 3. the final pose graph and the overlap verdict from its edges
+(the hop rule, end to end), 4. TSDF fusion in tiles, 5. mesh.ply, poses.json, registration.json,
+config.json.
 
-Steps 1, 3, 4 and 7 are jobs of an ``Executor`` (one per scan, pair, pair and tile); they read and
-write the recon folder's cache, never pass clouds or images through the executor.
+Steps 1, 2 and 4 are jobs of an ``Executor`` (one per scan, pair and tile); they read and write the
+recon folder's cache, never pass clouds or images through the executor.
 """
 
 from __future__ import annotations
@@ -64,19 +65,8 @@ def line_of_sight(grid, a_xy, b_xy) -> bool | None:
     return bool(segment_clear(grid.free, int(ax), int(ay), int(bx), int(by)))
 
 
-def candidate_pairs(priors: list[np.ndarray], radius_m: float) -> list[tuple[int, int]]:
-    """(source, target) with target < source: consecutive scans, and every pair within the radius."""
-    pos = np.array([p[:3, 3] for p in priors])
-    pairs = {(k, k - 1) for k in range(1, len(priors))}
-    for s in range(len(priors)):
-        d = np.linalg.norm(pos[:s] - pos[s], axis=1)
-        pairs.update((s, int(t)) for t in np.flatnonzero(d <= radius_m))
-    return sorted(pairs)
-
-
 def _prepare_job(args) -> tuple[str, int]:
-    """One scan: its cloud, its cube faces for fusion (and SIFT features for the visual check) into
-    the disk cache."""
+    """One scan: its cloud, its cube faces for fusion and its lifted SIFT features into the disk cache."""
     from scanbot.recon.fuse import cube_faces
 
     capture_dir, scan, config, cache_dir = args
@@ -88,27 +78,37 @@ def _prepare_job(args) -> tuple[str, int]:
     store.put_faces(scan["id"], *cube_faces(rgb, depth))
     if config.visual_check:
         from scanbot.recon.visual import extract_features
-        store.put_features(scan["id"], extract_features(Path(capture_dir) / scan["rgb"], config))
+        store.put_features(scan["id"], extract_features(rgb, depth, config))
     return scan["id"], len(cloud["points"])
 
 
 def _register_job(args) -> PairRecord:
-    """One pair in a worker process: clouds come from the disk cache, not through the pipe."""
-    cache_dir, s_id, t_id, prior, record, config, seed, fallback = args
+    """One pair in a worker process: clouds and features come from the disk cache, not through the pipe."""
+    cache_dir, s_id, t_id, start, record, config, seed, fallback, gate, step_m = args
     store = CloudStore(cache_dir, 2)
-    return register_pair(store.get(s_id), store.get(t_id), prior, record, config, seed, fallback)
+    feats = (store.get_features(s_id), store.get_features(t_id)) if config.visual_check else None
+    return register_pair(store.get(s_id), store.get(t_id), start, record, config, seed, fallback, gate=gate,
+                         trust_init=gate is not None, features=feats, step_m=step_m)
 
 
-def verdict_of(records: list[PairRecord], ids: list[str], max_hop_m: float) -> tuple[dict, list[int]]:
-    """The overlap check: every pair within the hop limit and in sight must be accepted, and every scan
-    must register to an earlier one. Returns the verdict and the scans connected to scan 0."""
+def verdict_of(records: list[PairRecord], ids: list[str], max_hop_m: float, connected: list[int],
+               poses: dict[int, np.ndarray]) -> dict:
+    """The overlap check on the final graph: every pair within the hop limit (in the final poses; the
+    start's distance for scans left out) and in sight must be kept, every scan must keep a pair with an
+    earlier one, and every scan must be connected to scan 0 by kept pairs."""
     n = len(ids)
-    failed_hops = [r for r in records if r.prior_distance_m <= max_hop_m and r.line_of_sight is not False
-                   and not r.accepted]
+    kept = [r for r in records if r.accepted and not r.pruned]
+
+    def distance(r) -> float:
+        if r.source_idx in poses and r.target_idx in poses:
+            return float(np.linalg.norm(poses[r.source_idx][:3, 3] - poses[r.target_idx][:3, 3]))
+        return r.prior_distance_m
+
+    failed_hops = [r for r in records if distance(r) <= max_hop_m and r.line_of_sight is not False
+                   and not (r.accepted and not r.pruned)]
     earlier = {k: [] for k in range(n)}
-    for r in records:
-        if r.accepted:
-            earlier[max(r.source_idx, r.target_idx)].append(min(r.source_idx, r.target_idx))
+    for r in kept:
+        earlier[max(r.source_idx, r.target_idx)].append(min(r.source_idx, r.target_idx))
     alone = []
     for k in range(1, n):
         if not earlier[k]:
@@ -116,36 +116,29 @@ def verdict_of(records: list[PairRecord], ids: list[str], max_hop_m: float) -> t
             why = "; ".join(f"{ids[min(r.source_idx, r.target_idx)]}: {r.reason}" for r in tried[:3]) or \
                 "no earlier scan was close enough to try"
             alone.append({"scan": ids[k], "why": why})
-    # connected component of scan 0 over accepted pairs
-    adj = {k: set() for k in range(n)}
-    for r in records:
-        if r.accepted:
-            adj[r.source_idx].add(r.target_idx)
-            adj[r.target_idx].add(r.source_idx)
-    seen, todo = {0}, [0]
-    while todo:
-        a = todo.pop()
-        for b in adj[a] - seen:
-            seen.add(b)
-            todo.append(b)
-    connected = sorted(seen)
-    verdict = {
+    seen = set(connected)
+    return {
         "all_connected": len(connected) == n and not alone,
         "hop_rule_holds": not failed_hops,
         "n_scans": n, "n_connected": len(connected),
         "not_connected": [ids[k] for k in range(n) if k not in seen],
         "registered_to_no_earlier_scan": alone,
-        "hop_pairs_rejected": [{"source": r.source_id, "target": r.target_id, "distance_m": r.prior_distance_m,
+        "hop_pairs_rejected": [{"source": r.source_id, "target": r.target_id, "distance_m": round(distance(r), 4),
                                 "reason": r.reason} for r in failed_hops],
+        "dropped_by_pose_graph": [{"source": r.source_id, "target": r.target_id, "residual_m": r.residual_m,
+                                   "residual_deg": r.residual_deg} for r in records if r.pruned],
+        "n_pairs_kept": len(kept),
         "max_hop_m": max_hop_m,
+        "from": "the final pose graph",
     }
-    return verdict, connected
 
 
 def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, plan_doc: dict | None = None,
                 progress: Progress | None = None, executor: Executor | None = None) -> Reconstruction:
-    """Reconstruct a capture folder into ``out``. Cloud preparation, pairwise registration, the visual
-    check and fusion tiles run through ``executor`` (default: this process); poses.json is written last."""
+    """Reconstruct a capture folder into ``out``. Cloud preparation, pairwise registration and fusion
+    tiles run through ``executor`` (default: this process); poses.json is written last."""
+    from scanbot.recon.incremental import Drift, driven_lengths, register_all
+
     capture_dir, out = Path(capture_dir).resolve(), Path(out).resolve()  # jobs may run in another folder
     cap = formats.read_capture(capture_dir)
     scans = cap["scans"]
@@ -157,17 +150,15 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
         plan_doc = formats.read_plan(cap["source"]["plan"])
     max_hop = config.max_hop_m or (plan_doc["params"]["max_hop_m"] if plan_doc else 2.0)
     radius = config.pair_radius_m or 2 * max_hop
+    if config.priors == "visual" and not config.visual_check:
+        raise ScanbotError("--priors visual needs the visual check (drop --no-visual)")
     out.mkdir(parents=True, exist_ok=True)
     tick = progress or (lambda *a: None)
     timings = {}
     ids = [s["id"] for s in scans]
     priors = [np.asarray(s["world_from_cam_prior"], dtype=float) for s in scans]
-
-    if config.priors == "visual":
-        t0 = time.perf_counter()
-        from scanbot.recon.visual import priors_from_features
-        priors = priors_from_features(capture_dir, scans, config)
-        timings["visual_priors_s"] = time.perf_counter() - t0
+    depth_info = cap.get("depth", {})
+    step_m = float(depth_info.get("step_m", depth_info.get("unit_m", formats.DEPTH_UNIT_M)))
 
     ex = executor or LocalExecutor(1)
 
@@ -180,43 +171,48 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
         tick("clouds", k + 1, len(scans))
     timings["clouds_s"] = time.perf_counter() - t0
 
+    trust = True
+    if config.priors == "visual":
+        t0 = time.perf_counter()
+        from scanbot.recon.visual import priors_from_features
+        priors = priors_from_features([store.get_features(i) for i in ids], ids, config.feature_tol_m,
+                                      config.visual_min_matches)
+        driven = [float(np.linalg.norm(priors[k][:3, 3] - priors[k - 1][:3, 3])) for k in range(1, len(ids))]
+        trust = False  # the chain is found again from the features, not gated by them
+        timings["visual_priors_s"] = time.perf_counter() - t0
+    else:
+        driven = driven_lengths(priors, plan_doc)
+
     t0 = time.perf_counter()
     grid = _map_for_plan(plan_doc)
-    jobs = []
-    for s, t in candidate_pairs(priors, radius):
-        prior = invert(priors[t]) @ priors[s]
-        rec = PairRecord(s, t, ids[s], ids[t], consecutive=(s - t == 1),
-                         prior_distance_m=float(np.linalg.norm(priors[s][:3, 3] - priors[t][:3, 3])),
-                         line_of_sight=line_of_sight(grid, priors[s][:2, 3], priors[t][:2, 3]))
-        fallback = rec.consecutive or rec.prior_distance_m <= max_hop
-        jobs.append((str(store.dir), ids[s], ids[t], prior, rec, config, s * 7919 + t, fallback))
-    records: list[PairRecord] = []
-    for k, rec in enumerate(ex.map(_register_job, jobs)):
-        records.append(rec)
-        tick("registration", k + 1, len(jobs))
+    done = [0]
+
+    def run_pairs(jobs):
+        args = [(str(store.dir), rec.source_id, rec.target_id, start, rec, config,
+                 rec.source_idx * 7919 + rec.target_idx, fallback, gate, step_m)
+                for rec, start, gate, fallback in jobs]
+        out_records = []
+        for rec in ex.map(_register_job, args):
+            out_records.append(rec)
+            done[0] += 1
+            tick("registration", done[0], done[0] + len(args) - len(out_records))
+        return out_records
+
+    reg = register_all(ids, priors, driven, Drift.of_capture(cap, config), config, run_pairs,
+                       lambda a, b: line_of_sight(grid, a, b), max_hop, radius, trust_priors=trust)
     timings["registration_s"] = time.perf_counter() - t0
 
-    if config.visual_check:
-        t0 = time.perf_counter()
-        from scanbot.recon.visual import visual_pair_job
-        jobs = [(str(store.dir), r.source_id, r.target_id, config.visual_width) for r in records]
-        for n, (r, matches) in enumerate(zip(records, ex.map(visual_pair_job, jobs))):
-            r.visual_matches = matches
-            tick("visual check", n + 1, len(records))
-        timings["visual_check_s"] = time.perf_counter() - t0
-
-    verdict, connected = verdict_of(records, ids, max_hop)
-
     t0 = time.perf_counter()
-    from scanbot.recon.posegraph import optimise
-    poses = optimise(priors, records, connected, config)
+    poses, connected = reg.final()
+    records = sorted(reg.records.values(), key=lambda r: (r.source_idx, r.target_idx))
+    verdict = verdict_of(records, ids, max_hop, connected, poses)
     timings["pose_graph_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     mesh_path = fuse_scans(scans, poses, store, config, out, ex, lambda d, n: tick("fusion", d, n))
     timings["fusion_s"] = time.perf_counter() - t0
 
-    write_outputs(out, scans, poses, records, verdict, timings, config, n_points)
+    write_outputs(out, scans, poses, records, verdict, timings, config, n_points, reg.poses)
     return Reconstruction(out, poses, records, verdict, timings, mesh_path)
 
 
@@ -253,11 +249,13 @@ def fuse_scans(scans: list[dict], poses: dict[int, np.ndarray], store: CloudStor
     return mesh_path
 
 
-def write_outputs(out: Path, scans, poses, records, verdict, timings, config, n_points) -> None:
+def write_outputs(out: Path, scans, poses, records, verdict, timings, config, n_points, composed) -> None:
+    """poses.json: the final pose of every connected scan; a scan left out keeps its composed pose (the
+    registered part plus the priors' motion), marked ``connected: false``."""
     pose_doc = {"format": formats.POSES_FORMAT, "scans": []}
     for k, s in enumerate(scans):
         entry = {"id": s["id"], "connected": k in poses,
-                 "world_from_cam": np.round(poses.get(k, np.asarray(s["world_from_cam_prior"])), 9).tolist()}
+                 "world_from_cam": np.round(poses.get(k, composed[k]), 9).tolist()}
         pose_doc["scans"].append(entry)
     reg_doc = {"format": formats.REGISTRATION_FORMAT, "verdict": verdict, "timings_s": timings,
                "points_per_scan": n_points, "pairs": [r.to_dict() for r in records]}

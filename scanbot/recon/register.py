@@ -21,7 +21,13 @@ class PairRecord:
     target_id: str
     consecutive: bool
     prior_distance_m: float
+    """Distance between the two scans in the poses the pair was started from."""
     line_of_sight: bool | None
+    round: int = 0
+    """0: the tour's chain (from the priors); 1, 2, ...: loop closures from the composed poses."""
+    gate_m: float | None = None
+    gate_deg: float | None = None
+    """How far the result may lie from its start (None: the start is not trusted, no gate)."""
     target_from_source: list = field(default_factory=list)
     fitness: float = 0.0
     inlier_rmse_m: float = 0.0
@@ -29,12 +35,23 @@ class PairRecord:
     information: list = field(default_factory=list)
     accepted: bool = False
     reason: str = ""
-    method: str = ""          # "icp" | "global+icp"
+    method: str = ""          # "icp" | "features+icp" | "fpfh+icp", "+features" when features pinned a direction
     deviation_from_prior_m: float = 0.0
     deviation_from_prior_deg: float = 0.0
+    free_space: float = 0.0
+    """Share of the points that, seen from the other scan, agree with its range rather than lie in
+    front of it (in space the other scan saw through): near 1 for a right transform."""
     visual_matches: int | None = None
+    """Verified SIFT matches: lifted by depth, they agree on one rigid motion (None: no features)."""
+    visual_explained: int | None = None
+    """How many of those the accepted transform explains."""
     pruned: bool = False       # accepted, then dropped by the pose graph as inconsistent
+    residual_m: float | None = None
+    residual_deg: float | None = None
+    """Disagreement with the final pose graph (accepted pairs)."""
     degenerate_directions: int = 0  # motions the geometry could not pin down (kept from the prior)
+    noise_scale: float = 1.0
+    """How much the pair's tolerances grew with its depth noise (register.pair_gates)."""
     time_s: float = 0.0
 
     def to_dict(self) -> dict:
@@ -46,25 +63,60 @@ def _deviation(t: np.ndarray, prior: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(d[:3, 3])), rotation_angle_deg(d[:3, :3])
 
 
-def rough_overlap(source: dict, target: dict, target_from_source: np.ndarray, tol_m: float,
-                  width: int = 256) -> float:
-    """Cheap overlap from the prior: the share of source points that, seen from the target camera, land
-    within ``tol_m`` of the range the target panorama has there (a z-buffer of the target cloud)."""
+@dataclass(frozen=True)
+class PairGates:
+    """The tolerances of one pair, from the depth quality of its two scans (docs/formats.md,
+    "Registration thresholds"): the config's values hold for clean depth and grow with the noise."""
+    sigma_m: float
+    scale: float
+    tau_m: float
+    max_rmse_m: float
+    icp_max_distances_m: tuple[float, ...]
+    colored_max_m: float
+    feature_tol_m: float
+    residual_m: float
+
+
+def pair_gates(source: dict, target: dict, config: ReconConfig, step_m: float = 0.001) -> PairGates:
+    """sigma = sqrt(noise_a^2 + noise_b^2 + step^2 / 6) (each cloud's measured surface noise, the capture's
+    range step as uniform quantisation on both); every distance tolerance is scaled by
+    max(1, 3 sigma / overlap_tau_m)."""
+    na, nb = float(source.get("noise_m", 0.0)), float(target.get("noise_m", 0.0))
+    sigma = float(np.sqrt(na ** 2 + nb ** 2 + step_m ** 2 / 6.0))
+    k = max(1.0, 3.0 * sigma / config.overlap_tau_m)
+    return PairGates(sigma, k, k * config.overlap_tau_m, k * config.max_rmse_m,
+                     tuple(max(d, k * config.icp_max_distances_m[-1]) for d in config.icp_max_distances_m),
+                     k * config.colored_icp_max_distance_m, k * config.feature_tol_m, k * config.residual_limit_m)
+
+
+def free_space(source: dict, target: dict, target_from_source: np.ndarray, tol_m: float) -> tuple[int, int, int]:
+    """Source points seen from the target camera, against the target's range panorama: (agree, in front,
+    points). A point agrees when its range is within the tolerance of the target's range at its pixel,
+    and is in front when it is nearer: then the target saw through where the source says a surface is,
+    which a right transform hardly ever gives. The tolerance grows by one pixel's arc with range."""
     from scanbot.geometry import ray_to_pixel, transform_points
 
-    h = width // 2
+    pano = target["range_pano"]
+    h, w = pano.shape
+    p = transform_points(target_from_source, source["points"].astype(np.float64))
+    r = np.linalg.norm(p, axis=1)
+    i, j = ray_to_pixel(p, w, h)
+    rt = pano[np.clip(np.rint(i).astype(np.int64), 0, h - 1), np.mod(np.rint(j).astype(np.int64), w)]
+    have = rt > 0
+    tol = tol_m + r * (2 * np.pi / w)
+    agree = have & (np.abs(r - rt) <= tol)
+    front = have & (r < rt - tol)
+    return int(agree.sum()), int(front.sum()), len(r)
 
-    def pix(p):
-        r = np.linalg.norm(p, axis=1)
-        i, j = ray_to_pixel(p, width, h)
-        return np.clip(i.astype(np.int64), 0, h - 1) * width + np.mod(j.astype(np.int64), width), r
 
-    zbuf = np.full(width * h, np.inf)
-    k, r = pix(target["points"].astype(np.float64))
-    np.minimum.at(zbuf, k, r)
-    k, r = pix(transform_points(target_from_source, source["points"].astype(np.float64)))
-    seen = np.isfinite(zbuf[k])
-    return float((np.abs(zbuf[k] - r) <= tol_m)[seen].sum() / max(len(r), 1))
+def free_space_both(source: dict, target: dict, t: np.ndarray, tol_m: float) -> tuple[float, float]:
+    """(agreement share, rough overlap) over both directions: agree / (agree + in front), and the agreeing
+    share of the smaller cloud."""
+    a1, f1, n1 = free_space(source, target, t, tol_m)
+    a2, f2, n2 = free_space(target, source, invert(t), tol_m)
+    share = (a1 + a2) / max(a1 + a2 + f1 + f2, 1)
+    rough = (a1 / max(n1, 1)) if n1 <= n2 else (a2 / max(n2, 1))
+    return float(share), float(rough)
 
 
 def overlap_measures(src, tgt, t: np.ndarray, tau: float) -> tuple[float, float, float]:
@@ -106,27 +158,27 @@ def keep_constrained(t: np.ndarray, prior: np.ndarray, source: dict, target: dic
     return kept, vec[:, ~good].T
 
 
-def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, source: dict | None = None,
-         target: dict | None = None, stats: dict | None = None) -> np.ndarray:
+def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, gates: PairGates,
+         source: dict | None = None, target: dict | None = None, stats: dict | None = None) -> np.ndarray:
     """Multi-scale point-to-plane ICP on the normal-offset clouds, the degenerate directions reset to
-    the prior, then colour ICP on the clouds (texture pins down what geometry cannot)."""
+    the start, then colour ICP on the clouds (texture pins down what geometry cannot)."""
     import open3d as o3d
 
     reg = o3d.t.pipelines.registration
     criteria = [reg.ICPConvergenceCriteria(relative_fitness=1e-4, relative_rmse=1e-4, max_iteration=n)
                 for n in config.icp_iterations]
     res = reg.multi_scale_icp(src_off, tgt_off, o3d.utility.DoubleVector(list(config.icp_voxels_m)), criteria,
-                              o3d.utility.DoubleVector(list(config.icp_max_distances_m)),
+                              o3d.utility.DoubleVector(list(gates.icp_max_distances_m)),
                               o3d.core.Tensor(init), reg.TransformationEstimationPointToPlane())
     t = res.transformation.numpy()
     if source is not None:
-        t, axes = keep_constrained(t, init, source, target, config.icp_max_distances_m[-1], config.degenerate_ratio)
+        t, axes = keep_constrained(t, init, source, target, gates.icp_max_distances_m[-1], config.degenerate_ratio)
         if stats is not None:
             stats["degenerate_axes"] = axes
-    return _colour_icp(src, tgt, t, config)
+    return _colour_icp(src, tgt, t, config, gates.colored_max_m)
 
 
-def _colour_icp(src, tgt, t: np.ndarray, config: ReconConfig) -> np.ndarray:
+def _colour_icp(src, tgt, t: np.ndarray, config: ReconConfig, max_distance_m: float) -> np.ndarray:
     import open3d as o3d
 
     reg = o3d.t.pipelines.registration
@@ -134,7 +186,7 @@ def _colour_icp(src, tgt, t: np.ndarray, config: ReconConfig) -> np.ndarray:
         return t
     kernel = reg.robust_kernel.RobustKernel(reg.robust_kernel.RobustKernelMethod.TukeyLoss, config.tukey_k)
     try:
-        res = reg.icp(src, tgt, config.colored_icp_max_distance_m, o3d.core.Tensor(t),
+        res = reg.icp(src, tgt, max_distance_m, o3d.core.Tensor(t),
                       reg.TransformationEstimationForColoredICP(kernel),
                       reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6,
                                                  max_iteration=config.colored_icp_iterations))
@@ -143,14 +195,14 @@ def _colour_icp(src, tgt, t: np.ndarray, config: ReconConfig) -> np.ndarray:
         return t  # too few correspondences for colour ICP: keep the geometric result
 
 
-def texture_pins(src, tgt, t: np.ndarray, axes: np.ndarray, config: ReconConfig) -> bool:
+def texture_pins(src, tgt, t: np.ndarray, axes: np.ndarray, config: ReconConfig, gates: PairGates) -> bool:
     """Along degenerate axes only colour can place the pair: it does when colour ICP started
     ``degenerate_probe_m`` to either side comes back to the same place."""
     for axis in axes:
         for sign in (-1.0, 1.0):
             start = t.copy()
             start[:3, 3] += sign * config.degenerate_probe_m * axis
-            back = _colour_icp(src, tgt, start, config)
+            back = _colour_icp(src, tgt, start, config, gates.colored_max_m)
             if abs(float(axis @ (back[:3, 3] - t[:3, 3]))) > config.degenerate_probe_m / 3:
                 return False
     return True
@@ -195,70 +247,120 @@ def _legacy(cloud: dict):
     return pc
 
 
-def register_pair(source: dict, target: dict, prior: np.ndarray, record: PairRecord,
-                  config: ReconConfig, seed: int = 0, fallback: bool = True) -> PairRecord:
-    """Fill ``record`` with the registration of two prepared clouds (camera frames), given the prior
-    ``target_from_source``."""
+def register_pair(source: dict, target: dict, init: np.ndarray, record: PairRecord, config: ReconConfig,
+                  seed: int = 0, fallback: bool = True, gate: tuple[float, float] | None = None,
+                  trust_init: bool = True, features: tuple[dict, dict] | None = None,
+                  step_m: float = 0.001) -> PairRecord:
+    """Fill ``record`` with the registration of two prepared clouds (camera frames), started from
+    ``init`` (target_from_source). The result must lie within ``gate`` (metres, degrees; default the
+    config's floor) of the start unless ``trust_init`` is False; it is judged by overlap, RMSE, the
+    free-space test and, with ``features`` (the two scans' lifted SIFT features), by the verified
+    matches. When the start fails and ``fallback``, the pair is retried from the features' motion and
+    from FPFH + RANSAC."""
     import open3d as o3d
+
+    from scanbot.recon import visual
 
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     t0 = time.perf_counter()
+    record.target_from_source = init.tolist()
+    if len(source["points"]) < 50 or len(target["points"]) < 50:
+        record.reason = "too few points to register"
+        record.time_s = time.perf_counter() - t0
+        return record
+    gates = pair_gates(source, target, config, step_m)
+    record.noise_scale = gates.scale
+    if trust_init:
+        gate = gate or (config.gate_translation_m, config.gate_rotation_deg)
+        record.gate_m, record.gate_deg = float(gate[0]), float(gate[1])
+    share, rough = free_space_both(source, target, init, gates.tau_m + config.rough_overlap_tol_m)
+    if rough < config.min_rough_overlap and not fallback:
+        record.reason = f"little overlap seen from the start ({rough:.2f} < {config.min_rough_overlap:g}); not tried"
+        record.overlap = rough
+        record.time_s = time.perf_counter() - t0
+        return record
     src, tgt = to_tensor_cloud(source), to_tensor_cloud(target)
     src_off, tgt_off = (to_tensor_cloud(c, config.normal_offset_m) for c in (source, target))
     reg = o3d.t.pipelines.registration
+    rng = np.random.default_rng(seed)
+    pa = pb = np.zeros((0, 3))
+    t_feat, n_feat = None, 0
+    if features is not None:
+        pa, pb = visual.lifted_matches(*features)
+        t_feat, inl = visual.feature_fit(pa, pb, gates.feature_tol_m, rng)
+        n_feat = int(inl.sum()) if t_feat is not None else 0
+        record.visual_matches = n_feat
+    feature_vote = t_feat is not None and n_feat >= config.visual_min_matches
 
-    def judge(t: np.ndarray) -> tuple[bool, str, tuple]:
-        ov, fit, rmse = overlap_measures(src, tgt, t, config.overlap_tau_m)
-        dm, dd = _deviation(t, prior)
-        if dm > config.gate_translation_m or dd > config.gate_rotation_deg:
-            return False, f"{dm:.2f} m / {dd:.1f} deg from the prior (gate {config.gate_translation_m:g} m / " \
-                          f"{config.gate_rotation_deg:g} deg)", (ov, fit, rmse, dm, dd)
+    def judge(t: np.ndarray) -> tuple[bool, str, dict]:
+        ov, fit, rmse = overlap_measures(src, tgt, t, gates.tau_m)
+        fs, _ = free_space_both(source, target, t, gates.tau_m)
+        dm, dd = _deviation(t, init)
+        m = dict(overlap=ov, fitness=fit, rmse=rmse, dm=dm, dd=dd, free_space=fs,
+                 explained=int(visual.agreement(t, pa, pb, gates.feature_tol_m).sum()))
+        if gate is not None and (dm > gate[0] or dd > gate[1]):
+            return False, f"{dm:.2f} m / {dd:.1f} deg from its start (gate {gate[0]:.2f} m / {gate[1]:.1f} deg)", m
         if ov < config.min_overlap:
-            return False, f"overlap {ov:.2f} < {config.min_overlap:g}", (ov, fit, rmse, dm, dd)
-        if rmse > config.max_rmse_m:
-            return False, f"inlier RMSE {100 * rmse:.1f} cm > {100 * config.max_rmse_m:.1f} cm", (ov, fit, rmse, dm, dd)
-        return True, "", (ov, fit, rmse, dm, dd)
+            return False, f"overlap {ov:.2f} < {config.min_overlap:g}", m
+        if rmse > gates.max_rmse_m:
+            return False, f"inlier RMSE {100 * rmse:.1f} cm > {100 * gates.max_rmse_m:.1f} cm", m
+        if fs < config.min_free_space:
+            return False, (f"free-space test: {100 * (1 - fs):.0f} % of the matched points lie in space the "
+                           f"other scan saw through (limit {100 * (1 - config.min_free_space):.0f} %)"), m
+        if feature_vote and m["explained"] < config.visual_min_share * n_feat:
+            e = invert(t_feat) @ t
+            return False, (f"verified features contradict it: it explains {m['explained']} of the {n_feat} "
+                           f"matches that agree on one motion, {np.linalg.norm(e[:3, 3]):.2f} m / "
+                           f"{rotation_angle_deg(e[:3, :3]):.1f} deg away"), m
+        return True, "", m
 
-    if len(source["points"]) < 50 or len(target["points"]) < 50:
-        record.reason = "too few points to register"
-        record.target_from_source = prior.tolist()
-        record.time_s = time.perf_counter() - t0
-        return record
-    rough = rough_overlap(source, target, prior, config.rough_overlap_tol_m)
-    if rough < config.min_rough_overlap and not fallback:
-        record.reason = f"little overlap seen from the prior ({rough:.2f} < {config.min_rough_overlap:g}); not tried"
-        record.overlap = rough
-        record.target_from_source = prior.tolist()
-        record.time_s = time.perf_counter() - t0
-        return record
     stats: dict = {}
-    t = _icp(src, tgt, src_off, tgt_off, prior, config, source, target, stats)
+    t = _icp(src, tgt, src_off, tgt_off, init, config, gates, source, target, stats)
+    axes = stats.get("degenerate_axes", np.zeros((0, 3)))
     ok, why, m = judge(t)
     method = "icp"
-    if not ok and config.global_fallback and fallback:
-        g = _global(_legacy(source), _legacy(target), prior, config, seed)
-        if g is not None:
-            t2 = _icp(src, tgt, src_off, tgt_off, g, config, source, target, stats)
+    if not ok and fallback:
+        starts = []
+        if feature_vote:
+            starts.append(("features+icp", t_feat))
+        if config.global_fallback and trust_init:
+            g = _global(_legacy(source), _legacy(target), init, config, seed)
+            if g is not None:
+                starts.append(("fpfh+icp", g))
+        tried = []
+        for name, start in starts:
+            st: dict = {}
+            t2 = _icp(src, tgt, src_off, tgt_off, start, config, gates, source, target, st)
             ok2, why2, m2 = judge(t2)
-            if ok2 or m2[0] > m[0]:
-                t, ok, why, m, method = t2, ok2, why2, m2, "global+icp"
-            if not ok:
-                why = f"{why} (global fallback: {why2})" if method == "icp" else why2
-    record.target_from_source = t.tolist()
-    record.overlap, record.fitness, record.inlier_rmse_m, dm, dd = m
-    record.deviation_from_prior_m, record.deviation_from_prior_deg = dm, dd
-    axes = stats.get("degenerate_axes", np.zeros((0, 3)))
-    record.degenerate_directions = int(len(axes))
+            if ok2:
+                t, ok, why, m, method, axes = t2, True, "", m2, name, st.get("degenerate_axes", np.zeros((0, 3)))
+                break
+            tried.append(f"{name}: {why2}")
+        if not ok and tried:
+            why = f"{why} (retried {'; '.join(tried)})"
     if ok and len(axes):
-        if blank(target, config):
+        if feature_vote and m["explained"] >= config.visual_min_share * n_feat:
+            # the verified matches place the pair along the directions geometry leaves open
+            t = t.copy()
+            t[:3, 3] += axes.T @ (axes @ (t_feat[:3, 3] - t[:3, 3]))
+            ok, why, m = judge(t)
+            method += "+features"
+        elif blank(target, config):
             ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s) and the surfaces are blank "
-                              "(no texture for colour ICP)")
-        elif not texture_pins(src, tgt, t, axes, config):
+                              "(no texture for colour ICP, no verified features)")
+        elif not texture_pins(src, tgt, t, axes, config, gates):
             ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s) and colour ICP does not "
                               f"come back from {100 * config.degenerate_probe_m:g} cm off along it")
+    record.target_from_source = t.tolist()
+    record.overlap, record.fitness, record.inlier_rmse_m = m["overlap"], m["fitness"], m["rmse"]
+    record.deviation_from_prior_m, record.deviation_from_prior_deg = m["dm"], m["dd"]
+    record.free_space = m["free_space"]
+    record.visual_explained = m["explained"] if features is not None else None
+    record.degenerate_directions = int(len(axes))
     record.accepted, record.reason, record.method = ok, why, method
     if ok:
-        info = reg.get_information_matrix(src, tgt, config.icp_max_distances_m[-1], o3d.core.Tensor(t))
-        record.information = info.numpy().tolist()
+        # J^T J of the correspondences over the noise variance: an information comparable with the priors'
+        info = reg.get_information_matrix(src, tgt, gates.icp_max_distances_m[-1], o3d.core.Tensor(t)).numpy()
+        record.information = (info / max(gates.sigma_m, 0.005) ** 2).tolist()
     record.time_s = time.perf_counter() - t0
     return record

@@ -1,11 +1,13 @@
-"""The visual check beside the geometric one: verified SIFT matches between two panoramas (pycolmap,
-with its equirectangular camera), and, for captures without poses, priors from those matches.
+"""The visual evidence beside the geometric one: SIFT features of every panorama (pycolmap), lifted to
+3D by the scan's own depth, and the rigid transform that verified matches between two scans agree on.
 
 Features: pycolmap's SIFT on the panorama resized to ``visual_width`` (grey), at most
-``visual_max_features``. Matches: mutual nearest neighbours with Lowe's ratio test (0.8). Verification:
-``pycolmap.estimate_calibrated_two_view_geometry`` with two EQUIRECTANGULAR cameras; the count is its
-inlier matches. Priors: the verified matches of two scans, lifted to 3D by their depth images, give a
-metric rigid transform (Kabsch in RANSAC), chained along the visit order.
+``visual_max_features``; each keypoint keeps the 3D point of its pixel in the camera frame (NaN where
+the panorama has no depth). Matches: mutual nearest neighbours with Lowe's ratio test (0.8).
+Verification: the matches whose 3D points fit one rigid motion (RANSAC over triples, Kabsch); the
+verified count and that motion are a second opinion on every pair (``register.register_pair``), a
+global initialisation when the prior is poor, and, chained along the visit order, the priors of a
+capture without poses (``--priors visual``).
 """
 
 from __future__ import annotations
@@ -13,12 +15,9 @@ from __future__ import annotations
 import logging
 import os
 import warnings
-from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
-from scanbot import formats
 from scanbot.geometry import pixel_to_ray
 
 log = logging.getLogger(__name__)
@@ -27,20 +26,29 @@ RATIO = 0.8
 os.environ.setdefault("GLOG_minloglevel", "2")  # pycolmap logs every extractor it makes; keep its warnings
 
 
-def extract_features(rgb_path: Path, config) -> dict:
-    """Keypoints (N, 2) float32 in the resized panorama's pixels (x, y) and descriptors (N, 128) float32."""
+def extract_features(rgb: np.ndarray, depth_m: np.ndarray, config) -> dict:
+    """Keypoints (N, 2) float32 in the resized panorama's pixels (x, y), descriptors (N, 128) float32 and
+    their points (N, 3) float32 in the camera frame (NaN without depth)."""
+    import cv2
     import pycolmap
 
     w = config.visual_width
-    with Image.open(rgb_path) as im:
-        grey = np.asarray(im.convert("L").resize((w, w // 2), Image.BILINEAR))
+    grey = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
+    grey = cv2.resize(grey, (w, w // 2), interpolation=cv2.INTER_AREA)
     opts = pycolmap.FeatureExtractionOptions()
     opts.sift.max_num_features = config.visual_max_features
     with warnings.catch_warnings():  # pycolmap 4.2 deprecates Sift for FeatureExtractor, which returns no arrays
         warnings.simplefilter("ignore", DeprecationWarning)
         sift = pycolmap.Sift(opts, device=pycolmap.Device.cpu)
     kp, desc = sift.extract(np.ascontiguousarray(grey))
-    return {"kp": kp[:, :2].astype(np.float32), "desc": desc.astype(np.float32)}
+    kp = kp[:, :2].astype(np.float32)
+    h, wd = depth_m.shape
+    s = wd / w
+    i = np.clip((kp[:, 1] * s).astype(np.int64), 0, h - 1)
+    j = np.clip((kp[:, 0] * s).astype(np.int64), 0, wd - 1)
+    r = depth_m[i, j].astype(np.float64)
+    xyz = pixel_to_ray(i, j, wd, h) * np.where(r > 0, r, np.nan)[:, None]
+    return {"kp": kp, "desc": desc.astype(np.float32), "xyz": xyz.astype(np.float32)}
 
 
 def match(fa: dict, fb: dict) -> np.ndarray:
@@ -58,90 +66,79 @@ def match(fa: dict, fb: dict) -> np.ndarray:
     return np.stack([np.flatnonzero(ok), ab[ok]], axis=1).astype(np.uint32)
 
 
-def verified_matches(fa: dict, fb: dict, width: int) -> np.ndarray:
-    """The matches that fit one two-view geometry of two equirectangular cameras."""
-    import pycolmap
-
-    m = match(fa, fb)
-    if len(m) < 8:
-        return np.zeros((0, 2), dtype=np.uint32)
-    cam = pycolmap.Camera.create_from_model_id(1, pycolmap.CameraModelId.EQUIRECTANGULAR, 0.0, width, width // 2)
-    tvg = pycolmap.estimate_calibrated_two_view_geometry(cam, fa["kp"].astype(np.float64), cam,
-                                                         fb["kp"].astype(np.float64), m,
-                                                         pycolmap.TwoViewGeometryOptions())
-    inl = np.asarray(tvg.inlier_matches, dtype=np.uint32).reshape(-1, 2)
-    return inl
-
-
-def visual_pair_job(args) -> int:
-    """One pair, a job: the verified SIFT matches of two scans whose features are in the disk cache."""
-    from scanbot.recon.clouds import CloudStore
-
-    cache_dir, source_id, target_id, width = args
-    store = CloudStore(Path(cache_dir), 1)
-    return int(len(verified_matches(store.get_features(source_id), store.get_features(target_id), width)))
-
-
-def _kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """b_from_a (4x4) minimising |R a + t - b|."""
-    ca, cb = a.mean(axis=0), b.mean(axis=0)
-    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    r = vt.T @ np.diag([1, 1, d]) @ u.T
-    t = np.eye(4)
-    t[:3, :3], t[:3, 3] = r, cb - r @ ca
+def kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """b_from_a (4x4) minimising |R a + t - b|; a and b (..., N, 3) give (..., 4, 4)."""
+    ca, cb = a.mean(axis=-2, keepdims=True), b.mean(axis=-2, keepdims=True)
+    h = np.swapaxes(a - ca, -1, -2) @ (b - cb)
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(np.swapaxes(vt, -1, -2) @ np.swapaxes(u, -1, -2)))
+    fix = np.broadcast_to(np.eye(3), h.shape).copy()
+    fix[..., 2, 2] = d
+    r = np.swapaxes(vt, -1, -2) @ fix @ np.swapaxes(u, -1, -2)
+    t = np.zeros(h.shape[:-2] + (4, 4))
+    t[..., :3, :3] = r
+    t[..., :3, 3] = cb[..., 0, :] - (r @ ca[..., 0, :, None])[..., 0]
+    t[..., 3, 3] = 1.0
     return t
 
 
-def relative_pose_from_matches(fa: dict, fb: dict, depth_a: np.ndarray, depth_b: np.ndarray, width: int,
-                               rng: np.random.Generator, inlier_m: float = 0.1) -> tuple[np.ndarray | None, int]:
-    """target_from_source (b_from_a) from verified matches lifted to 3D by the depth images."""
-    m = verified_matches(fa, fb, width)
-    if len(m) < 6:
-        return None, 0
-
-    def lift(kp, depth):
-        h, w = depth.shape
-        s = w / width
-        i = np.clip((kp[:, 1] * s).astype(np.int64), 0, h - 1)
-        j = np.clip((kp[:, 0] * s).astype(np.int64), 0, w - 1)
-        return pixel_to_ray(i, j, w, h) * depth[i, j][:, None], depth[i, j] > 0
-
-    pa, va = lift(fa["kp"][m[:, 0]], depth_a)
-    pb, vb = lift(fb["kp"][m[:, 1]], depth_b)
-    ok = va & vb
-    pa, pb = pa[ok], pb[ok]
-    if len(pa) < 6:
-        return None, 0
-    best, best_n = None, 0
-    for _ in range(200):
-        pick = rng.choice(len(pa), 3, replace=False)
-        t = _kabsch(pa[pick], pb[pick])
-        n = int((np.linalg.norm(pa @ t[:3, :3].T + t[:3, 3] - pb, axis=1) < inlier_m).sum())
-        if n > best_n:
-            best, best_n = t, n
-    inl = np.linalg.norm(pa @ best[:3, :3].T + best[:3, 3] - pb, axis=1) < inlier_m
-    return _kabsch(pa[inl], pb[inl]), int(inl.sum())
+def lifted_matches(fa: dict, fb: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The 3D points (M, 3) of both scans for the matches that have depth on both sides."""
+    m = match(fa, fb)
+    pa, pb = fa["xyz"][m[:, 0]].astype(np.float64), fb["xyz"][m[:, 1]].astype(np.float64)
+    ok = np.isfinite(pa).all(axis=1) & np.isfinite(pb).all(axis=1)
+    return pa[ok], pb[ok]
 
 
-def priors_from_features(capture_dir: Path, scans: list[dict], config, seed: int = 0) -> list[np.ndarray]:
+def feature_fit(pa: np.ndarray, pb: np.ndarray, tol_m: float, rng: np.random.Generator,
+                iterations: int = 500) -> tuple[np.ndarray | None, np.ndarray]:
+    """The rigid b_from_a that most lifted matches agree on (within ``tol_m``), and its inlier mask."""
+    n = len(pa)
+    if n < 6:
+        return None, np.zeros(n, dtype=bool)
+    pick = np.stack([rng.choice(n, 3, replace=False) for _ in range(iterations)])
+    a3, b3 = pa[pick], pb[pick]
+    # a triple whose sides differ between the scans cannot be one rigid motion: skip it cheaply
+    sides = lambda p: np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2)
+    good = (np.abs(sides(a3) - sides(b3)) < 2 * tol_m).all(axis=1) & (sides(a3) > 3 * tol_m).all(axis=1)
+    if not good.any():
+        return None, np.zeros(n, dtype=bool)
+    ts = kabsch(a3[good], b3[good])
+    moved = np.einsum("kij,nj->kni", ts[:, :3, :3], pa) + ts[:, None, :3, 3]
+    count = (np.linalg.norm(moved - pb[None], axis=2) < tol_m).sum(axis=1)
+    best = ts[int(count.argmax())]
+    inl = np.linalg.norm(pa @ best[:3, :3].T + best[:3, 3] - pb, axis=1) < tol_m
+    if inl.sum() < 3:
+        return None, inl
+    t = kabsch(pa[inl], pb[inl])
+    inl = np.linalg.norm(pa @ t[:3, :3].T + t[:3, 3] - pb, axis=1) < tol_m
+    return t, inl
+
+
+def agreement(t: np.ndarray, pa: np.ndarray, pb: np.ndarray, tol_m: float) -> np.ndarray:
+    """Which lifted matches a transform b_from_a explains (within ``tol_m``)."""
+    if not len(pa):
+        return np.zeros(0, dtype=bool)
+    return np.linalg.norm(pa @ t[:3, :3].T + t[:3, 3] - pb, axis=1) < tol_m
+
+
+def priors_from_features(features: list[dict], ids: list[str], tol_m: float, min_matches: int,
+                         seed: int = 0) -> list[np.ndarray]:
     """world_from_cam priors for a capture without poses: scan 0 is the origin; every later scan is
-    placed from the earlier scan it shares the most depth-consistent matches with."""
+    placed from the earlier scan it shares the most verified matches with."""
     from scanbot.errors import ScanbotError
 
     rng = np.random.default_rng(seed)
-    feats = [extract_features(Path(capture_dir) / s["rgb"], config) for s in scans]
-    depths = [formats.read_depth_png(Path(capture_dir) / s["depth"]) for s in scans]
     poses = [np.eye(4)]
-    for k in range(1, len(scans)):
+    for k in range(1, len(features)):
         best = (None, 0, -1)
         for j in range(k):
-            t, n = relative_pose_from_matches(feats[k], feats[j], depths[k], depths[j], config.visual_width, rng)
-            if t is not None and n > best[1]:
-                best = (t, n, j)
-        if best[0] is None:
-            raise ScanbotError(f"scan {scans[k]['id']} shares no verified features with an earlier scan; "
-                               "it cannot be placed without a pose")
+            t, inl = feature_fit(*lifted_matches(features[k], features[j]), tol_m, rng)
+            if t is not None and inl.sum() > best[1]:
+                best = (t, int(inl.sum()), j)
+        if best[0] is None or best[1] < min_matches:
+            raise ScanbotError(f"scan {ids[k]} shares no verified features with an earlier scan "
+                               f"(at most {best[1]}, {min_matches} needed); it cannot be placed without a pose")
         poses.append(poses[best[2]] @ best[0])
-        log.info("prior of %s from %s (%d matches)", scans[k]["id"], scans[best[2]]["id"], best[1])
+        log.info("prior of %s from %s (%d matches)", ids[k], ids[best[2]], best[1])
     return poses

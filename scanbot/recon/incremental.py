@@ -1,0 +1,216 @@
+"""Incremental registration: the tour's chain first, then loop closures chosen and started from the
+composed poses, round by round; every pair is checked against the graph's cycles, and the verdict comes
+from the edges the final graph keeps.
+
+1. Chain: each scan against its tour predecessor, started from the priors' relative motion (one leg of
+   drift), gated by that leg's uncertainty.
+2. Compose: the pose graph over the registered pairs, with prior edges where the chain has no registered
+   pair (``posegraph``), gives every scan a composed pose.
+3. Loop closures: every pair of scans within the pair radius and in line of sight in the composed poses
+   that is not registered yet, started from the composed poses and gated by their uncertainty: the drift
+   of the legs that no registered pair spans between the two scans (shortest path over the graph), plus
+   the least gate. Then compose again; a pair tried before is retried when its start moved by more than
+   half its gate. Pairs run in parallel within a round; rounds repeat while the graph changes.
+4. Final graph: the scans connected to scan 0 through kept pairs, optimised over those pairs alone
+   (cycle check again); the verdict is computed from these edges.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from scanbot.geometry import invert
+from scanbot.recon.config import ReconConfig
+from scanbot.recon.posegraph import optimise, prior_information
+from scanbot.recon.register import PairRecord
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Drift:
+    """Sigma of the priors' relative motion per sqrt(metre driven)."""
+    m_per_m: float
+    deg_per_m: float
+
+    @classmethod
+    def of_capture(cls, cap: dict, config: ReconConfig) -> "Drift":
+        d = cap.get("prior_drift") or {}
+        return cls(float(d.get("translation_m_per_m", config.prior_drift_m_per_m)),
+                   float(d.get("yaw_deg_per_m", config.prior_drift_deg_per_m)))
+
+
+def driven_lengths(priors: list[np.ndarray], plan_doc: dict | None) -> list[float]:
+    """Metres driven from scan k - 1 to scan k (entry k - 1): the plan's legs when they match the scans,
+    else the priors' straight distance."""
+    n = len(priors)
+    legs = (plan_doc or {}).get("legs") or []
+    if plan_doc and len(plan_doc.get("viewpoints", [])) == n and len(legs) >= n - 1:
+        return [float(leg.get("length_m", 0.0)) for leg in legs[: n - 1]]
+    return [float(np.linalg.norm(priors[k][:3, 3] - priors[k - 1][:3, 3])) for k in range(1, n)]
+
+
+class Registration:
+    """The registered pairs and composed poses of one capture, grown round by round."""
+
+    def __init__(self, ids: list[str], priors: list[np.ndarray], driven_m: list[float], drift: Drift,
+                 config: ReconConfig):
+        self.ids, self.priors, self.config, self.drift = ids, priors, config, drift
+        self.n = len(ids)
+        self.leg_var_m = [drift.m_per_m ** 2 * max(d, 0.0) for d in driven_m]
+        self.leg_var_deg = [drift.deg_per_m ** 2 * max(d, 0.0) for d in driven_m]
+        self.records: dict[tuple[int, int], PairRecord] = {}
+        self.starts: dict[tuple[int, int], np.ndarray] = {}
+        self.poses = self._chained()
+
+    # ---------------------------------------------------------------- uncertainty
+
+    def kept(self) -> list[PairRecord]:
+        return [r for r in self.records.values() if r.accepted and not r.pruned]
+
+    def _chained(self) -> dict[int, np.ndarray]:
+        """Poses composed along the tour: a registered chain pair where there is one, else the prior step."""
+        poses = {0: self.priors[0]}
+        for k in range(1, self.n):
+            r = self.records.get((k, k - 1))
+            step = (np.asarray(r.target_from_source) if r is not None and r.accepted and not r.pruned
+                    else invert(self.priors[k - 1]) @ self.priors[k])
+            poses[k] = poses[k - 1] @ step
+        return poses
+
+    def uncertainty(self) -> tuple[np.ndarray, np.ndarray]:
+        """(n, n) variances (m^2, deg^2) of the relative pose of two scans: the shortest path over the
+        registered pairs (each ``registered_sigma``) and the chain's legs (each its drift)."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import dijkstra
+
+        c = self.config
+        edges = {(k, k - 1): (self.leg_var_m[k - 1] + 1e-12, self.leg_var_deg[k - 1] + 1e-12) for k in range(1, self.n)}
+        for r in self.kept():  # a registered chain pair replaces its leg
+            edges[(r.source_idx, r.target_idx)] = (c.registered_sigma_m ** 2, c.registered_sigma_deg ** 2)
+        keys = list(edges)
+        rows, cols = [k[0] for k in keys], [k[1] for k in keys]
+        out = []
+        for i in (0, 1):
+            g = coo_matrix(([edges[k][i] for k in keys], (rows, cols)), shape=(self.n, self.n)).tocsr()
+            out.append(dijkstra(g, directed=False))
+        return out[0], out[1]
+
+    def gate(self, s: int, t: int, var_m: np.ndarray, var_deg: np.ndarray, poses: dict) -> tuple[float, float]:
+        """The least gate plus 3 sigma of the start's uncertainty; a rotation error turns the lever arm
+        between the two scans."""
+        c = self.config
+        d = float(np.linalg.norm(poses[s][:3, 3] - poses[t][:3, 3]))
+        sigma_deg = float(np.sqrt(var_deg[s, t]))
+        sigma_m = float(np.sqrt(var_m[s, t] + (d * np.radians(sigma_deg)) ** 2))
+        return c.gate_translation_m + 3 * sigma_m, c.gate_rotation_deg + 3 * sigma_deg
+
+    # ---------------------------------------------------------------- the graph
+
+    def limit_of(self, r: PairRecord) -> tuple[float, float]:
+        return self.config.residual_limit_m * r.noise_scale, self.config.residual_limit_deg * r.noise_scale
+
+    def compose(self) -> dict[int, np.ndarray]:
+        """Optimise every scan over the kept pairs and prior edges where the chain is not registered; the
+        cycle check prunes pairs that disagree. Sets and returns the composed poses."""
+        chained = self._chained()
+        prior_edges = []
+        for k in range(1, self.n):
+            r = self.records.get((k, k - 1))
+            if r is None or not r.accepted or r.pruned:
+                sm = np.sqrt(self.leg_var_m[k - 1]) + self.config.registered_sigma_m
+                sd = np.sqrt(self.leg_var_deg[k - 1]) + self.config.registered_sigma_deg
+                prior_edges.append((k, k - 1, invert(self.priors[k - 1]) @ self.priors[k], prior_information(sm, sd)))
+        self.poses = optimise(chained, list(range(self.n)), list(self.records.values()), prior_edges,
+                              self.config, self.limit_of)
+        return self.poses
+
+    def connected(self) -> list[int]:
+        """The scans connected to scan 0 through kept pairs."""
+        adj = {k: set() for k in range(self.n)}
+        for r in self.kept():
+            adj[r.source_idx].add(r.target_idx)
+            adj[r.target_idx].add(r.source_idx)
+        seen, todo = {0}, [0]
+        while todo:
+            a = todo.pop()
+            for b in adj[a] - seen:
+                seen.add(b)
+                todo.append(b)
+        return sorted(seen)
+
+    def final(self) -> tuple[dict[int, np.ndarray], list[int]]:
+        """The final graph: the connected scans over their kept pairs alone, until the cycle check
+        prunes nothing more. Returns their poses and the connected scans."""
+        while True:
+            nodes = self.connected()
+            n_kept = len(self.kept())
+            poses = optimise(self.poses, nodes, list(self.records.values()), [], self.config, self.limit_of)
+            if len(self.kept()) == n_kept:
+                return poses, nodes
+
+
+def register_all(ids: list[str], priors: list[np.ndarray], driven_m: list[float], drift: Drift,
+                 config: ReconConfig, run_pairs: Callable[[list[tuple]], list[PairRecord]],
+                 line_of_sight: Callable, max_hop_m: float, radius_m: float, trust_priors: bool = True
+                 ) -> Registration:
+    """Chain, compose, loop-closure rounds. ``run_pairs(jobs)`` registers a list of
+    (record, start, gate, fallback) in parallel and returns the filled records in order."""
+    reg = Registration(ids, priors, driven_m, drift, config)
+    n = len(ids)
+    var_m, var_deg = reg.uncertainty()
+    jobs = []
+    for k in range(1, n):
+        start = invert(priors[k - 1]) @ priors[k]
+        rec = PairRecord(k, k - 1, ids[k], ids[k - 1], consecutive=True,
+                         prior_distance_m=float(np.linalg.norm(start[:3, 3])),
+                         line_of_sight=line_of_sight(priors[k][:2, 3], priors[k - 1][:2, 3]), round=0)
+        gate = reg.gate(k, k - 1, var_m, var_deg, reg.poses) if trust_priors else None
+        jobs.append((rec, start, gate, True))
+    _run(reg, jobs, run_pairs)
+    reg.compose()
+    for rnd in range(1, config.loop_rounds + 1):
+        var_m, var_deg = reg.uncertainty()
+        pos = np.array([reg.poses[k][:3, 3] for k in range(n)])
+        jobs = []
+        for s in range(n):
+            near = np.flatnonzero(np.linalg.norm(pos[:s] - pos[s], axis=1) <= radius_m)
+            for t in near:
+                t = int(t)
+                key = (s, t)
+                old = reg.records.get(key)
+                if old is not None and (old.accepted and not old.pruned):
+                    continue
+                start = invert(reg.poses[t]) @ reg.poses[s]
+                gate = reg.gate(s, t, var_m, var_deg, reg.poses)
+                if old is not None:
+                    moved = invert(reg.starts[key]) @ start
+                    if old.pruned or np.linalg.norm(moved[:3, 3]) < 0.5 * gate[0]:
+                        continue  # nothing new to start it from
+                los = line_of_sight(reg.poses[s][:2, 3], reg.poses[t][:2, 3])
+                if los is False:
+                    continue
+                d = float(np.linalg.norm(pos[s] - pos[t]))
+                rec = PairRecord(s, t, ids[s], ids[t], consecutive=(s - t == 1), prior_distance_m=d,
+                                 line_of_sight=los, round=rnd)
+                jobs.append((rec, start, gate, d <= max_hop_m))
+        if not jobs:
+            break
+        before = len(reg.kept())
+        _run(reg, jobs, run_pairs)
+        reg.compose()
+        log.info("round %d: %d pairs tried, %d kept in all", rnd, len(jobs), len(reg.kept()))
+        if len(reg.kept()) == before:
+            break
+    return reg
+
+
+def _run(reg: Registration, jobs: list[tuple], run_pairs) -> None:
+    for (rec, start, gate, fallback), done in zip(jobs, run_pairs(jobs)):
+        key = (done.source_idx, done.target_idx)
+        reg.records[key] = done
+        reg.starts[key] = start
