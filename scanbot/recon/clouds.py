@@ -1,23 +1,31 @@
-"""Panorama -> coloured point cloud in the camera frame (unprojected with ``geometry.pixel_rays``),
+"""Panorama -> coloured point cloud in the camera frame (unprojected with ``geometry.pixel_to_ray``),
 downsampled, with normals; cached on disk so that memory stays bounded as scans grow."""
 
 from __future__ import annotations
 
 from collections import OrderedDict
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
 from scanbot import formats
-from scanbot.geometry import pixel_rays
+from scanbot.geometry import pixel_to_ray
 from scanbot.recon.config import ReconConfig
+
+
+@lru_cache(maxsize=4)
+def _rays(width: int, height: int, step: int) -> np.ndarray:
+    """The rays of every ``step``-th pixel (row and column), computed once per panorama size."""
+    i, j = np.meshgrid(np.arange(0, height, step), np.arange(0, width, step), indexing="ij")
+    return pixel_to_ray(i, j, width, height).astype(np.float32)
 
 
 def unproject(depth_m: np.ndarray, rgb: np.ndarray | None = None, max_range_m: float = np.inf, step: int = 1):
     """points_in_cam (N, 3) float32 and colours (N, 3) float32 in [0, 1] of the valid returns, taking
     every ``step``-th pixel in both directions (their own rays, so the geometry stays exact)."""
     h, w = depth_m.shape
-    rays = pixel_rays(w, h)[::step, ::step]
+    rays = _rays(w, h, step)
     depth_m = depth_m[::step, ::step]
     rgb = rgb[::step, ::step] if rgb is not None else None
     ok = (depth_m > 0) & (depth_m <= max_range_m)
@@ -79,8 +87,8 @@ def cloud_from_images(rgb: np.ndarray, depth: np.ndarray, config: ReconConfig) -
     pano = range_panorama(depth)
     if len(pc.points) < 10:  # (almost) no returns: an empty cloud, which registration rejects by name
         empty = np.zeros((0, 3), dtype=np.float32)
-        return {"points": empty, "colors": empty, "normals": empty, "color_gradients": empty,
-                "range_pano": pano, "noise_m": np.float32(0.0)}
+        return {"points": empty, "colors": empty, "normals": empty, "color_gradients": empty, "range_pano": pano,
+                "noise_m": np.float32(0.0)}
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=config.normal_radius_m, max_nn=30))
     pc.orient_normals_towards_camera_location(np.zeros(3))
     cloud = {"points": np.asarray(pc.points, dtype=np.float32), "colors": np.asarray(pc.colors, dtype=np.float32),

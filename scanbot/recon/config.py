@@ -22,7 +22,7 @@ class ReconConfig:
     """ICP runs on the clouds shifted this far along their normals (which face the camera): a surface
     seen from the same side by both scans moves with itself, while the two faces of a thin wall,
     seen from opposite sides, move 2 x this further apart and can no longer be matched."""
-    degenerate_ratio: float = 0.05
+    degenerate_ratio: float = 0.1
     """A translation whose share of the matched normals (their second moment) is below this share of
     the strongest is degenerate (a corridor's axis): geometric ICP may not move the pose that way,
     colour ICP may."""
@@ -33,7 +33,8 @@ class ReconConfig:
     """A pair with degenerate directions is rejected when the target's colours vary less than this
     (0..1 scale): blank walls leave those directions unknown, not measured."""
     colored_icp: bool = True
-    """Refine with colour-assisted ICP (robust Tukey kernel) at the finest scale."""
+    """Refine with colour-assisted ICP (robust Tukey kernel) at the finest scale; it also tests the
+    directions neither geometry nor verified features pin down (False: such pairs are rejected)."""
     colored_icp_max_distance_m: float = 0.04
     colored_icp_iterations: int = 10
     tukey_k: float = 0.05

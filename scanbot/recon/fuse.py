@@ -43,7 +43,8 @@ _LOOKUP: dict[tuple[int, int, int], list] = {}
 
 
 def _face_lookup(w: int, h: int, size: int) -> list:
-    """Per face: flat panorama pixel index of every face pixel, and 1 / |ray| (range -> z-depth)."""
+    """Per face: the panorama pixel (column, row maps for cv2.remap, whole pixels: nearest sample) of
+    every face pixel, and 1 / |ray| (range -> z-depth)."""
     key = (w, h, size)
     if key not in _LOOKUP:
         u = (np.arange(size) + 0.5 - size / 2) / (size / 2)
@@ -52,8 +53,9 @@ def _face_lookup(w: int, h: int, size: int) -> list:
         for k in range(6):
             d = np.stack([uu, vv, np.ones_like(uu)], axis=-1) @ cam_from_face(k)[:3, :3].T
             i, j = ray_to_pixel(d, w, h)
-            flat = np.clip(np.rint(i).astype(np.int64), 0, h - 1) * w + np.mod(np.rint(j).astype(np.int64), w)
-            faces.append((flat, (1.0 / np.linalg.norm(d, axis=-1)).astype(np.float32)))
+            rows = np.clip(np.rint(i), 0, h - 1).astype(np.float32)
+            cols = np.mod(np.rint(j), w).astype(np.float32)
+            faces.append((cols, rows, (1.0 / np.linalg.norm(d, axis=-1)).astype(np.float32)))
         _LOOKUP[key] = faces
     return _LOOKUP[key]
 
@@ -71,13 +73,15 @@ def faces_seeing(points_in_cam: np.ndarray, slack: float = 0.1) -> list[int]:
 
 def face_images(rgb: np.ndarray, range_m: np.ndarray, size: int, faces=range(6)):
     """Yield (k, colour (F, F, 3) uint8, z-depth (F, F) float32) for the given faces, nearest-pixel sampling."""
+    import cv2
+
     h, w = range_m.shape
-    flat_rgb, flat_rng = rgb.reshape(-1, 3), range_m.ravel()
     lookup = _face_lookup(w, h, size)
+    rgb, range_m = np.ascontiguousarray(rgb), np.ascontiguousarray(range_m, dtype=np.float32)
     for k in faces:
-        flat, inv_norm = lookup[k]
-        rng = flat_rng[flat]
-        yield k, np.ascontiguousarray(flat_rgb[flat]), (rng * inv_norm).astype(np.float32)
+        cols, rows, inv_norm = lookup[k]
+        rng = cv2.remap(range_m, cols, rows, cv2.INTER_NEAREST)
+        yield k, cv2.remap(rgb, cols, rows, cv2.INTER_NEAREST), rng * inv_norm
 
 
 def block_size_m(config: ReconConfig) -> float:

@@ -161,7 +161,8 @@ def keep_constrained(t: np.ndarray, prior: np.ndarray, source: dict, target: dic
 def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, gates: PairGates,
          source: dict | None = None, target: dict | None = None, stats: dict | None = None) -> np.ndarray:
     """Multi-scale point-to-plane ICP on the normal-offset clouds, the degenerate directions reset to
-    the start, then colour ICP on the clouds (texture pins down what geometry cannot)."""
+    the start (``stats["degenerate_axes"]``: features or texture must place the pair along them), then
+    colour ICP on the clouds (it sharpens the directions geometry holds only weakly)."""
     import open3d as o3d
 
     reg = o3d.t.pipelines.registration
@@ -198,6 +199,8 @@ def _colour_icp(src, tgt, t: np.ndarray, config: ReconConfig, max_distance_m: fl
 def texture_pins(src, tgt, t: np.ndarray, axes: np.ndarray, config: ReconConfig, gates: PairGates) -> bool:
     """Along degenerate axes only colour can place the pair: it does when colour ICP started
     ``degenerate_probe_m`` to either side comes back to the same place."""
+    if not config.colored_icp:
+        return False
     for axis in axes:
         for sign in (-1.0, 1.0):
             start = t.copy()
@@ -339,18 +342,22 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
         if not ok and tried:
             why = f"{why} (retried {'; '.join(tried)})"
     if ok and len(axes):
-        if feature_vote and m["explained"] >= config.visual_min_share * n_feat:
-            # the verified matches place the pair along the directions geometry leaves open
+        explained = visual.agreement(t, pa, pb, gates.feature_tol_m)
+        if feature_vote and explained.sum() >= config.visual_min_share * n_feat:
+            # the verified matches place the pair along the directions geometry leaves open: the median
+            # of their residuals along those directions, the rotation kept from ICP
+            res = (pb[explained] - (pa[explained] @ t[:3, :3].T + t[:3, 3])) @ axes.T
             t = t.copy()
-            t[:3, 3] += axes.T @ (axes @ (t_feat[:3, 3] - t[:3, 3]))
+            t[:3, 3] += axes.T @ np.median(res, axis=0)
             ok, why, m = judge(t)
             method += "+features"
         elif blank(target, config):
             ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s) and the surfaces are blank "
                               "(no texture for colour ICP, no verified features)")
         elif not texture_pins(src, tgt, t, axes, config, gates):
-            ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s) and colour ICP does not "
-                              f"come back from {100 * config.degenerate_probe_m:g} cm off along it")
+            ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s), verified features do not "
+                              f"either, and colour ICP does not come back from {100 * config.degenerate_probe_m:g} "
+                              "cm off along it")
     record.target_from_source = t.tolist()
     record.overlap, record.fitness, record.inlier_rmse_m = m["overlap"], m["fitness"], m["rmse"]
     record.deviation_from_prior_m, record.deviation_from_prior_deg = m["dm"], m["dd"]

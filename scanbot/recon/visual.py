@@ -1,8 +1,8 @@
-"""The visual evidence beside the geometric one: SIFT features of every panorama (pycolmap), lifted to
+"""The visual evidence beside the geometric one: SIFT features of every panorama (OpenCV), lifted to
 3D by the scan's own depth, and the rigid transform that verified matches between two scans agree on.
 
-Features: pycolmap's SIFT on the panorama resized to ``visual_width`` (grey), at most
-``visual_max_features``; each keypoint keeps the 3D point of its pixel in the camera frame (NaN where
+Features: OpenCV's SIFT on the panorama resized to ``visual_width`` (grey), at most
+``visual_max_features``, as RootSIFT; each keypoint keeps the 3D point of its pixel in the camera frame (NaN where
 the panorama has no depth). Matches: mutual nearest neighbours with Lowe's ratio test (0.8).
 Verification: the matches whose 3D points fit one rigid motion (RANSAC over triples, Kabsch); the
 verified count and that motion are a second opinion on every pair (``register.register_pair``), a
@@ -13,8 +13,6 @@ capture without poses (``--priors visual``).
 from __future__ import annotations
 
 import logging
-import os
-import warnings
 
 import numpy as np
 
@@ -23,25 +21,25 @@ from scanbot.geometry import pixel_to_ray
 log = logging.getLogger(__name__)
 
 RATIO = 0.8
-os.environ.setdefault("GLOG_minloglevel", "2")  # pycolmap logs every extractor it makes; keep its warnings
+CONTRAST = 0.01
+"""OpenCV's SIFT contrast threshold: a quarter of its default, so that plain indoor walls keep features."""
 
 
 def extract_features(rgb: np.ndarray, depth_m: np.ndarray, config) -> dict:
-    """Keypoints (N, 2) float32 in the resized panorama's pixels (x, y), descriptors (N, 128) float32 and
-    their points (N, 3) float32 in the camera frame (NaN without depth)."""
+    """Keypoints (N, 2) float32 in the resized panorama's pixels (x, y), RootSIFT descriptors (N, 128)
+    float32 and their points (N, 3) float32 in the camera frame (NaN without depth)."""
     import cv2
-    import pycolmap
 
     w = config.visual_width
     grey = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
     grey = cv2.resize(grey, (w, w // 2), interpolation=cv2.INTER_AREA)
-    opts = pycolmap.FeatureExtractionOptions()
-    opts.sift.max_num_features = config.visual_max_features
-    with warnings.catch_warnings():  # pycolmap 4.2 deprecates Sift for FeatureExtractor, which returns no arrays
-        warnings.simplefilter("ignore", DeprecationWarning)
-        sift = pycolmap.Sift(opts, device=pycolmap.Device.cpu)
-    kp, desc = sift.extract(np.ascontiguousarray(grey))
-    kp = kp[:, :2].astype(np.float32)
+    sift = cv2.SIFT_create(nfeatures=config.visual_max_features, contrastThreshold=CONTRAST)
+    kps, desc = sift.detectAndCompute(grey, None)
+    if desc is None or not kps:
+        return {"kp": np.zeros((0, 2), np.float32), "desc": np.zeros((0, 128), np.float32),
+                "xyz": np.zeros((0, 3), np.float32)}
+    kp = np.array([k.pt for k in kps], dtype=np.float32)
+    desc = np.sqrt(desc / (desc.sum(axis=1, keepdims=True) + 1e-9))   # RootSIFT (Arandjelovic 2012)
     h, wd = depth_m.shape
     s = wd / w
     i = np.clip((kp[:, 1] * s).astype(np.int64), 0, h - 1)

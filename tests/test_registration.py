@@ -1,0 +1,227 @@
+"""Registration you can trust, against known truth: drifting chains close, coarse depth registers, a
+poor prior is found by the global step, the features' vote and the cycle check reject wrong results,
+and the verdict is the final graph's."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from scanbot import formats
+from scanbot.capture.capture import scan_poses
+from scanbot.capture.render import Renderer
+from scanbot.capture.scene import box_quads, scene_from_map, scene_from_quads
+from scanbot.geometry import invert, level_pose, pose_matrix, rot_z, rotation_angle_deg
+from scanbot.gridmap import FREE, OCCUPIED, GridMap
+from scanbot.plan.config import PlanConfig
+from scanbot.plan.planner import plan
+from scanbot.recon import register as register_mod
+from scanbot.recon.clouds import prepare_cloud
+from scanbot.recon.config import ReconConfig
+from scanbot.recon.incremental import Drift, Registration
+from scanbot.recon.reconstruct import reconstruct, verdict_of
+from scanbot.recon.register import PairRecord, register_pair
+from scanbot.recon.visual import extract_features
+from scanbot.synthetic import office_floor
+from test_recon import room_scene
+
+W, H = 512, 256
+CFG = ReconConfig(tsdf_voxel_m=0.04, tsdf_trunc_m=0.12, visual_width=512)
+
+
+def write_capture(folder, scene, true_poses, priors, step_m=0.0):
+    """Render the scans (range quantised to ``step_m`` when given) into a capture folder."""
+    (folder / "rgb").mkdir(parents=True)
+    (folder / "depth").mkdir()
+    doc = formats.capture_header(W, H)
+    if step_m:
+        doc["depth"]["step_m"] = step_m
+    r = Renderer(scene)
+    for k, (t, p) in enumerate(zip(true_poses, priors)):
+        rgb, rng_m, _ = r.render(t, W, H)
+        depth = np.where(np.isfinite(rng_m), rng_m, 0)
+        if step_m:
+            depth = np.rint(depth / step_m) * step_m
+        e = formats.scan_entry(f"scan_{k:03d}", p, t)
+        Image.fromarray(rgb).save(folder / e["rgb"])
+        formats.write_depth_png(folder / e["depth"], depth)
+        doc["scans"].append(e)
+    formats.write_capture(folder, doc)
+    return folder
+
+
+def drifted(true: list[np.ndarray], metres: float, degrees: float, direction=(0.8, 0.6)) -> list[np.ndarray]:
+    """Priors whose error grows steadily along the tour to ``metres`` and ``degrees`` at its end."""
+    n = len(true)
+    out = []
+    for k, t in enumerate(true):
+        f = k / max(n - 1, 1)
+        shift = pose_matrix(np.eye(3), [metres * f * direction[0], metres * f * direction[1], 0])
+        out.append(shift @ t @ pose_matrix(rot_z(np.radians(degrees * f)), [0, 0, 0]))
+    return out
+
+
+def errors(rec, true):
+    return [float(np.linalg.norm((invert(true[k]) @ p)[:3, 3])) for k, p in rec.poses.items()]
+
+
+def wrong_kept(rec, true, limit=0.05):
+    bad = []
+    for r in rec.records:
+        if r.accepted and not r.pruned:
+            e = invert(invert(true[r.target_idx]) @ true[r.source_idx]) @ np.asarray(r.target_from_source)
+            if np.linalg.norm(e[:3, 3]) > limit:
+                bad.append((r.source_id, r.target_id, float(np.linalg.norm(e[:3, 3]))))
+    return bad
+
+
+def test_a_chain_whose_priors_drift_1_m_closes_within_2_cm(tmp_path):
+    grid = office_floor(12.0, 8.0, seed=3)
+    doc = formats.plan_to_dict(plan(grid, PlanConfig()))
+    true = scan_poses(doc, 1.5)
+    priors = drifted(true, 1.0, 3.0)
+    assert np.linalg.norm(priors[-1][:3, 3] - true[-1][:3, 3]) == pytest.approx(1.0)
+    folder = write_capture(tmp_path / "cap", scene_from_map(grid, seed=1, px_per_m=60), true, priors)
+    rec = reconstruct(folder, CFG, tmp_path / "rec", plan_doc=doc)
+    assert rec.verdict["all_connected"], rec.verdict
+    assert max(errors(rec, true)) < 0.02
+    assert not wrong_kept(rec, true)
+    assert {r.round for r in rec.records} >= {0, 1}          # the chain first, then loop closures
+
+
+def test_a_coarse_depth_capture_of_the_box_room_registers(tmp_path):
+    true = [level_pose(1.0 + 1.3 * k, 1.8 + 0.3 * (k % 2), 1.5, 0.4 * k) for k in range(4)]
+    rng = np.random.default_rng(7)
+    priors = [true[0]] + [t @ pose_matrix(rot_z(np.radians(rng.uniform(-4, 4))), [*rng.uniform(-0.15, 0.15, 2), 0])
+                          for t in true[1:]]
+    folder = write_capture(tmp_path / "cap", room_scene(), true, priors, step_m=0.064)
+    rec = reconstruct(folder, CFG, tmp_path / "rec")
+    assert rec.verdict["all_connected"], rec.verdict
+    assert max(errors(rec, true)) < 0.03
+    kept = [r for r in rec.records if r.accepted and not r.pruned]
+    assert all(r.noise_scale > 1 for r in kept)              # the tolerances grew with the 6.4 cm steps
+    assert not wrong_kept(rec, true)
+
+
+@pytest.fixture(scope="module")
+def room_pair(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("pair") / "cap"
+    true = [level_pose(1.5, 1.6, 1.5, 0.2), level_pose(3.2, 2.3, 1.5, 1.1)]
+    write_capture(folder, room_scene(), true, true)
+    scans = formats.read_capture(folder)["scans"]
+    clouds = [prepare_cloud(folder, s, CFG) for s in scans]
+    feats = [extract_features(formats.read_rgb(folder / s["rgb"]), formats.read_depth_png(folder / s["depth"]), CFG)
+             for s in scans]
+    return true, clouds, feats
+
+
+def test_a_pair_rotated_180_degrees_in_its_prior_is_found_by_the_global_step(room_pair):
+    true, clouds, feats = room_pair
+    truth = invert(true[0]) @ true[1]
+    start = truth @ pose_matrix(rot_z(np.pi), [0.4, -0.3, 0.0])
+    rec = register_pair(clouds[1], clouds[0], start, PairRecord(1, 0, "b", "a", True, 1.8, True), CFG,
+                        trust_init=False, features=(feats[1], feats[0]))
+    e = invert(truth) @ np.asarray(rec.target_from_source)
+    assert rec.accepted, rec.reason
+    assert rec.method.startswith("features+icp")
+    assert np.linalg.norm(e[:3, 3]) < 0.02 and rotation_angle_deg(e[:3, :3]) < 0.5
+
+
+def test_verified_features_reject_a_planted_wrong_icp_result(tmp_path, monkeypatch):
+    # a bare box room: turned 180 degrees about its centre it is the same shape, so geometry accepts
+    # the wrong answer; the texture's verified matches do not
+    lx, ly, lz = 6.0, 4.0, 2.6
+    scene = scene_from_quads(box_quads([lx / 2, ly / 2, lz / 2], [lx, ly, lz], np.eye(3), top=True, bottom=True),
+                             seed=5, plain=False, px_per_m=60)
+    true = [level_pose(2.0, 1.7, 1.3), level_pose(3.6, 2.2, 1.3, 0.5)]
+    folder = write_capture(tmp_path / "cap", scene, true, true)
+    scans = formats.read_capture(folder)["scans"]
+    clouds = [prepare_cloud(folder, s, CFG) for s in scans]
+    feats = [extract_features(formats.read_rgb(folder / s["rgb"]), formats.read_depth_png(folder / s["depth"]), CFG)
+             for s in scans]
+    flip = pose_matrix(rot_z(np.pi), [lx, ly, 0.0])            # the room's symmetry
+    planted = invert(true[0]) @ flip @ true[1]
+    monkeypatch.setattr(register_mod, "_icp", lambda *a, **k: planted.copy())
+    args = (clouds[1], clouds[0], planted, None, CFG)
+    geometry_only = register_pair(*args[:3], PairRecord(1, 0, "b", "a", True, 1.7, True), CFG,
+                                  fallback=False, trust_init=False)
+    assert geometry_only.accepted                              # the trap is real
+    rec = register_pair(*args[:3], PairRecord(1, 0, "b", "a", True, 1.7, True), CFG, fallback=False,
+                        trust_init=False, features=(feats[1], feats[0]))
+    assert not rec.accepted and "verified features contradict" in rec.reason, rec.reason
+
+
+def _record(s, t, rel, accepted=True, consecutive=None):
+    r = PairRecord(s, t, f"scan_{s:03d}", f"scan_{t:03d}", consecutive if consecutive is not None else s - t == 1,
+                   1.5, True)
+    r.target_from_source = rel.tolist()
+    r.accepted = accepted
+    r.information = np.diag([1e4] * 3 + [1e4] * 3).tolist()
+    return r
+
+
+def test_the_cycle_check_drops_the_pair_that_disagrees_and_the_verdict_says_so():
+    true = [level_pose(1.5 * k, 0.3 * k, 1.5, 0.1 * k) for k in range(4)]
+    rel = lambda s, t: invert(true[t]) @ true[s]               # noqa: E731
+    off = pose_matrix(np.eye(3), [0.3, 0.0, 0.0])
+    reg = Registration([f"scan_{k:03d}" for k in range(4)], true, [1.5] * 3, Drift(0.02, 0.3), CFG)
+    for r in (_record(1, 0, rel(1, 0)), _record(2, 1, rel(2, 1)), _record(3, 2, rel(3, 2)),
+              _record(3, 0, rel(3, 0)), _record(2, 0, rel(2, 0) @ off)):
+        reg.records[(r.source_idx, r.target_idx)] = r
+    reg.compose()
+    poses, connected = reg.final()
+    bad = reg.records[(2, 0)]
+    assert bad.pruned and "cycles disagree" in bad.reason and bad.residual_m > 0.1
+    assert all(not r.pruned for k, r in reg.records.items() if k != (2, 0))
+    assert connected == [0, 1, 2, 3]
+    assert max(np.linalg.norm((invert(true[k]) @ poses[k])[:3, 3]) for k in range(4)) < 1e-3
+    v = verdict_of(list(reg.records.values()), reg.ids, 2.0, connected, poses)
+    assert v["dropped_by_pose_graph"][0]["source"] == "scan_002" and v["dropped_by_pose_graph"][0]["residual_m"] > 0.1
+
+
+def test_a_dropped_loop_closure_that_was_a_scans_only_link_makes_the_verdict_say_so():
+    true = [level_pose(1.5 * k, 0.0, 1.5) for k in range(3)]
+    rel = lambda s, t: invert(true[t]) @ true[s]               # noqa: E731
+    reg = Registration(["scan_000", "scan_001", "scan_002"], true, [1.5] * 2, Drift(0.02, 0.3), CFG)
+    failed = _record(2, 1, rel(2, 1), accepted=False)
+    failed.reason = "overlap 0.10 < 0.3"
+    loop = _record(2, 0, rel(2, 0))
+    loop.pruned, loop.residual_m, loop.residual_deg = True, 0.2, 1.0
+    loop.reason = "dropped by the pose graph: its cycles disagree with the other pairs by 20.0 cm / 1.00 deg"
+    for r in (_record(1, 0, rel(1, 0)), failed, loop):
+        reg.records[(r.source_idx, r.target_idx)] = r
+    poses, connected = reg.final()
+    assert connected == [0, 1] and sorted(poses) == [0, 1]
+    v = verdict_of(list(reg.records.values()), reg.ids, 2.0, connected, poses)
+    assert not v["all_connected"] and v["not_connected"] == ["scan_002"]
+    assert "dropped by the pose graph" in v["registered_to_no_earlier_scan"][0]["why"]
+    assert not v["hop_rule_holds"]                             # the failed chain pair is a hop pair
+
+
+def corridor_of_identical_rooms(n_rooms: int = 6, room_m: float = 2.4, res: float = 0.05) -> GridMap:
+    """A corridor along x with identical rooms on one side, doors at a regular spacing."""
+    c = lambda m: int(round(m / res))                          # noqa: E731
+    t = c(0.15)
+    w = n_rooms * (c(room_m) + t) + t
+    h = c(1.6) + c(room_m) + 3 * t
+    occ = np.full((h, w), OCCUPIED, dtype=np.int8)
+    occ[t:t + c(1.6), t:w - t] = FREE                           # the corridor
+    y0 = 2 * t + c(1.6)
+    for k in range(n_rooms):
+        x0 = t + k * (c(room_m) + t)
+        occ[y0:y0 + c(room_m), x0:x0 + c(room_m)] = FREE
+        occ[t + c(1.6):y0, x0 + c(0.6):x0 + c(1.5)] = FREE     # the door, at the same place in every room
+    return GridMap(occ, res)
+
+
+def test_a_corridor_of_identical_rooms_with_priors_drifted_0_7_m_accepts_no_wrong_pair(tmp_path):
+    grid = corridor_of_identical_rooms()
+    doc = formats.plan_to_dict(plan(grid, PlanConfig()))
+    true = scan_poses(doc, 1.5)
+    priors = drifted(true, 0.7, 2.0, direction=(1.0, 0.0))    # along the corridor: towards the next room
+    folder = write_capture(tmp_path / "cap", scene_from_map(grid, seed=2, px_per_m=60), true, priors)
+    rec = reconstruct(folder, CFG, tmp_path / "rec", plan_doc=doc)
+    assert not wrong_kept(rec, true)
+    assert rec.verdict["n_connected"] >= 0.9 * len(true)
+    assert max(errors(rec, true)) < 0.05
