@@ -37,6 +37,7 @@ from scanbot import formats
 from scanbot.capture.capture import capture
 from scanbot.capture.render import CAPTURE_PRESETS
 from scanbot.capture.scene import save_scene, scene_from_map, scene_from_world
+from scanbot.errors import ScanbotError
 from scanbot.executor import LocalExecutor
 from scanbot.geometry import invert
 from scanbot.gridmap import load_map, save_map
@@ -133,7 +134,12 @@ def main() -> int:
         for case in args.case:
             must_ate, aim_ate, must_s = TARGETS[case]
             for k, (name, m, world, cc, rc, first) in enumerate(runs_of(case, args.seeds)):
-                r = run_one(name, m, world, cc, rc, first, args.workers, Path(tmp) / f"{case}_{k}")
+                try:
+                    r = run_one(name, m, world, cc, rc, first, args.workers, Path(tmp) / f"{case}_{k}")
+                except ScanbotError as exc:
+                    ok_all = False
+                    print(f"| {case} | {name} | failed: {exc} |" + " |" * 13, flush=True)
+                    continue
                 must = (r["all_connected"] and r["hop_rejected"] == 0 and not r["wrong"]
                         and r["ate"] is not None and r["ate"] < must_ate and (must_s is None or r["seconds"] < must_s))
                 aim = must and r["ate"] < aim_ate and (must_s is None or r["seconds"] < must_s / 2)

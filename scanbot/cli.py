@@ -415,12 +415,15 @@ def _recon_config(args):
 def _print_recon_summary(rec) -> None:
     v = rec.verdict
     acc = sum(r.accepted and not r.pruned for r in rec.records)
-    lines = [f"scanbot recon: {v['n_scans']} scans, {len(rec.records)} candidate pairs, {acc} accepted",
+    lines = [f"scanbot recon: {v['n_scans']} scans, {len(rec.records)} pairs tried, {acc} kept by the final pose graph",
              f"  verdict      {'all scans connected' if v['all_connected'] else 'NOT all connected'}; "
              f"hop rule {'holds' if v['hop_rule_holds'] else 'broken'} "
              f"({len(v['hop_pairs_rejected'])} pairs within {v['max_hop_m']:g} m rejected)"]
     for a in v["registered_to_no_earlier_scan"][:10]:
         lines.append(f"  unregistered {a['scan']}: {a['why']}")
+    for a in v.get("dropped_by_pose_graph", [])[:10]:
+        lines.append(f"  dropped      {a['source']}-{a['target']}: its cycles disagree by {100 * a['residual_m']:.1f} cm "
+                     f"/ {a['residual_deg']:.2f} deg")
     if v["not_connected"]:
         lines.append(f"  left out of the mesh: {', '.join(v['not_connected'][:20])}")
     lines.append("  timings      " + ", ".join(f"{k[:-2]} {t:.1f} s" for k, t in rec.timings.items()))
@@ -653,9 +656,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub._choices_actions = [a for a in sub._choices_actions if a.dest != "capture-import"]
 
     rc = sub.add_parser("recon", help="register the scans, check that they overlap, fuse a TSDF mesh",
-                        description="Register neighbouring scans (multi-scale ICP, colour ICP, gated FPFH+RANSAC "
-                                    "fallback), check every pair within the hop limit really overlaps, optimise "
-                                    "the pose graph and fuse all scans into a coloured TSDF mesh.")
+                        description="Register the scans incrementally (the tour's chain from the priors, then loop "
+                                    "closures from the composed poses; ICP with colour, gates from the depth noise "
+                                    "and the priors' drift, a free-space test, verified SIFT features as a second "
+                                    "opinion and a global start, a cycle check), give the verdict of the final pose "
+                                    "graph (every pair within the hop limit must hold) and fuse the connected scans "
+                                    "into a coloured TSDF mesh. docs/formats.md, 'Recon folder', has every rule.")
     rc.add_argument("captures", metavar="CAPTURES", help="capture folder (capture.json)")
     rc.add_argument("-o", "--output", required=True, metavar="OUT", help="recon folder")
     rc.add_argument("--plan", metavar="PLAN.json", help="the plan (adds line of sight between scans)")
@@ -663,10 +669,12 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--voxel", type=float, metavar="M", help="TSDF voxel size (default 0.025)")
     rc.add_argument("--trunc", type=float, metavar="M", help="TSDF truncation (default 0.08)")
     rc.add_argument("--min-overlap", type=float, metavar="F", help="accept pairs above this overlap (0.3)")
-    rc.add_argument("--pair-radius", type=float, metavar="M", help="candidate pairs within (default 2 x max hop)")
+    rc.add_argument("--pair-radius", type=float, metavar="M", help="loop closures within (default 2 x max hop)")
     rc.add_argument("--max-hop", type=float, metavar="M", help="hop limit of the verdict (default: the plan's)")
-    rc.add_argument("--priors", choices=("capture", "visual"), help="visual: place scans from SIFT + depth")
-    rc.add_argument("--no-visual", action="store_true", help="skip the SIFT visual check")
+    rc.add_argument("--priors", choices=("capture", "visual"),
+                    help="visual: ignore the capture's poses and place the scans from SIFT matches lifted by depth")
+    rc.add_argument("--no-visual", action="store_true",
+                    help="no SIFT features (no second opinion, no feature starts; corridors need texture)")
     rc.add_argument("--tile", type=float, metavar="M", help="fusion tile width (default 8; one job per tile)")
     _add_backend(rc, "processes for clouds, pairs and fusion tiles (default 1)")
     rc.add_argument("--overwrite", action="store_true", help="replace recon files already in OUT")

@@ -134,7 +134,8 @@ def test_visual_check_counts_verified_matches_and_places_scans(room_capture, tmp
     # priors from SIFT matches lifted by the depth: the capture's own priors are not used
     feats = [extract_features(formats.read_rgb(folder / s["rgb"]), formats.read_depth_png(folder / s["depth"]), cfg)
              for s in scans]
-    placed = priors_from_features(feats, [s["id"] for s in scans], cfg.feature_tol_m, cfg.visual_min_matches)
+    placed, unplaced = priors_from_features(feats, [s["id"] for s in scans], cfg.feature_tol_m, cfg.visual_min_matches)
+    assert not unplaced
     for k, t in enumerate(true):
         rel_true, rel = invert(true[0]) @ t, placed[k]
         e = invert(rel_true) @ rel

@@ -71,8 +71,29 @@ def surface_noise_m(points: np.ndarray, radius_m: float, samples: int = 5000) ->
     return float(np.sqrt(max(np.median(lam), 0.0)))
 
 
-def cloud_from_images(rgb: np.ndarray, depth: np.ndarray, config: ReconConfig) -> dict:
+COARSE_STEP_M = 0.01
+"""Range quantised coarser than this is smoothed before it is unprojected (``smooth_steps``)."""
+
+
+def smooth_steps(depth: np.ndarray, step_m: float) -> np.ndarray:
+    """Coarse range steps (a real scanner's 6.4 cm) turn flat walls into staircases whose normals are
+    wrong and whose terraces ICP locks onto. An edge-aware (bilateral) filter, 9 px wide with a range
+    sigma of twice the step, averages the staircase back to the surface within each surface and leaves
+    edges deeper than that alone; pixels without a return stay without one."""
+    if step_m < COARSE_STEP_M:
+        return depth
+    import cv2
+
+    out = cv2.bilateralFilter(np.ascontiguousarray(depth, dtype=np.float32), 9, 2.0 * step_m, 3.0)
+    out[depth <= 0] = 0.0
+    return out
+
+
+def cloud_from_images(rgb: np.ndarray, depth: np.ndarray, config: ReconConfig, step_m: float = 0.001) -> dict:
+    """The registration cloud of one panorama; ``step_m`` is the capture's range step (capture.json)."""
     import open3d as o3d
+
+    depth = smooth_steps(depth, step_m)
 
     # a pixel of a 2048-wide panorama spans 3 mm at 1 m: every second one is still far denser than the
     # voxels of registration, and four times cheaper to unproject and downsample

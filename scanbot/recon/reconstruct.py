@@ -65,21 +65,22 @@ def line_of_sight(grid, a_xy, b_xy) -> bool | None:
     return bool(segment_clear(grid.free, int(ax), int(ay), int(bx), int(by)))
 
 
-def _prepare_job(args) -> tuple[str, int]:
+def _prepare_job(args) -> tuple[str, int, float]:
     """One scan: its cloud, its cube faces for fusion and its lifted SIFT features into the disk cache."""
     from scanbot.recon.fuse import cube_faces
 
-    capture_dir, scan, config, cache_dir = args
+    capture_dir, scan, config, cache_dir, step_m = args
     store = CloudStore(Path(cache_dir), 1)
     rgb = formats.read_rgb(Path(capture_dir) / scan["rgb"])
     depth = formats.read_depth_png(Path(capture_dir) / scan["depth"])
-    cloud = cloud_from_images(rgb, depth, config)
+    cloud = cloud_from_images(rgb, depth, config, step_m)
     store.put(scan["id"], cloud)
     store.put_faces(scan["id"], *cube_faces(rgb, depth))
     if config.visual_check:
+        from scanbot.recon.clouds import smooth_steps
         from scanbot.recon.visual import extract_features
-        store.put_features(scan["id"], extract_features(rgb, depth, config))
-    return scan["id"], len(cloud["points"])
+        store.put_features(scan["id"], extract_features(rgb, smooth_steps(depth, step_m), config))
+    return scan["id"], len(cloud["points"]), float(cloud["noise_m"])
 
 
 def _register_job(args) -> PairRecord:
@@ -164,19 +165,19 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
 
     t0 = time.perf_counter()
     store = CloudStore(out / formats.RECON_CACHE, config.cache_clouds)
-    prep = [(str(capture_dir), s, config, str(store.dir)) for s in scans]
-    n_points = {}
-    for k, (scan_id, n) in enumerate(ex.map(_prepare_job, prep)):
-        n_points[scan_id] = n
+    prep = [(str(capture_dir), s, config, str(store.dir), step_m) for s in scans]
+    n_points, noise = {}, {}
+    for k, (scan_id, n, sigma) in enumerate(ex.map(_prepare_job, prep)):
+        n_points[scan_id], noise[scan_id] = n, round(sigma, 5)
         tick("clouds", k + 1, len(scans))
     timings["clouds_s"] = time.perf_counter() - t0
 
-    trust = True
+    trust, unplaced = True, []
     if config.priors == "visual":
         t0 = time.perf_counter()
         from scanbot.recon.visual import priors_from_features
-        priors = priors_from_features([store.get_features(i) for i in ids], ids, config.feature_tol_m,
-                                      config.visual_min_matches)
+        priors, unplaced = priors_from_features([store.get_features(i) for i in ids], ids, config.feature_tol_m,
+                                                config.visual_min_matches)
         driven = [float(np.linalg.norm(priors[k][:3, 3] - priors[k - 1][:3, 3])) for k in range(1, len(ids))]
         trust = False  # the chain is found again from the features, not gated by them
         timings["visual_priors_s"] = time.perf_counter() - t0
@@ -212,7 +213,9 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
     mesh_path = fuse_scans(scans, poses, store, config, out, ex, lambda d, n: tick("fusion", d, n))
     timings["fusion_s"] = time.perf_counter() - t0
 
-    write_outputs(out, scans, poses, records, verdict, timings, config, n_points, reg.poses)
+    write_outputs(out, scans, poses, records, verdict, timings, config, {"points_per_scan": n_points,
+                                                                         "noise_m_per_scan": noise,
+                                                                         "unplaced_by_features": unplaced}, reg.poses)
     return Reconstruction(out, poses, records, verdict, timings, mesh_path)
 
 
@@ -249,7 +252,7 @@ def fuse_scans(scans: list[dict], poses: dict[int, np.ndarray], store: CloudStor
     return mesh_path
 
 
-def write_outputs(out: Path, scans, poses, records, verdict, timings, config, n_points, composed) -> None:
+def write_outputs(out: Path, scans, poses, records, verdict, timings, config, per_scan: dict, composed) -> None:
     """poses.json: the final pose of every connected scan; a scan left out keeps its composed pose (the
     registered part plus the priors' motion), marked ``connected: false``."""
     pose_doc = {"format": formats.POSES_FORMAT, "scans": []}
@@ -258,7 +261,7 @@ def write_outputs(out: Path, scans, poses, records, verdict, timings, config, n_
                  "world_from_cam": np.round(poses.get(k, composed[k]), 9).tolist()}
         pose_doc["scans"].append(entry)
     reg_doc = {"format": formats.REGISTRATION_FORMAT, "verdict": verdict, "timings_s": timings,
-               "points_per_scan": n_points, "pairs": [r.to_dict() for r in records]}
+               **per_scan, "pairs": [r.to_dict() for r in records]}
     formats.write_json(out / formats.REGISTRATION_JSON, reg_doc)
     formats.write_json(out / formats.RECON_CONFIG, config.to_dict())
     formats.write_json(out / formats.POSES_JSON, pose_doc)  # last: the recon is done when this exists

@@ -16,7 +16,7 @@ import logging
 
 import numpy as np
 
-from scanbot.geometry import pixel_to_ray
+from scanbot.geometry import invert, pixel_to_ray
 
 log = logging.getLogger(__name__)
 
@@ -121,22 +121,40 @@ def agreement(t: np.ndarray, pa: np.ndarray, pb: np.ndarray, tol_m: float) -> np
 
 
 def priors_from_features(features: list[dict], ids: list[str], tol_m: float, min_matches: int,
-                         seed: int = 0) -> list[np.ndarray]:
-    """world_from_cam priors for a capture without poses: scan 0 is the origin; every later scan is
-    placed from the earlier scan it shares the most verified matches with."""
-    from scanbot.errors import ScanbotError
+                         seed: int = 0, window: int = 8) -> tuple[list[np.ndarray], list[str]]:
+    """world_from_cam priors for a capture without poses: scan 0 is the origin, and every other scan is
+    placed along the maximum spanning tree of verified matches between scans at most ``window`` apart in
+    the visit order (so a scan that shares little with the scan before it is placed from one after it).
+    A scan that shares fewer than ``min_matches`` with every reachable scan keeps the pose of the scan
+    before it and is returned by id among the unplaced: registration then finds it or names it."""
+    import heapq
 
     rng = np.random.default_rng(seed)
-    poses = [np.eye(4)]
-    for k in range(1, len(features)):
-        best = (None, 0, -1)
-        for j in range(k):
-            t, inl = feature_fit(*lifted_matches(features[k], features[j]), tol_m, rng)
-            if t is not None and inl.sum() > best[1]:
-                best = (t, int(inl.sum()), j)
-        if best[0] is None or best[1] < min_matches:
-            raise ScanbotError(f"scan {ids[k]} shares no verified features with an earlier scan "
-                               f"(at most {best[1]}, {min_matches} needed); it cannot be placed without a pose")
-        poses.append(poses[best[2]] @ best[0])
-        log.info("prior of %s from %s (%d matches)", ids[k], ids[best[2]], best[1])
-    return poses
+    n = len(features)
+    fits: dict[tuple[int, int], tuple[np.ndarray, int]] = {}
+    for a in range(n):
+        for b in range(a + 1, min(n, a + window + 1)):
+            t, inl = feature_fit(*lifted_matches(features[b], features[a]), tol_m, rng)  # a_from_b
+            if t is not None and inl.sum() >= min_matches:
+                fits[(a, b)] = (t, int(inl.sum()))
+    poses: dict[int, np.ndarray] = {0: np.eye(4)}
+    heap = [(-m, a, b) for (a, b), (_, m) in fits.items() if a == 0]
+    heapq.heapify(heap)
+    while heap:
+        m, a, b = heapq.heappop(heap)
+        new = b if a in poses else a
+        if new in poses:
+            continue
+        t = fits[(a, b)][0]
+        poses[new] = poses[a] @ t if new == b else poses[b] @ invert(t)
+        log.info("prior of %s from %s (%d matches)", ids[new], ids[a if new == b else b], -m)
+        for (c, d), (_, mm) in fits.items():
+            if (c == new) != (d == new) and ((d if c == new else c) not in poses):
+                heapq.heappush(heap, (-mm, c, d))
+    unplaced = [ids[k] for k in range(n) if k not in poses]
+    out = []
+    for k in range(n):
+        out.append(poses[k] if k in poses else (out[-1] if out else np.eye(4)))
+    if unplaced:
+        log.warning("no pose and too few verified features (< %d) to place %s", min_matches, ", ".join(unplaced))
+    return out, unplaced

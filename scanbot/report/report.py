@@ -255,6 +255,11 @@ def to_html(doc: dict, images: dict[str, str]) -> str:
         if v["registered_to_no_earlier_scan"]:
             parts.append("<p>Scans that registered to no earlier scan:</p><ul>" + "".join(
                 f"<li>{html.escape(a['scan'])}: {html.escape(a['why'])}</li>" for a in v["registered_to_no_earlier_scan"]) + "</ul>")
+        if v.get("dropped_by_pose_graph"):
+            parts.append("<p>Pairs dropped by the pose graph (their cycles disagree with the other pairs):</p><ul>"
+                         + "".join(f"<li>{html.escape(a['source'])} – {html.escape(a['target'])}: residual "
+                                   f"{100 * a['residual_m']:.1f} cm / {a['residual_deg']:.2f} deg</li>"
+                                   for a in v["dropped_by_pose_graph"]) + "</ul>")
         if v["hop_pairs_rejected"]:
             parts.append("<p>Pairs within the hop limit that did not register:</p><ul>" + "".join(
                 f"<li>{html.escape(a['source'])} – {html.escape(a['target'])} ({a['distance_m']:.2f} m): "
