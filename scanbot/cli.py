@@ -668,7 +668,7 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--preset", choices=("default", "tiny"), default="default")
     rc.add_argument("--voxel", type=float, metavar="M", help="TSDF voxel size (default 0.025)")
     rc.add_argument("--trunc", type=float, metavar="M", help="TSDF truncation (default 0.08)")
-    rc.add_argument("--min-overlap", type=float, metavar="F", help="accept pairs above this overlap (0.3)")
+    rc.add_argument("--min-overlap", type=float, metavar="F", help="accept pairs above this overlap (0.2)")
     rc.add_argument("--pair-radius", type=float, metavar="M", help="loop closures within (default 2 x max hop)")
     rc.add_argument("--max-hop", type=float, metavar="M", help="hop limit of the verdict (default: the plan's)")
     rc.add_argument("--priors", choices=("capture", "visual"),

@@ -18,6 +18,10 @@ class ReconConfig:
     icp_voxels_m: tuple[float, ...] = (0.12, 0.04)
     icp_max_distances_m: tuple[float, ...] = (0.25, 0.08)
     icp_iterations: tuple[int, ...] = (20, 12)
+    icp_max_points: int = 20000
+    """ICP moves a random sample of at most this many source points (the target keeps all of them), and
+    overlap and RMSE are measured on such samples of both clouds (against all the other's points); the
+    free-space test and the information matrix use every point."""
     normal_offset_m: float = 0.3
     """ICP runs on the clouds shifted this far along their normals (which face the camera): a surface
     seen from the same side by both scans moves with itself, while the two faces of a thin wall,
@@ -44,8 +48,11 @@ class ReconConfig:
     rough_overlap_tol_m: float = 0.25
     """A loop-closure candidate is only registered when, from its start, at least this share of its
     points lands within the tolerance of the other panorama's range (the free-space test, loosely)."""
-    min_overlap: float = 0.3
-    """A pair is accepted with an overlap ratio (share of the smaller cloud) of at least this."""
+    min_overlap: float = 0.2
+    """A pair is accepted with an overlap ratio (share of the smaller cloud) of at least this (pairs
+    through doorways see little of each other; the free-space test, not the overlap, is what tells a
+    wrong transform: on the benchmarks' 171 pairs, overlap 0.2-0.3 held 5 right results and 1 near
+    miss, and every gross error failed the free-space test)."""
     min_free_space: float = 0.8
     """... and when at least this share of the points that meet the other scan's range agree with it
     rather than lie in front of it (register.free_space)."""

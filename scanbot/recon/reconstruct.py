@@ -185,7 +185,8 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
         driven = driven_lengths(priors, plan_doc)
 
     t0 = time.perf_counter()
-    grid = _map_for_plan(plan_doc)
+    # line of sight needs the map frame: priors from features are in scan 0's frame
+    grid = _map_for_plan(plan_doc) if config.priors == "capture" else None
     done = [0]
 
     def run_pairs(jobs):

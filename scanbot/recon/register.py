@@ -119,22 +119,33 @@ def free_space_both(source: dict, target: dict, t: np.ndarray, tol_m: float) -> 
     return float(share), float(rough)
 
 
-def overlap_measures(src, tgt, t: np.ndarray, tau: float) -> tuple[float, float, float]:
-    """(overlap, fitness, inlier rmse): fitness = share of the source with a target point within tau,
-    overlap = the same share for the smaller of the two clouds (both directions measured)."""
-    import open3d as o3d
+class Trees:
+    """The KD-trees of a pair's two clouds, built once and shared by every measure of the pair."""
 
-    reg = o3d.t.pipelines.registration
-    tt = o3d.core.Tensor(t)
-    fwd = reg.evaluate_registration(src, tgt, tau, tt)
-    bwd = reg.evaluate_registration(tgt, src, tau, o3d.core.Tensor(invert(t)))
-    n_s, n_t = len(src.point.positions), len(tgt.point.positions)
-    overlap = float(fwd.fitness) if n_s <= n_t else float(bwd.fitness)
-    return overlap, float(fwd.fitness), float(fwd.inlier_rmse)
+    def __init__(self, source: dict, target: dict):
+        from scipy.spatial import cKDTree
+        self.source, self.target = cKDTree(source["points"]), cKDTree(target["points"])
+
+
+def overlap_measures(source: dict, target: dict, trees: Trees, t: np.ndarray, tau: float) -> tuple[float, float, float]:
+    """(overlap, fitness, inlier rmse): fitness = share of the source with a target point within tau,
+    overlap = the same share for the smaller of the two clouds (both directions measured). ``source``
+    and ``target`` may be random samples of the clouds whose full trees ``trees`` holds."""
+    from scanbot.geometry import transform_points
+
+    d_fwd, _ = trees.target.query(transform_points(t, source["points"].astype(np.float64)), distance_upper_bound=tau)
+    d_bwd, _ = trees.source.query(transform_points(invert(t), target["points"].astype(np.float64)),
+                                  distance_upper_bound=tau)
+    hit_f, hit_b = np.isfinite(d_fwd), np.isfinite(d_bwd)
+    fitness = float(hit_f.mean()) if len(d_fwd) else 0.0
+    smaller_is_source = trees.source.n <= trees.target.n
+    overlap = fitness if smaller_is_source else (float(hit_b.mean()) if len(d_bwd) else 0.0)
+    rmse = float(np.sqrt(np.mean(d_fwd[hit_f] ** 2))) if hit_f.any() else 0.0
+    return overlap, fitness, rmse
 
 
 def keep_constrained(t: np.ndarray, prior: np.ndarray, source: dict, target: dict, max_dist: float,
-                     ratio: float) -> tuple[np.ndarray, int]:
+                     ratio: float, tree=None) -> tuple[np.ndarray, int]:
     """Degeneracy-aware ICP (after Zhang et al. 2016): the normals of the matched target points say
     which translations the geometry pins down (their 3 x 3 second moment); along the others (a
     corridor's axis, where walls slide on walls) the step from the prior is undone. Returns the
@@ -143,7 +154,7 @@ def keep_constrained(t: np.ndarray, prior: np.ndarray, source: dict, target: dic
 
     from scanbot.geometry import transform_points
     q = transform_points(t, source["points"].astype(np.float64))
-    d, i = cKDTree(target["points"]).query(q, distance_upper_bound=max_dist)
+    d, i = (tree or cKDTree(target["points"])).query(q, distance_upper_bound=max_dist)
     ok = np.isfinite(d)
     if ok.sum() < 20:
         return t, np.zeros((0, 3))
@@ -159,7 +170,8 @@ def keep_constrained(t: np.ndarray, prior: np.ndarray, source: dict, target: dic
 
 
 def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, gates: PairGates,
-         source: dict | None = None, target: dict | None = None, stats: dict | None = None) -> np.ndarray:
+         source: dict | None = None, target: dict | None = None, stats: dict | None = None,
+         tree=None) -> np.ndarray:
     """Multi-scale point-to-plane ICP on the normal-offset clouds, the degenerate directions reset to
     the start (``stats["degenerate_axes"]``: features or texture must place the pair along them), then
     colour ICP on the clouds (it sharpens the directions geometry holds only weakly)."""
@@ -173,7 +185,8 @@ def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, gate
                               o3d.core.Tensor(init), reg.TransformationEstimationPointToPlane())
     t = res.transformation.numpy()
     if source is not None:
-        t, axes = keep_constrained(t, init, source, target, gates.icp_max_distances_m[-1], config.degenerate_ratio)
+        t, axes = keep_constrained(t, init, source, target, gates.icp_max_distances_m[-1], config.degenerate_ratio,
+                                   tree)
         if stats is not None:
             stats["degenerate_axes"] = axes
     return _colour_icp(src, tgt, t, config, gates.colored_max_m)
@@ -237,6 +250,15 @@ def _global(src_legacy, tgt_legacy, prior: np.ndarray, config: ReconConfig, seed
     return res.transformation @ prior
 
 
+def _thinned(cloud: dict, n: int, rng: np.random.Generator) -> dict:
+    """A random sample of at most n of the cloud's points (all its per-point arrays)."""
+    m = len(cloud["points"])
+    if m <= n:
+        return cloud
+    pick = np.sort(rng.choice(m, n, replace=False))
+    return {k: (v[pick] if isinstance(v, np.ndarray) and v.ndim and len(v) == m else v) for k, v in cloud.items()}
+
+
 def blank(cloud: dict, config: ReconConfig) -> bool:
     """True when a cloud's colours hardly vary (blank walls): colour ICP then has nothing to hold on to."""
     return float(np.asarray(cloud["colors"]).std(axis=0).max()) < config.blank_colour_std
@@ -276,16 +298,20 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
     if trust_init:
         gate = gate or (config.gate_translation_m, config.gate_rotation_deg)
         record.gate_m, record.gate_deg = float(gate[0]), float(gate[1])
-    share, rough = free_space_both(source, target, init, gates.tau_m + config.rough_overlap_tol_m)
+    _, rough = free_space_both(source, target, init, gates.tau_m + config.rough_overlap_tol_m)
     if rough < config.min_rough_overlap and not fallback:
         record.reason = f"little overlap seen from the start ({rough:.2f} < {config.min_rough_overlap:g}); not tried"
         record.overlap = rough
         record.time_s = time.perf_counter() - t0
         return record
-    src, tgt = to_tensor_cloud(source), to_tensor_cloud(target)
-    src_off, tgt_off = (to_tensor_cloud(c, config.normal_offset_m) for c in (source, target))
-    reg = o3d.t.pipelines.registration
     rng = np.random.default_rng(seed)
+    src, tgt = to_tensor_cloud(source), to_tensor_cloud(target)
+    trees = Trees(source, target)
+    thin = _thinned(source, config.icp_max_points, rng)   # ICP moves a sample of the source
+    thin_t = _thinned(target, config.icp_max_points, rng)  # overlap and RMSE are measured on samples
+    src_icp = to_tensor_cloud(thin)
+    src_off, tgt_off = to_tensor_cloud(thin, config.normal_offset_m), to_tensor_cloud(target, config.normal_offset_m)
+    reg = o3d.t.pipelines.registration
     pa = pb = np.zeros((0, 3))
     t_feat, n_feat = None, 0
     if features is not None:
@@ -296,7 +322,7 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
     feature_vote = t_feat is not None and n_feat >= config.visual_min_matches
 
     def judge(t: np.ndarray) -> tuple[bool, str, dict]:
-        ov, fit, rmse = overlap_measures(src, tgt, t, gates.tau_m)
+        ov, fit, rmse = overlap_measures(thin, thin_t, trees, t, gates.tau_m)
         fs, _ = free_space_both(source, target, t, gates.tau_m)
         dm, dd = _deviation(t, init)
         m = dict(overlap=ov, fitness=fit, rmse=rmse, dm=dm, dd=dd, free_space=fs,
@@ -318,7 +344,7 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
         return True, "", m
 
     stats: dict = {}
-    t = _icp(src, tgt, src_off, tgt_off, init, config, gates, source, target, stats)
+    t = _icp(src_icp, tgt, src_off, tgt_off, init, config, gates, thin, target, stats, trees.target)
     axes = stats.get("degenerate_axes", np.zeros((0, 3)))
     ok, why, m = judge(t)
     method = "icp"
@@ -333,7 +359,7 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
         tried = []
         for name, start in starts:
             st: dict = {}
-            t2 = _icp(src, tgt, src_off, tgt_off, start, config, gates, source, target, st)
+            t2 = _icp(src_icp, tgt, src_off, tgt_off, start, config, gates, thin, target, st, trees.target)
             ok2, why2, m2 = judge(t2)
             if ok2:
                 t, ok, why, m, method, axes = t2, True, "", m2, name, st.get("degenerate_axes", np.zeros((0, 3)))
@@ -354,7 +380,7 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
         elif blank(target, config):
             ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s) and the surfaces are blank "
                               "(no texture for colour ICP, no verified features)")
-        elif not texture_pins(src, tgt, t, axes, config, gates):
+        elif not texture_pins(src_icp, tgt, t, axes, config, gates):
             ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s), verified features do not "
                               f"either, and colour ICP does not come back from {100 * config.degenerate_probe_m:g} "
                               "cm off along it")

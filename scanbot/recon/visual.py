@@ -138,19 +138,34 @@ def priors_from_features(features: list[dict], ids: list[str], tol_m: float, min
             if t is not None and inl.sum() >= min_matches:
                 fits[(a, b)] = (t, int(inl.sum()))
     poses: dict[int, np.ndarray] = {0: np.eye(4)}
-    heap = [(-m, a, b) for (a, b), (_, m) in fits.items() if a == 0]
-    heapq.heapify(heap)
-    while heap:
-        m, a, b = heapq.heappop(heap)
-        new = b if a in poses else a
-        if new in poses:
-            continue
-        t = fits[(a, b)][0]
-        poses[new] = poses[a] @ t if new == b else poses[b] @ invert(t)
-        log.info("prior of %s from %s (%d matches)", ids[new], ids[a if new == b else b], -m)
-        for (c, d), (_, mm) in fits.items():
-            if (c == new) != (d == new) and ((d if c == new else c) not in poses):
-                heapq.heappush(heap, (-mm, c, d))
+
+    def grow() -> None:
+        """Prim's maximum spanning tree from the placed scans over the fits found so far."""
+        heap = [(-m, a, b) for (a, b), (_, m) in fits.items() if (a in poses) != (b in poses)]
+        heapq.heapify(heap)
+        while heap:
+            m, a, b = heapq.heappop(heap)
+            new = b if a in poses else a
+            if new in poses:
+                continue
+            t = fits[(a, b)][0]
+            poses[new] = poses[a] @ t if new == b else poses[b] @ invert(t)
+            log.info("prior of %s from %s (%d matches)", ids[new], ids[a if new == b else b], -m)
+            for (c, d), (_, mm) in fits.items():
+                if (c == new) != (d == new) and ((d if c == new else c) not in poses):
+                    heapq.heappush(heap, (-mm, c, d))
+
+    grow()
+    # scans the window could not reach: match them against every placed scan, however far in the tour
+    rest = [k for k in range(n) if k not in poses]
+    for k in rest:
+        for j in sorted(poses):
+            a, b = min(j, k), max(j, k)
+            if (a, b) not in fits:
+                t, inl = feature_fit(*lifted_matches(features[b], features[a]), tol_m, rng)
+                if t is not None and inl.sum() >= min_matches:
+                    fits[(a, b)] = (t, int(inl.sum()))
+    grow()
     unplaced = [ids[k] for k in range(n) if k not in poses]
     out = []
     for k in range(n):
