@@ -2,7 +2,6 @@
 poor prior is found by the global step, the features' vote and the cycle check reject wrong results,
 and the verdict is the final graph's."""
 
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -143,12 +142,11 @@ def test_verified_features_reject_a_planted_wrong_icp_result(tmp_path, monkeypat
     flip = pose_matrix(rot_z(np.pi), [lx, ly, 0.0])            # the room's symmetry
     planted = invert(true[0]) @ flip @ true[1]
     monkeypatch.setattr(register_mod, "_icp", lambda *a, **k: planted.copy())
-    args = (clouds[1], clouds[0], planted, None, CFG)
-    geometry_only = register_pair(*args[:3], PairRecord(1, 0, "b", "a", True, 1.7, True), CFG,
+    geometry_only = register_pair(clouds[1], clouds[0], planted, PairRecord(1, 0, "b", "a", True, 1.7, True), CFG,
                                   fallback=False, trust_init=False)
     assert geometry_only.accepted                              # the trap is real
-    rec = register_pair(*args[:3], PairRecord(1, 0, "b", "a", True, 1.7, True), CFG, fallback=False,
-                        trust_init=False, features=(feats[1], feats[0]))
+    rec = register_pair(clouds[1], clouds[0], planted, PairRecord(1, 0, "b", "a", True, 1.7, True), CFG,
+                        fallback=False, trust_init=False, features=(feats[1], feats[0]))
     assert not rec.accepted and "verified features contradict" in rec.reason, rec.reason
 
 
