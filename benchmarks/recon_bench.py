@@ -9,7 +9,7 @@ Every case plans with scanbot's defaults, renders the plan with a capture preset
 
 | case | input | capture preset | must | aim |
 |---|---|---|---|---|
-| loop | Explore-Bench loop world, first 30 scans of the plan | default (2048 x 1024) | ATE < 2 cm, 0 hop pairs rejected, recon < 60 s | ATE < 5 mm, < 30 s |
+| loop | Explore-Bench loop world, first 30 scans of the plan | default (2048 x 1024) | all connected, ATE < 2 cm, 0 hop pairs rejected, recon < 60 s | ATE < 5 mm, < 30 s |
 | room | Explore-Bench room world, the whole plan | demo (1024 x 512, as `scanbot bench --e2e`) | all connected, 0 hop pairs rejected, ATE < 2 cm | < 1 cm |
 | office | generated office floors 24 x 16 m and 30 x 20 m, one per seed | demo | all connected, no kept pair > 5 cm off, ATE < 2 cm | < 1 cm |
 | real-like | the bundled office map | real-like (2048 x 1024) | all connected, ATE < 3 cm | < 1.5 cm |
@@ -51,9 +51,10 @@ from scanbot.synthetic import office_floor
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data" / "explore_bench"
 DEMO = dict(width=1024, height=512)
-TARGETS = {  # case: (must ATE, aim ATE, must seconds or None)
-    "loop": (0.02, 0.005, 60.0), "room": (0.02, 0.01, None), "office": (0.02, 0.01, None),
-    "real-like": (0.03, 0.015, None), "visual": (0.05, 0.02, None),
+TARGETS = {  # case: (must ATE, aim ATE, must seconds or None, must also: "hop" no hop pair rejected,
+    #                                                              "wrong" no kept pair > 5 cm off), as issue 11 has them
+    "loop": (0.02, 0.005, 60.0, {"hop"}), "room": (0.02, 0.01, None, {"hop"}), "office": (0.02, 0.01, None, {"wrong"}),
+    "real-like": (0.03, 0.015, None, set()), "visual": (0.05, 0.02, None, set()),
 }
 
 
@@ -132,7 +133,7 @@ def main() -> int:
     ok_all = True
     with (nullcontext(str(args.keep)) if args.keep else tempfile.TemporaryDirectory()) as tmp:
         for case in args.case:
-            must_ate, aim_ate, must_s = TARGETS[case]
+            must_ate, aim_ate, must_s, also = TARGETS[case]
             for k, (name, m, world, cc, rc, first) in enumerate(runs_of(case, args.seeds)):
                 try:
                     r = run_one(name, m, world, cc, rc, first, args.workers, Path(tmp) / f"{case}_{k}")
@@ -140,8 +141,9 @@ def main() -> int:
                     ok_all = False
                     print(f"| {case} | {name} | failed: {exc} |" + " |" * 13, flush=True)
                     continue
-                must = (r["all_connected"] and r["hop_rejected"] == 0 and not r["wrong"]
-                        and r["ate"] is not None and r["ate"] < must_ate and (must_s is None or r["seconds"] < must_s))
+                must = (r["all_connected"] and r["ate"] is not None and r["ate"] < must_ate
+                        and ("hop" not in also or r["hop_rejected"] == 0) and ("wrong" not in also or not r["wrong"])
+                        and (must_s is None or r["seconds"] < must_s))
                 aim = must and r["ate"] < aim_ate and (must_s is None or r["seconds"] < must_s / 2)
                 ok_all &= must
                 print(f"| {case} | {name} | {r['scans']} | {r['width']} | {r['pairs']} | {r['kept']} | {len(r['wrong'])} | "
