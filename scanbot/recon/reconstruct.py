@@ -91,11 +91,27 @@ def _register_job(args) -> PairRecord:
                          trust_init=gate is not None, features=feats, step_m=step_m)
 
 
+def plan_hop_pairs(plan_doc: dict | None, n: int, grid, max_hop_m: float) -> dict[tuple[int, int], float]:
+    """The pairs the plan's hop rule speaks of: viewpoints within the hop limit and in sight on the map,
+    {(later, earlier): distance}; empty when the capture is not the plan's tour."""
+    vps = (plan_doc or {}).get("viewpoints") or []
+    if len(vps) != n:
+        return {}
+    xy = np.array([[v["x"], v["y"]] for v in vps], dtype=float)
+    out = {}
+    for s in range(n):
+        for t in np.flatnonzero(np.linalg.norm(xy[:s] - xy[s], axis=1) <= max_hop_m):
+            if line_of_sight(grid, xy[s], xy[t]) is not False:
+                out[(s, int(t))] = float(np.linalg.norm(xy[s] - xy[t]))
+    return out
+
+
 def verdict_of(records: list[PairRecord], ids: list[str], max_hop_m: float, connected: list[int],
-               poses: dict[int, np.ndarray]) -> dict:
+               poses: dict[int, np.ndarray], plan_pairs: dict[tuple[int, int], float] | None = None) -> dict:
     """The overlap check on the final graph: every pair within the hop limit (in the final poses; the
-    start's distance for scans left out) and in sight must be kept, every scan must keep a pair with an
-    earlier one, and every scan must be connected to scan 0 by kept pairs."""
+    start's distance for scans left out; and every hop pair of the plan, tried or not) and in sight
+    must be kept, every scan must keep a pair with an earlier one, and every scan must be connected to
+    scan 0 by kept pairs."""
     n = len(ids)
     kept = [r for r in records if r.accepted and not r.pruned]
 
@@ -104,8 +120,15 @@ def verdict_of(records: list[PairRecord], ids: list[str], max_hop_m: float, conn
             return float(np.linalg.norm(poses[r.source_idx][:3, 3] - poses[r.target_idx][:3, 3]))
         return r.prior_distance_m
 
-    failed_hops = [r for r in records if distance(r) <= max_hop_m and r.line_of_sight is not False
-                   and not (r.accepted and not r.pruned)]
+    by_key = {(r.source_idx, r.target_idx): r for r in records}
+    failed = {(r.source_idx, r.target_idx): (distance(r), r.reason) for r in records
+              if distance(r) <= max_hop_m and r.line_of_sight is not False and not (r.accepted and not r.pruned)}
+    for key, d in (plan_pairs or {}).items():
+        r = by_key.get(key)
+        if r is None:
+            failed[key] = (d, "not tried: out of sight or range in the composed poses")
+        elif not (r.accepted and not r.pruned):
+            failed.setdefault(key, (d, r.reason))
     earlier = {k: [] for k in range(n)}
     for r in kept:
         earlier[max(r.source_idx, r.target_idx)].append(min(r.source_idx, r.target_idx))
@@ -119,12 +142,12 @@ def verdict_of(records: list[PairRecord], ids: list[str], max_hop_m: float, conn
     seen = set(connected)
     return {
         "all_connected": len(connected) == n and not alone,
-        "hop_rule_holds": not failed_hops,
+        "hop_rule_holds": not failed,
         "n_scans": n, "n_connected": len(connected),
         "not_connected": [ids[k] for k in range(n) if k not in seen],
         "registered_to_no_earlier_scan": alone,
-        "hop_pairs_rejected": [{"source": r.source_id, "target": r.target_id, "distance_m": round(distance(r), 4),
-                                "reason": r.reason} for r in failed_hops],
+        "hop_pairs_rejected": [{"source": ids[s], "target": ids[t], "distance_m": round(d, 4), "reason": why}
+                               for (s, t), (d, why) in sorted(failed.items())],
         "dropped_by_pose_graph": [{"source": r.source_id, "target": r.target_id, "residual_m": r.residual_m,
                                    "residual_deg": r.residual_deg} for r in records if r.pruned],
         "n_pairs_kept": len(kept),
@@ -206,7 +229,7 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
     t0 = time.perf_counter()
     poses, connected = reg.final()
     records = sorted(reg.records.values(), key=lambda r: (r.source_idx, r.target_idx))
-    verdict = verdict_of(records, ids, max_hop, connected, poses)
+    verdict = verdict_of(records, ids, max_hop, connected, poses, plan_hop_pairs(plan_doc, len(ids), grid, max_hop))
     timings["pose_graph_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
