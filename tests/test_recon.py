@@ -31,14 +31,19 @@ def room_scene(divider=False):
     return scene_from_quads(quads, seed=3, plain=False, px_per_m=60)
 
 
-def write_capture(folder, scene, true_poses, priors, blank=()):
+def write_capture(folder, scene, true_poses, priors, blank=(), step_m=0.0):
+    """Render the scans into a capture folder (range quantised to ``step_m`` when given)."""
     (folder / "rgb").mkdir(parents=True)
     (folder / "depth").mkdir()
     doc = formats.capture_header(W, H)
+    if step_m:
+        doc["depth"]["step_m"] = step_m
     r = Renderer(scene)
     for k, (t, p) in enumerate(zip(true_poses, priors)):
         rgb, rng_m, _ = r.render(t, W, H)
         depth = np.where(np.isfinite(rng_m), rng_m, 0)
+        if step_m:
+            depth = np.rint(depth / step_m) * step_m
         if k in blank:
             depth[:] = 0  # a scan that returned nothing
         e = formats.scan_entry(f"scan_{k:03d}", p, t)

@@ -5,11 +5,9 @@ and the verdict is the final graph's."""
 
 import numpy as np
 import pytest
-from PIL import Image
 
 from scanbot import formats
 from scanbot.capture.capture import scan_poses
-from scanbot.capture.render import Renderer
 from scanbot.capture.scene import box_quads, scene_from_map, scene_from_quads
 from scanbot.geometry import invert, level_pose, pose_matrix, rot_z, rotation_angle_deg
 from scanbot.gridmap import FREE, OCCUPIED, GridMap
@@ -23,31 +21,9 @@ from scanbot.recon.reconstruct import reconstruct, verdict_of
 from scanbot.recon.register import PairRecord, register_pair
 from scanbot.recon.visual import extract_features
 from scanbot.synthetic import office_floor
-from test_recon import room_scene
+from test_recon import room_scene, write_capture
 
-W, H = 512, 256
 CFG = ReconConfig(tsdf_voxel_m=0.04, tsdf_trunc_m=0.12, visual_width=512)
-
-
-def write_capture(folder, scene, true_poses, priors, step_m=0.0):
-    """Render the scans (range quantised to ``step_m`` when given) into a capture folder."""
-    (folder / "rgb").mkdir(parents=True)
-    (folder / "depth").mkdir()
-    doc = formats.capture_header(W, H)
-    if step_m:
-        doc["depth"]["step_m"] = step_m
-    r = Renderer(scene)
-    for k, (t, p) in enumerate(zip(true_poses, priors)):
-        rgb, rng_m, _ = r.render(t, W, H)
-        depth = np.where(np.isfinite(rng_m), rng_m, 0)
-        if step_m:
-            depth = np.rint(depth / step_m) * step_m
-        e = formats.scan_entry(f"scan_{k:03d}", p, t)
-        Image.fromarray(rgb).save(folder / e["rgb"])
-        formats.write_depth_png(folder / e["depth"], depth)
-        doc["scans"].append(e)
-    formats.write_capture(folder, doc)
-    return folder
 
 
 def drifted(true: list[np.ndarray], metres: float, degrees: float, direction=(0.8, 0.6)) -> list[np.ndarray]:
