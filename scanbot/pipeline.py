@@ -52,13 +52,14 @@ STAGES = ("plan", "scene", "capture", "recon", "report")
 
 def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | None = None,
                   world: Path | None = None, captures: Path | None = None, overwrite: bool = False,
-                  image: Path | None = None, progress: Callable[[str, int, int], None] | None = None,
+                  image: Path | None = None, model_path: tuple[str | Path, ...] = (), progress: Callable[[str, int, int], None] | None = None,
                   executor: Executor | None = None) -> dict:
     """Run every stage that is not done yet. Returns the final summary (also in report.json).
     Rendering, cloud preparation, registration and fusion tiles run through ``executor``
     (default: this process)."""
     from scanbot.capture.capture import capture as capture_stage
-    from scanbot.capture.scene import load_scene, save_scene, scene_from_map, scene_from_world
+    from scanbot.capture.scene import load_scene, save_scene, scene_from_map
+    from scanbot.capture.sdf import scene_from_world
     from scanbot.gridmap import load_map
     from scanbot.plan.figure import save_plan_figure
     from scanbot.plan.planner import plan
@@ -72,6 +73,7 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
     stage_s = json.loads(log_path.read_text()) if log_path.is_file() and not overwrite else {}
     formats.write_json(run / formats.RUN_CONFIG, {"map": str(map_path), "scene": str(scene) if scene else None,
                                                   "world": str(world) if world else None,
+                                                  "model_path": [str(m) for m in model_path],
                                                   "captures": str(captures) if captures else None,
                                                   **config.to_dict()})
     d_plan, d_scene, d_cap = run / formats.RUN_PLAN, run / formats.RUN_SCENE, run / formats.RUN_CAPTURES
@@ -119,7 +121,7 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
         if scene is not None:
             sc = load_scene(scene)
         elif world is not None:
-            sc = scene_from_world(world)
+            sc = scene_from_world(world, model_path=model_path)
         else:
             sc = scene_from_map(grid(), config.wall_height_m)
         save_scene(sc, scene_ply)

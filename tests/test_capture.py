@@ -11,8 +11,9 @@ from conftest import SHARED_MAPS
 from scanbot import formats
 from scanbot.capture.capture import capture
 from scanbot.capture.render import CAPTURE_PRESETS, CaptureConfig, Renderer, apply_sensor, odometry_priors
-from scanbot.capture.scene import (box_quads, load_scene, save_scene, scene_from_map, scene_from_mesh,
-                                   scene_from_quads, scene_from_world)
+from scanbot.capture.meshes import scene_from_mesh
+from scanbot.capture.scene import box_quads, load_scene, save_scene, scene_from_map, scene_from_quads
+from scanbot.capture.sdf import scene_from_world
 from scanbot.geometry import invert, level_pose, pixel_rays, pixel_to_ray, ray_to_pixel
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.planner import plan
@@ -170,7 +171,7 @@ def test_scene_ply_round_trip(tmp_path):
     scene = box_scene()
     path = save_scene(scene, tmp_path / "s.ply")
     back = load_scene(path)
-    assert back.texture is not None and back.texture.shape == scene.texture.shape
+    assert len(back.textures) == 1 and back.textures[0].shape == scene.textures[0].shape
     assert np.allclose(back.vertices, scene.vertices, atol=1e-5)
     pose = level_pose(1.0, 1.0, 1.2)
     a = Renderer(scene).render(pose, 64, 32)
@@ -178,20 +179,20 @@ def test_scene_ply_round_trip(tmp_path):
     assert np.allclose(a[1], b[1], atol=1e-4) and (np.abs(a[0].astype(int) - b[0]).mean() < 2)
 
 
-def test_world_poses_compose_model_link_collision_and_state(tmp_path):
+def test_world_poses_compose_model_link_visual_and_state(tmp_path):
     world = tmp_path / "w.world"
     world.write_text("""<sdf version='1.6'><world name='default'>
       <model name='ground_plane'><link name='link'><collision name='c'><geometry><plane><normal>0 0 1</normal>
         </plane></geometry></collision></link></model>
       <model name='walls'><pose>5 0 0 0 0 0</pose>
         <link name='l'><pose>0 1 0 0 0 1.5707963</pose>
-          <collision name='c'><pose>1 0 0.5 0 0 0</pose><geometry><box><size>2 0.2 1</size></box></geometry></collision>
-          <collision name='s'><geometry><sphere><radius>1</radius></sphere></geometry></collision>
+          <visual name='c'><pose>1 0 0.5 0 0 0</pose><geometry><box><size>2 0.2 1</size></box></geometry></visual>
+          <visual name='s'><geometry><polyline><height>1</height></polyline></geometry></visual>
         </link></model>
       <state world_name='default'><model name='walls'><pose>1 0 0 0 0 0</pose></model></state>
     </world></sdf>""")
     scene = scene_from_world(world)
-    # state pose (1, 0) x link (0, 1, yaw 90) x collision (1, 0, 0.5): centre (1, 2, 0.5), long side along y
+    # state pose (1, 0) x link (0, 1, yaw 90) x visual (1, 0, 0.5): centre (1, 2, 0.5), long side along y
     box = scene.vertices[:20]  # the box's five quads come first (top and four sides), then floor and ceiling
     assert np.allclose(box[:, :2].min(axis=0), [1 - 0.1, 2 - 1.0], atol=1e-6)
     assert np.allclose(box[:, :2].max(axis=0), [1 + 0.1, 2 + 1.0], atol=1e-6)

@@ -1,17 +1,16 @@
-"""Scenes: textured triangle meshes in the world frame, built from a map, a Gazebo world or a mesh file.
+"""Scenes: textured triangle meshes in the world frame, and the scene built from a map.
 
-A Scene is the ground-truth surface for rendering and, later, for the report's mesh metrics.
-Colour comes from a texture atlas through per-vertex UVs (v up, OpenGL style) or from vertex colours.
-Saved as binary PLY (x y z, s t or red green blue) with ``comment TextureFile <name>.png``.
+A Scene is the ground-truth surface for rendering and, later, for the report's mesh metrics. Colour
+comes from textures through per-vertex UVs (v up, OpenGL style) or from vertex colours. Saved as binary
+PLY with ``comment TextureFile <name>.png`` per texture and a ``texnumber`` per face. Mesh files are read
+in ``meshes.py``, Gazebo worlds in ``sdf.py``.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import warnings
-import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,6 @@ from scipy import ndimage
 
 from scanbot.errors import ScanbotError
 from scanbot.formats import atomic_path
-from scanbot.geometry import rpy_matrix
 from scanbot.gridmap import GridMap
 
 log = logging.getLogger(__name__)
@@ -35,15 +33,21 @@ class SceneError(ScanbotError):
 
 @dataclass
 class Scene:
-    """A triangle mesh in world metres (z up). vertices (N, 3) float64; faces (M, 3) int64;
-    uv (N, 2) float32 in [0, 1] with ``texture`` (Ht, Wt, 3) uint8, or vertex_colors (N, 3) uint8."""
+    """A triangle mesh in world metres (z up). vertices (N, 3) float64; faces (M, 3) int64.
+
+    Colour: a face with ``face_texture[f] = k >= 0`` samples ``textures[k]`` (Ht, Wt, 3) uint8 through the
+    per-vertex ``uv`` (N, 2) float32 (v up, OpenGL style; outside [0, 1] the texture repeats); any other
+    face interpolates ``vertex_colors`` (N, 3) uint8, grey when there are none. ``stats`` holds counts the
+    builder reports (models, meshes, ...)."""
 
     vertices: np.ndarray
     faces: np.ndarray
     uv: np.ndarray | None = None
-    texture: np.ndarray | None = None
+    textures: list[np.ndarray] = field(default_factory=list)
+    face_texture: np.ndarray | None = None
     vertex_colors: np.ndarray | None = None
     source: str = ""
+    stats: dict = field(default_factory=dict)
 
     def bounds(self) -> np.ndarray:
         return np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)])
@@ -57,16 +61,62 @@ class Scene:
         where point = (1 - u - v) p0 + u p1 + v p2."""
         w = np.stack([1.0 - bary_uv[:, 0] - bary_uv[:, 1], bary_uv[:, 0], bary_uv[:, 1]], axis=1)
         corners = self.faces[face_ids]
-        if self.uv is not None and self.texture is not None:
-            tuv = (self.uv[corners] * w[:, :, None]).sum(axis=1)
-            th, tw = self.texture.shape[:2]
+        if self.vertex_colors is not None:
+            out = np.clip((self.vertex_colors[corners].astype(float) * w[:, :, None]).sum(axis=1), 0,
+                          255).astype(np.uint8)
+        else:
+            out = np.full((len(face_ids), 3), 180, dtype=np.uint8)
+        if self.uv is None or not self.textures:
+            return out
+        tex_of = (np.zeros(len(face_ids), dtype=np.int64) if self.face_texture is None
+                  else self.face_texture[face_ids])
+        for k in np.unique(tex_of[tex_of >= 0]):
+            sel = np.flatnonzero(tex_of == k)
+            tuv = (self.uv[corners[sel]].astype(np.float64) * w[sel, :, None]).sum(axis=1) % 1.0
+            image = self.textures[k]
+            th, tw = image.shape[:2]
             col = np.clip((tuv[:, 0] * tw).astype(np.int64), 0, tw - 1)
             row = np.clip(((1.0 - tuv[:, 1]) * th).astype(np.int64), 0, th - 1)
-            return self.texture[row, col]
-        if self.vertex_colors is not None:
-            return np.clip((self.vertex_colors[corners].astype(float) * w[:, :, None]).sum(axis=1), 0,
-                           255).astype(np.uint8)
-        return np.full((len(face_ids), 3), 180, dtype=np.uint8)
+            out[sel] = image[row, col]
+        return out
+
+    def transformed(self, world_from_part: np.ndarray, source: str | None = None) -> "Scene":
+        """The same surface moved by a 4x4 affine map (rotation, translation, scale); textures shared."""
+        verts = self.vertices @ world_from_part[:3, :3].T + world_from_part[:3, 3]
+        return Scene(verts, self.faces, self.uv, self.textures, self.face_texture, self.vertex_colors,
+                     self.source if source is None else source)
+
+
+def merge_scenes(parts: list[Scene], source: str = "") -> Scene:
+    """One scene of several: faces re-indexed, textures appended once each (parts that share a texture
+    array share its slot)."""
+    parts = [p for p in parts if len(p.faces)]
+    if not parts:
+        raise SceneError(f"{source or 'the scene'} holds no triangles")
+    slots: dict[int, int] = {}
+    textures: list[np.ndarray] = []
+    verts, faces, uvs, cols, ftex = [], [], [], [], []
+    base = 0
+    any_uv = any(p.uv is not None and p.textures for p in parts)
+    for p in parts:
+        n = len(p.vertices)
+        verts.append(p.vertices)
+        faces.append(p.faces + base)
+        base += n
+        cols.append(p.vertex_colors if p.vertex_colors is not None else np.full((n, 3), 180, np.uint8))
+        if any_uv:
+            uvs.append(p.uv if p.uv is not None else np.zeros((n, 2), np.float32))
+        local = np.full(len(p.faces), -1, dtype=np.int32)
+        if p.uv is not None and p.textures:
+            mapping = np.array([slots.setdefault(id(t), len(slots)) for t in p.textures])
+            for t in p.textures:
+                if slots[id(t)] == len(textures):
+                    textures.append(t)
+            pf = np.zeros(len(p.faces), np.int64) if p.face_texture is None else p.face_texture
+            local = np.where(pf >= 0, mapping[np.maximum(pf, 0)], -1).astype(np.int32)
+        ftex.append(local)
+    return Scene(np.concatenate(verts), np.concatenate(faces), np.concatenate(uvs).astype(np.float32) if any_uv
+                 else None, textures, np.concatenate(ftex) if textures else None, np.concatenate(cols), source)
 
 
 # --------------------------------------------------------------------------- quads and textures
@@ -167,7 +217,8 @@ def scene_from_quads(quads: list[Quad], seed: int, plain: bool, px_per_m: float 
         faces += [(b, b + 1, b + 2), (b, b + 2, b + 3)]
     log.info("scene: %d quads, atlas %d x %d at %.0f px/m", len(quads), aw, ah, ppm)
     return Scene(np.array(verts, dtype=np.float64), np.array(faces, dtype=np.int64),
-                 uv=np.array(uvs, dtype=np.float32), texture=atlas, source=source)
+                 uv=np.array(uvs, dtype=np.float32), textures=[atlas],
+                 face_texture=np.zeros(len(faces), dtype=np.int32), source=source)
 
 
 def box_quads(centre, size, rotation, kind: str = "box", top: bool = True, bottom: bool = False) -> list[Quad]:
@@ -191,7 +242,9 @@ FLOOR_TILE_M = 4.0
 """Floors and ceilings are cut into tiles about this size, each with a texture of its own."""
 
 
-def _floor_and_ceiling(xmin, xmax, ymin, ymax, height) -> list[Quad]:
+def tiles(xmin: float, xmax: float, ymin: float, ymax: float, z: float, kind: str) -> list[Quad]:
+    """A horizontal rectangle cut into tiles of about ``FLOOR_TILE_M``; a "ceiling" faces down, any other
+    kind up."""
     nx = max(1, int(math.ceil((xmax - xmin) / FLOOR_TILE_M)))
     ny = max(1, int(math.ceil((ymax - ymin) / FLOOR_TILE_M)))
     xs, ys = np.linspace(xmin, xmax, nx + 1), np.linspace(ymin, ymax, ny + 1)
@@ -199,8 +252,8 @@ def _floor_and_ceiling(xmin, xmax, ymin, ymax, height) -> list[Quad]:
     for i in range(nx):
         for j in range(ny):
             dx, dy = np.array([xs[i + 1] - xs[i], 0, 0.0]), np.array([0, ys[j + 1] - ys[j], 0.0])
-            quads.append(Quad(np.array([xs[i], ys[j], 0.0]), dx, dy, "floor"))          # normal +z
-            quads.append(Quad(np.array([xs[i], ys[j], height]), dy, dx, "ceiling"))     # normal -z
+            eu, ev = (dy, dx) if kind == "ceiling" else (dx, dy)
+            quads.append(Quad(np.array([xs[i], ys[j], z]), eu, ev, kind))
     return quads
 
 
@@ -258,181 +311,53 @@ def scene_from_map(grid: GridMap, wall_height_m: float = 2.6, plain: bool = Fals
         log.warning("map yaw %.3f rad: the floor and ceiling are axis-aligned boxes around the known area",
                     grid.origin_yaw_rad)
     world = (rot[:2, :2] @ corners.T).T + origin[:2]
-    quads += _floor_and_ceiling(world[:, 0].min(), world[:, 0].max(), world[:, 1].min(), world[:, 1].max(),
-                                wall_height_m)
+    box = (world[:, 0].min(), world[:, 0].max(), world[:, 1].min(), world[:, 1].max())
+    quads += [q for pair in zip(tiles(*box, 0.0, "floor"), tiles(*box, wall_height_m, "ceiling")) for q in pair]
     return scene_from_quads(quads, seed, plain, px_per_m, source=f"map:{grid.source}")
-
-
-def _pose(text: str | None) -> np.ndarray:
-    """SDF ``x y z roll pitch yaw`` -> 4x4."""
-    vals = [float(v) for v in (text or "").split()] if text else []
-    vals = (vals + [0.0] * 6)[:6]
-    t = np.eye(4)
-    t[:3, :3] = rpy_matrix(vals[3], vals[4], vals[5])
-    t[:3, 3] = vals[:3]
-    return t
-
-
-def scene_from_world(path: str | Path, plain: bool = False, seed: int = 0, px_per_m: float = 100.0) -> Scene:
-    """A Gazebo SDF world of boxes: world_from_collision = model (its <state> pose when the world has
-    one, as Gazebo applies it on load) x link x collision. Non-box geometry is skipped with a warning.
-    A floor and a ceiling (at the tallest box top) cover the boxes' footprint."""
-    path = Path(path)
-    if not path.is_file():
-        raise SceneError(f"world {path} does not exist")
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as exc:
-        raise SceneError(f"world {path} is not valid XML: {exc}") from None
-    world = root.find("world")
-    if world is None:
-        raise SceneError(f"world {path}: no <world> element")
-    state_pose = {}
-    for st in world.findall("state/model"):
-        if st.find("pose") is not None:
-            state_pose[st.get("name")] = st.find("pose").text
-    quads, skipped = [], set()
-    for model in world.findall("model"):
-        name = model.get("name", "")
-        w_model = _pose(state_pose.get(name, model.findtext("pose")))
-        for link in model.findall("link"):
-            w_link = w_model @ _pose(link.findtext("pose"))
-            for col in link.findall("collision"):
-                geom = col.find("geometry")
-                if geom is None:
-                    continue
-                box = geom.find("box")
-                if box is None:
-                    kinds = [g.tag for g in geom]
-                    if kinds != ["plane"]:
-                        skipped.update(kinds)
-                    continue
-                size = [float(v) for v in box.findtext("size", "1 1 1").split()]
-                w_col = w_link @ _pose(col.findtext("pose"))
-                quads += box_quads(w_col[:3, 3], size, w_col[:3, :3], "wall", top=True, bottom=False)
-    if skipped:
-        warnings_msg = ", ".join(sorted(skipped))
-        log.warning("world %s: skipped geometry that is not a box: %s", path, warnings_msg)
-    if not quads:
-        raise SceneError(f"world {path} has no box geometry")
-    pts = np.concatenate([[q.corner, q.corner + q.edge_u, q.corner + q.edge_v, q.corner + q.edge_u + q.edge_v]
-                          for q in quads])
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    quads += _floor_and_ceiling(lo[0] - 0.2, hi[0] + 0.2, lo[1] - 0.2, hi[1] + 0.2, float(hi[2]))
-    return scene_from_quads(quads, seed, plain, px_per_m, source=f"world:{path}")
-
-
-def _dae_up_axis(path: Path) -> str:
-    try:
-        for _, el in ET.iterparse(path):
-            if el.tag.endswith("up_axis"):
-                return (el.text or "Z_UP").strip().upper()[0]
-    except ET.ParseError:
-        pass
-    return "Z"
-
-
-def scene_from_mesh(path: str | Path, up: str | None = None) -> Scene:
-    """A mesh file (PLY, OBJ, GLB/GLTF, DAE, ...) read with trimesh. Its texture (through UVs) or vertex
-    colours are kept; a missing texture or referenced file is a warning, not an error. ``up``: the
-    file's up axis ("y" or "z"); default z, y for GLB/GLTF (their spec), the <up_axis> for DAE."""
-    import trimesh
-
-    path = Path(path)
-    if not path.is_file():
-        raise SceneError(f"mesh {path} does not exist")
-    caught: list[str] = []
-    handler = _ListHandler(caught)
-    tlog = logging.getLogger("trimesh")
-    tlog.addHandler(handler)
-    try:
-        with warnings.catch_warnings(record=True) as wlist:
-            warnings.simplefilter("always")
-            try:
-                loaded = trimesh.load(path, force="mesh", process=False)
-            except Exception as exc:  # trimesh raises many types for bad files
-                raise SceneError(f"mesh {path} cannot be read: {exc}") from None
-        caught += [str(w.message) for w in wlist]
-    finally:
-        tlog.removeHandler(handler)
-    for msg in caught:
-        log.warning("mesh %s: %s", path, msg)
-    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
-        raise SceneError(f"mesh {path} holds no triangles")
-    verts = np.asarray(loaded.vertices, dtype=np.float64)
-    if up is None:
-        suffix = path.suffix.lower()
-        up = "y" if suffix in (".glb", ".gltf") else (_dae_up_axis(path).lower() if suffix == ".dae" else "z")
-    if up == "y":  # y-up to z-up: (x, y, z) -> (x, -z, y)
-        verts = np.stack([verts[:, 0], -verts[:, 2], verts[:, 1]], axis=1)
-    faces = np.asarray(loaded.faces, dtype=np.int64)
-    vis = loaded.visual
-    uv = texture = colors = None
-    if getattr(vis, "kind", None) == "texture" and getattr(vis, "uv", None) is not None:
-        image = getattr(getattr(vis, "material", None), "image", None)
-        if image is None:
-            image = getattr(getattr(vis, "material", None), "baseColorTexture", None)
-        if image is not None:
-            uv = np.asarray(vis.uv, dtype=np.float32) % 1.0
-            texture = np.asarray(image.convert("RGB"))
-        else:
-            log.warning("mesh %s: its texture image is missing; using its material colour", path)
-            colors = np.tile(_material_colour(vis), (len(verts), 1))
-    elif getattr(vis, "kind", None) in ("vertex", "face"):
-        colors = np.asarray(vis.vertex_colors)[:, :3].astype(np.uint8)
-    else:
-        log.warning("mesh %s has no colours or texture; it renders grey", path)
-    return Scene(verts, faces, uv=uv, texture=texture, vertex_colors=colors, source=f"mesh:{path}")
-
-
-def _material_colour(vis) -> np.ndarray:
-    mat = getattr(vis, "material", None)
-    for attr in ("main_color", "baseColorFactor", "diffuse"):
-        val = getattr(mat, attr, None)
-        if val is not None:
-            return np.asarray(val)[:3].astype(np.uint8)
-    return np.array([180, 180, 180], dtype=np.uint8)
-
-
-class _ListHandler(logging.Handler):
-    def __init__(self, sink: list[str]):
-        super().__init__(logging.WARNING)
-        self.sink = sink
-
-    def emit(self, record: logging.LogRecord) -> None:
-        self.sink.append(record.getMessage())
 
 
 # --------------------------------------------------------------------------- files
 
+PLY_COMMENT = "scanbot scene"
+
+
 def save_scene(scene: Scene, path: str | Path) -> Path:
-    """Binary little-endian PLY; a textured scene also writes ``<stem>_texture.png`` beside it."""
+    """Binary little-endian PLY: x y z, s t when textured, red green blue when coloured, and per face its
+    vertex_indices and, when textured, ``texnumber`` (the MeshLab convention: the k-th
+    ``comment TextureFile`` image; -1 = vertex colours). Textures: ``<stem>_texture_<k>.png`` beside it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     n, m = len(scene.vertices), len(scene.faces)
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
-    header = ["ply", "format binary_little_endian 1.0", f"comment scanbot scene: {scene.source}"]
-    if scene.texture is not None:
-        tex_name = f"{path.stem}_texture.png"
-        with atomic_path(path.with_name(tex_name)) as tmp:
-            Image.fromarray(scene.texture).save(tmp)
-        header.append(f"comment TextureFile {tex_name}")
+    header = ["ply", "format binary_little_endian 1.0", f"comment {PLY_COMMENT}: {scene.source}"]
+    textured = scene.uv is not None and bool(scene.textures)
+    if textured:
+        for k, image in enumerate(scene.textures):
+            tex_name = f"{path.stem}_texture_{k}.png"
+            with atomic_path(path.with_name(tex_name)) as tmp:
+                Image.fromarray(image).save(tmp, compress_level=1)
+            header.append(f"comment TextureFile {tex_name}")
         fields += [("s", "<f4"), ("t", "<f4")]
-    elif scene.vertex_colors is not None:
+    if scene.vertex_colors is not None:
         fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
     header.append(f"element vertex {n}")
-    ply_type = {"<f4": "float", "u1": "uchar"}
+    ply_type = {"<f4": "float", "u1": "uchar", "<i4": "int"}
     header += [f"property {ply_type[t]} {name}" for name, t in fields]
-    header += [f"element face {m}", "property list uchar int vertex_indices", "end_header"]
+    face_fields = [("n", "u1"), ("i", "<i4", (3,))] + ([("texnumber", "<i4")] if textured else [])
+    header += [f"element face {m}", "property list uchar int vertex_indices"]
+    header += ["property int texnumber"] if textured else []
+    header.append("end_header")
     vert = np.zeros(n, dtype=fields)
     vert["x"], vert["y"], vert["z"] = scene.vertices.T.astype(np.float32)
-    if scene.texture is not None:
+    if textured:
         vert["s"], vert["t"] = scene.uv.T
-    elif scene.vertex_colors is not None:
+    if scene.vertex_colors is not None:
         vert["red"], vert["green"], vert["blue"] = scene.vertex_colors.T
-    face = np.zeros(m, dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    face = np.zeros(m, dtype=face_fields)
     face["n"] = 3
     face["i"] = scene.faces
+    if textured:
+        face["texnumber"] = (np.zeros(m, np.int32) if scene.face_texture is None else scene.face_texture)
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         f.write(("\n".join(header) + "\n").encode())
         f.write(vert.tobytes())
@@ -440,9 +365,59 @@ def save_scene(scene: Scene, path: str | Path) -> Path:
     return path
 
 
-def load_scene(path: str | Path) -> Scene:
-    """Read a scene: a scanbot scene PLY, any mesh trimesh reads, or a Gazebo ``.world``/``.sdf``."""
+def _read_scene_ply(path: Path) -> Scene:
+    """Read back what save_scene wrote (its header names every property; nothing else is accepted)."""
+    raw = path.read_bytes()
+    end = raw.find(b"end_header\n")
+    if end < 0:
+        raise SceneError(f"scene {path}: no end_header")
+    lines = raw[:end].decode("ascii", "replace").splitlines()
+    textures, vfields, ffields, element, counts, source = [], [], [], None, {}, ""
+    np_type = {"float": "<f4", "uchar": "u1", "int": "<i4"}
+    for line in lines:
+        words = line.split()
+        if line.startswith(f"comment {PLY_COMMENT}:"):
+            source = line.split(":", 1)[1].strip()
+        elif words[:2] == ["comment", "TextureFile"]:
+            tex_path = path.with_name(" ".join(words[2:]))
+            if not tex_path.is_file():
+                raise SceneError(f"scene {path}: its texture {tex_path.name} is missing")
+            textures.append(np.asarray(Image.open(tex_path).convert("RGB")))
+        elif words[:1] == ["element"]:
+            element, counts[words[1]] = words[1], int(words[2])
+        elif words[:2] == ["property", "list"]:
+            ffields += [("n", "u1"), ("i", "<i4", (3,))]
+        elif words[:1] == ["property"]:
+            (vfields if element == "vertex" else ffields).append((words[2], np_type[words[1]]))
+    vdt, fdt = np.dtype(vfields), np.dtype(ffields)
+    body = end + len(b"end_header\n")
+    nv, nf = counts.get("vertex", 0), counts.get("face", 0)
+    if len(raw) < body + nv * vdt.itemsize + nf * fdt.itemsize:
+        raise SceneError(f"scene {path} is cut short")
+    vert = np.frombuffer(raw, vdt, nv, body)
+    face = np.frombuffer(raw, fdt, nf, body + nv * vdt.itemsize)
+    names = vdt.names
+    uv = np.stack([vert["s"], vert["t"]], axis=1).astype(np.float32) if "s" in names else None
+    cols = np.stack([vert["red"], vert["green"], vert["blue"]], axis=1) if "red" in names else None
+    ftex = face["texnumber"].astype(np.int32) if "texnumber" in fdt.names else (
+        np.zeros(nf, np.int32) if textures else None)
+    return Scene(np.stack([vert["x"], vert["y"], vert["z"]], axis=1).astype(np.float64),
+                 face["i"].astype(np.int64), uv, textures, ftex, cols, source)
+
+
+def load_scene(path: str | Path, model_path: tuple[str | Path, ...] = ()) -> Scene:
+    """Read a scene: a scanbot scene PLY, any mesh file ``scene_from_mesh`` reads, or a Gazebo
+    ``.world``/``.sdf`` (models found through ``model_path`` and the environment's model path)."""
     path = Path(path)
+    if not path.is_file():
+        raise SceneError(f"scene {path} does not exist")
     if path.suffix.lower() in (".world", ".sdf"):
-        return scene_from_world(path)
+        from scanbot.capture.sdf import scene_from_world
+        return scene_from_world(path, model_path=model_path)
+    if path.suffix.lower() == ".ply":
+        with open(path, "rb") as f:
+            head = f.read(200)
+        if f"comment {PLY_COMMENT}".encode() in head:
+            return _read_scene_ply(path)
+    from scanbot.capture.meshes import scene_from_mesh
     return scene_from_mesh(path, up="z" if path.suffix.lower() == ".ply" else None)
