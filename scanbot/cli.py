@@ -388,7 +388,7 @@ def cmd_map(args) -> int:
                          floor_z_m=args.floor_z, floor_clearance_m=args.floor_clearance,
                          robot_height_m=args.robot_height, robot_radius_m=args.robot_radius)
     t0 = time.perf_counter()
-    scene = load_scene(args.scene, model_path=tuple(args.model_path or ()))
+    scene = load_scene(args.scene, model_path=tuple(args.model_path or ()), textures=False)
     t1 = time.perf_counter()
     grid = map_from_scene(scene, config, like=given)
     t2 = time.perf_counter()

@@ -224,9 +224,11 @@ def write_mesh_world(folder: Path, seed: int = 0) -> Path:
     return world
 
 
-def write_large_world(folder: Path, n_models: int = 100, triangles_per_model: int = 10_000, seed: int = 0) -> Path:
-    """``n_models`` distinct DAE models (textured boxes subdivided to ~``triangles_per_model`` triangles) on a
-    grid 2.5 m apart, each included once, plus a ground plane. Returns the .world file."""
+def write_large_world(folder: Path, n_models: int = 100, triangles_per_model: int = 10_000, seed: int = 0,
+                      spacing_m: float = 2.5) -> Path:
+    """``n_models`` distinct DAE models (textured boxes subdivided to ~``triangles_per_model`` triangles, in
+    centimetres, each with its own texture) on a grid ``spacing_m`` apart, each included once, plus a ground
+    plane. Returns the .world file."""
     folder = Path(folder)
     per_side = max(1, int(round(np.sqrt(triangles_per_model / 12))))
     side = int(np.ceil(np.sqrt(n_models)))
@@ -240,7 +242,7 @@ def write_large_world(folder: Path, n_models: int = 100, triangles_per_model: in
         _texture_png(mdir / "materials" / "textures" / f"thing_{k}.png", seed + k, size=128)
         _model_files(mdir, name, f'<link name="l"><visual name="v"><geometry><mesh><uri>model://{name}/meshes/'
                      'thing.dae</uri></mesh></geometry></visual></link>')
-        incs.append(f'<include><uri>model://{name}</uri><pose>{2.5 * (k % side)} {2.5 * (k // side)} 0 0 0 '
+        incs.append(f'<include><uri>model://{name}</uri><pose>{spacing_m * (k % side)} {spacing_m * (k // side)} 0 0 0 '
                     f'{0.1 * k}</pose></include>')
     world = folder / "large.world"
     world.write_text('<?xml version="1.0"?><sdf version="1.6"><world name="large">' + "".join(incs)

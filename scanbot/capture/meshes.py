@@ -120,13 +120,17 @@ def read_collada(path: Path, scale: float | None = None, up: str | None = None,
                 prim = prim.triangleset()
             if not isinstance(prim, BoundTriangleSet) or prim.vertex is None or len(prim.vertex_index) == 0:
                 continue
-            verts = prim.vertex[prim.vertex_index].reshape(-1, 3).astype(np.float64)
-            n = len(verts)
             image, colour = _collada_material(prim.material, path, textures, extra_dirs, missing)
-            uv = None
-            if image is not None and prim.texcoordset:
-                uv = prim.texcoordset[0][prim.texcoord_indexset[0]].reshape(-1, 2).astype(np.float32)
-            faces = np.arange(n, dtype=np.int64).reshape(-1, 3)
+            textured = image is not None and bool(prim.texcoordset)
+            # a corner is a (position, texture coordinate) pair: share the corners that are the same
+            vi = np.asarray(prim.vertex_index, dtype=np.int64).ravel()
+            key = vi * len(prim.texcoordset[0]) + np.asarray(prim.texcoord_indexset[0]).ravel() if textured else vi
+            _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+            verts = prim.vertex[vi[first]].astype(np.float64)
+            uv = prim.texcoordset[0][np.asarray(prim.texcoord_indexset[0]).ravel()[first]].astype(np.float32) \
+                if textured else None
+            faces = inverse.reshape(-1, 3).astype(np.int64)
+            n = len(verts)
             parts.append(Scene(verts, faces, uv, [image] if uv is not None else [],
                                np.zeros(len(faces), np.int32) if uv is not None else None,
                                np.tile(colour, (n, 1))))
