@@ -29,7 +29,7 @@ from scanbot.executor import Executor, LocalExecutor
 log = logging.getLogger(__name__)
 
 SITES_FORMAT = "scanbot.sites/1"
-SITE_KEYS = {"name", "map", "scene", "world", "captures", "preset"}
+SITE_KEYS = {"name", "map", "scene", "world", "model_path", "captures", "preset"}
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 
@@ -41,6 +41,7 @@ class Site:
     world: str | None = None
     captures: str | None = None
     preset: str = "default"
+    model_path: tuple[str, ...] = ()
 
 
 def read_sites(path: str | Path) -> list[Site]:
@@ -90,7 +91,12 @@ def read_sites(path: str | Path) -> list[Site]:
         def rel(key):
             v = entry.get(key)
             return None if not v else str((path.parent / str(v)).resolve())
-        sites.append(Site(name, rel("map"), rel("scene"), rel("world"), rel("captures"), preset))
+        folders = entry.get("model_path") or []
+        folders = [folders] if isinstance(folders, str) else folders
+        if not isinstance(folders, list):
+            raise ScanbotError(f"{where} ({name}): model_path must be a folder or a list of folders")
+        model_path = tuple(str((path.parent / str(f)).resolve()) for f in folders)
+        sites.append(Site(name, rel("map"), rel("scene"), rel("world"), rel("captures"), preset, model_path))
     return sites
 
 
@@ -118,7 +124,7 @@ def run_site(args) -> dict:
                 raise ScanbotError(f"its {key} {v} does not exist")
         rep = plan_and_scan(Path(site.map), run, RUN_PRESETS[site.preset],
                             scene=site.scene and Path(site.scene), world=site.world and Path(site.world),
-                            captures=site.captures and Path(site.captures))
+                            model_path=site.model_path, captures=site.captures and Path(site.captures))
         row.update(status="ok", summary=summary_of(rep))
     except ScanbotError as exc:
         row.update(status="failed", error=str(exc))

@@ -279,3 +279,35 @@ def test_scanbot_map_and_scene_commands_on_the_mesh_world(tmp_path, capsys):
     assert "extent 8.40 x 6.40 x 2.50 m" in text and "5 models, 4 mesh visuals of 3 mesh files" in text
     assert main(["map", str(tmp_path / "s.ply"), "-o", str(tmp_path / "t.yaml"), "--compare", str(out)]) == 0
     assert (tmp_path / "t_compare.json").is_file() and (tmp_path / "t_compare.png").is_file()
+
+
+def test_a_broken_model_file_is_that_models_failure(tmp_path, caplog):
+    models = tmp_path / "models"
+    _model(models / "bad", "bad", {"1.6": "model.sdf"})
+    (models / "bad" / "model.sdf").write_text("<sdf version='1.6'><model name='bad'><link name='l'>"
+                                              "<pose>1 2 oops</pose><visual name='v'><geometry><box><size>1 1 1"
+                                              "</size></box></geometry></visual></link></model></sdf>")
+    world = tmp_path / "w.world"
+    world.write_text("""<sdf version='1.6'><world name='w'>
+      <include><name>broken</name><uri>model://bad</uri></include>
+      <model name='ok'><link name='l'><visual name='v'><geometry><box><size>1 1 1</size></box></geometry>
+      </visual></link></model></world></sdf>""")
+    with caplog.at_level(logging.WARNING):
+        scene = scene_from_world(world, model_path=(models,), ceiling=None)
+    assert scene.stats["models"] == 1 and len(scene.faces) == 10  # the good box's five quads
+    assert "broken" in caplog.text and "oops" in caplog.text
+
+
+def test_plan_and_scan_renders_the_mesh_world_end_to_end(tmp_path):
+    from scanbot.pipeline import RUN_PRESETS, plan_and_scan
+
+    assert main(["map", str(MESH_WORLD), "-o", str(tmp_path / "flat.yaml")]) == 0
+    rep = plan_and_scan(tmp_path / "flat.yaml", tmp_path / "run", RUN_PRESETS["perfect"], world=MESH_WORLD)
+    # the floor by hand: rooms 3.85 x 5.7 and 3.7 x 5.7 m, the door 0.15 x 1 m, less the tables (1 x 0.6,
+    # 1.2 x 0.72) and the shelf (1.2 x 0.35): 41.30 m2; a cell a wall face passes through is occupied, so
+    # the map loses half a cell on average along the 46 m of faces: about 40.15 m2
+    assert rep["plan"]["target_area_m2"] == pytest.approx(41.30 - 0.025 * 46, abs=0.6)
+    assert rep["plan"]["coverage"] >= 0.98 and rep["plan"]["hop_violations"] == 0
+    assert rep["registration"]["verdict"]["all_connected"]
+    assert rep["poses"]["ate_rmse_m"] < 0.01
+    assert rep["mesh_quality"]["f_score"] > 0.95

@@ -457,6 +457,8 @@ def load_scene(path: str | Path, model_path: tuple[str | Path, ...] = (), textur
     path = Path(path)
     if not path.is_file():
         raise SceneError(f"scene {path} does not exist")
+    if path.suffix.lower() in (".yaml", ".yml"):
+        raise SceneError(f"{path} is a map, not a scene; build one with: scanbot scene {path} -o SCENE.ply")
     if path.suffix.lower() in (".world", ".sdf"):
         from scanbot.capture.sdf import scene_from_world
         return scene_from_world(path, model_path=model_path)

@@ -245,7 +245,13 @@ def _include(inc: ET.Element, frames: _Frames, here: Path, b: _Build, parent: st
         return
     name = (inc.findtext("name") or model.get("name") or "").strip()
     world_from_model = _include_pose(inc, frames, model, name)
-    _model(model, world_from_model, sdf_file.parent, b, f"{parent}/{name}" if parent else name, {}, depth)
+    kept = (len(b.parts), len(b.quads), len(b.planes), b.models, b.mesh_visuals, b.primitives)
+    try:
+        _model(model, world_from_model, sdf_file.parent, b, f"{parent}/{name}" if parent else name, {}, depth)
+    except SceneError as exc:  # a broken model file is that model's failure: undo what it added, skip it
+        del b.parts[kept[0]:], b.quads[kept[1]:], b.planes[kept[2]:]
+        b.models, b.mesh_visuals, b.primitives = kept[3:]
+        b.skip(f"model {label}: {sdf_file}: {exc}")
 
 
 def _include_pose(inc: ET.Element, frames: _Frames, model: ET.Element | None, name: str = "") -> np.ndarray:
@@ -369,11 +375,14 @@ def scene_from_world(path: str | Path, plain: bool = False, seed: int = 0, px_pe
     b = _Build(ModelPath.search(tuple(model_path), path))
     state_models, state_links = _state_overrides(world)
     frames = _Frames(world, np.eye(4), state_models)
-    for model in world.findall("model"):
-        name = model.get("name", "")
-        _model(model, frames.world_from(name), path.parent, b, name, state_links.get(name, {}), 0)
-    for inc in world.findall("include"):
-        _include(inc, frames, path.parent, b, "", 0)
+    try:
+        for model in world.findall("model"):
+            name = model.get("name", "")
+            _model(model, frames.world_from(name), path.parent, b, name, state_links.get(name, {}), 0)
+        for inc in world.findall("include"):
+            _include(inc, frames, path.parent, b, "", 0)
+    except SceneError as exc:
+        raise SceneError(f"world {path}: {exc}") from None
     if b.skipped_kinds:
         log.warning("world %s: skipped geometry of kinds it cannot draw: %s", path, ", ".join(sorted(b.skipped_kinds)))
     corners = [np.concatenate([[q.corner, q.corner + q.edge_u + q.edge_v] for q in b.quads])] if b.quads else []
