@@ -123,7 +123,10 @@ def test_sdf_include_of_a_dae_visual_lands_where_gazebo_puts_it(tmp_path, caplog
       </link>
       <frame name='f'><pose relative_to='base'>0 0 1 0 0 0</pose></frame>
       <link name='top'><pose relative_to='f'>0 0 0 0 0 0</pose>
-        <visual name='b'><geometry><box><size>1 1 0.2</size></box></geometry></visual></link>
+        <visual name='b'><geometry><box><size>1 1 0.2</size></box></geometry></visual>
+        <visual name='ros'><pose>0 0 -10 0 0 0</pose>
+          <geometry><mesh><uri>package://cube/meshes/cube.dae</uri><scale>0.1 0.1 0.1</scale></mesh></geometry>
+        </visual></link>
     </model></sdf>""")
     world = tmp_path / "w.world"
     world.write_text("""<sdf version='1.7'><world name='w'>
@@ -136,12 +139,14 @@ def test_sdf_include_of_a_dae_visual_lands_where_gazebo_puts_it(tmp_path, caplog
     # the cube: +-0.5 m, scaled (2, 1, 1) -> x +-1; visual yaw 90 -> x +-0.5, y +-1; z + 0.5 -> 0..1;
     # link x + 1 -> x 0.5..1.5; the include's pose (it overrides the model's own): yaw 90 -> x -1..1,
     # y 0.5..1.5; then + (10, 0, 0)
-    box, mesh = scene.vertices[:20], scene.vertices[20:]
+    box, mesh, ros = scene.vertices[:20], scene.vertices[20:28], scene.vertices[28:]
     assert np.allclose([mesh.min(axis=0), mesh.max(axis=0)], [[9, 0.5, 0], [11, 1.5, 1]], atol=1e-6)
+    # the ROS package:// mesh (found in the same folders): 0.1 m cube 10 m under link 'top' at (10, 1, 1)
+    assert np.allclose([ros.min(axis=0), ros.max(axis=0)], [[9.95, 0.95, -9.05], [10.05, 1.05, -8.95]], atol=1e-6)
     # the box: link 'top' at frame f = base + (0, 0, 1): model (1, 0, 1) -> world (10, 1, 1)
     assert np.allclose([box.min(axis=0), box.max(axis=0)], [[9.5, 0.5, 0.9], [10.5, 1.5, 1.1]], atol=1e-6)
     # the missing model and the web URI are named and skipped; the rest was built
-    assert len(scene.stats["skipped"]) == 2 and scene.stats["models"] == 1 and scene.stats["mesh_visuals"] == 1
+    assert len(scene.stats["skipped"]) == 2 and scene.stats["models"] == 1 and scene.stats["mesh_visuals"] == 2
     assert "ghost" in caplog.text and "model://no_such_model" in caplog.text and "fuel" in caplog.text.lower()
 
 
@@ -311,3 +316,17 @@ def test_plan_and_scan_renders_the_mesh_world_end_to_end(tmp_path):
     assert rep["registration"]["verdict"]["all_connected"]
     assert rep["poses"]["ate_rmse_m"] < 0.01
     assert rep["mesh_quality"]["f_score"] > 0.95
+
+
+def test_an_obj_texture_in_the_models_materials_folder_is_found(tmp_path):
+    model = tmp_path / "crate"
+    (model / "meshes").mkdir(parents=True)
+    (model / "materials" / "textures").mkdir(parents=True)
+    (model / "model.config").write_text("<model><name>crate</name><sdf version='1.6'>model.sdf</sdf></model>")
+    (model / "meshes" / "crate.obj").write_text("mtllib crate.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\n"
+                                               "vt 0 1\nusemtl m\nf 1/1 2/2 3/3\n")
+    (model / "meshes" / "crate.mtl").write_text("newmtl m\nKd 1 1 1\nmap_Kd ../textures/crate.png\n")
+    from PIL import Image
+    Image.fromarray(np.full((4, 4, 3), (10, 200, 30), np.uint8)).save(model / "materials" / "textures" / "crate.png")
+    scene = scene_from_mesh(model / "meshes" / "crate.obj")
+    assert len(scene.textures) == 1 and tuple(scene.textures[0][0, 0]) == (10, 200, 30)

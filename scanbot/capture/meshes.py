@@ -167,10 +167,25 @@ def _collada_material(material, path: Path, textures: Textures, extra_dirs, miss
 
 # --------------------------------------------------------------------------- other formats
 
+def _resolver(path: Path, extra_dirs: tuple[Path, ...]):
+    """A trimesh resolver that finds what a mesh names (an OBJ's MTL, its textures) the way Gazebo does."""
+    import trimesh
+
+    class GazeboResolver(trimesh.resolvers.FilePathResolver):
+        def get(self, name: str) -> bytes:
+            found = find_texture(name, path, extra_dirs)
+            if found is None:
+                raise FileNotFoundError(name)
+            return found.read_bytes()
+
+    return GazeboResolver(path)
+
+
 def read_trimesh(path: Path, scale: float | None = None, up: str | None = None,
-                 textures: Textures | None = None) -> Scene:
+                 extra_dirs: tuple[Path, ...] = ()) -> Scene:
     """A PLY, OBJ, STL, GLB/GLTF, ... through trimesh: each of its meshes with its texture (through its
-    UVs) or its vertex colours. Units: metres unless ``scale``; up: y for glTF (its spec), else z."""
+    UVs, found as ``find_texture`` finds it) or its vertex colours. Units: metres unless ``scale``; up: y
+    for glTF (its spec), else z."""
     import trimesh
 
     caught: list[str] = []
@@ -181,7 +196,7 @@ def read_trimesh(path: Path, scale: float | None = None, up: str | None = None,
         with warnings.catch_warnings(record=True) as wlist:
             warnings.simplefilter("always")
             try:
-                loaded = trimesh.load(path, process=False)
+                loaded = trimesh.load(path, process=False, resolver=_resolver(path, extra_dirs))
             except Exception as exc:  # trimesh raises many types for bad files
                 raise SceneError(f"mesh {path} cannot be read: {exc}") from None
         caught += [str(w.message) for w in wlist]
@@ -263,6 +278,6 @@ def scene_from_mesh(path: str | Path, up: str | None = None, scale: float | None
     if path.suffix.lower() == ".dae":
         scene = read_collada(path, scale, up, textures, extra_dirs)
     else:
-        scene = read_trimesh(path, scale, up, textures)
+        scene = read_trimesh(path, scale, up, extra_dirs)
     scene.stats = {"meshes": 1, "triangles": len(scene.faces)}
     return scene

@@ -5,7 +5,8 @@ world_from_model x model_from_link x link_from_visual, where each pose is relati
 ``relative_to`` frame (SDF 1.7+; by default the parent) and a world ``<state>`` block overrides model and
 link poses with world poses, as Gazebo applies it on load. ``model://NAME`` is looked up in
 ``--model-path``, then ``GAZEBO_MODEL_PATH``, ``GZ_SIM_RESOURCE_PATH``, ``IGN_GAZEBO_RESOURCE_PATH``,
-``~/.gazebo/models`` and the world file's folder (and its ``models/``), in that order.
+``~/.gazebo/models`` and the world file's folder (and its ``models/``), in that order; a ROS
+``package://NAME/...`` mesh URI there and then in ``ROS_PACKAGE_PATH``.
 
 Geometry: meshes (COLLADA, OBJ, STL, GLB, ... via ``meshes.py``, with ``<scale>``), boxes (scanbot's
 procedural textures, as the map scenes), cylinders, spheres, capsules and ellipsoids (material colour),
@@ -280,11 +281,17 @@ def _colour(vis: ET.Element) -> np.ndarray:
 
 
 def _resolve_uri(uri: str, here: Path, model_path: ModelPath) -> Path | None:
+    """A mesh URI as a file: ``model://NAME/...`` in the model path; ``package://NAME/...`` (ROS) in the
+    model path and then ``ROS_PACKAGE_PATH``; ``file://`` or a path relative to the naming file."""
     if uri.startswith("model://"):
         rest = uri[len("model://"):].lstrip("/")
         name, _, sub = rest.partition("/")
         folder = model_path.find(name)
         return folder / sub if folder is not None and (folder / sub).is_file() else None
+    if uri.startswith("package://"):
+        rest = uri[len("package://"):].lstrip("/")
+        roots = model_path.folders + [Path(f) for f in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if f]
+        return next((r / rest for r in roots if (r / rest).is_file()), None)
     if uri.startswith(("http://", "https://")):
         return None
     target = Path(uri.removeprefix("file://"))
