@@ -67,7 +67,8 @@ def case_build(tmp: Path) -> list[list[str]]:
 def case_map(tmp: Path) -> list[list[str]]:
     from scanbot.capture.scene import load_scene, merge_scenes, save_scene, scene_from_map
     from scanbot.capture.sdf import scene_from_world
-    from scanbot.capture.slicer import SliceConfig, map_from_scene
+    from scanbot.capture.slicer import map_from_scene
+    from scanbot.plan.config import SliceConfig
     from scanbot.synthetic import office_floor
     from scanbot.synthetic_worlds import write_large_world
 

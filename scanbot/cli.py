@@ -369,7 +369,8 @@ def cmd_scene(args) -> int:
 def cmd_map(args) -> int:
     from scanbot import formats
     from scanbot.capture.scene import load_scene
-    from scanbot.capture.slicer import SliceConfig, compare_maps, comparison_png, map_from_scene
+    from scanbot.capture.slicer import compare_maps, comparison_png, map_from_scene
+    from scanbot.plan.config import SliceConfig
     from scanbot.gridmap import load_map, save_map
 
     out = Path(args.output)
@@ -713,14 +714,19 @@ def build_parser() -> argparse.ArgumentParser:
     mp.add_argument("scene", metavar="SCENE", help="scene PLY, mesh file or Gazebo .world/.sdf")
     mp.add_argument("-o", "--output", required=True, metavar="MAP.yaml",
                     help="map to write (YAML + PGM beside it; with --compare also MAP_compare.json and .png)")
-    mp.add_argument("--resolution", type=float, default=0.05, metavar="M", help="cell size (default 0.05 m)")
-    mp.add_argument("--floor-z", type=float, default=0.0, metavar="M", help="height of the floor (default 0)")
-    mp.add_argument("--floor-clearance", type=float, default=0.05, metavar="M",
-                    help="surfaces lower than this above the floor are driven over (default 0.05 m)")
-    mp.add_argument("--robot-height", type=float, default=1.6, metavar="M",
-                    help="surfaces higher than this above the floor pass over the robot (default 1.6 m)")
-    mp.add_argument("--robot-radius", type=float, default=0.3, metavar="M",
-                    help="free pockets no cell of which is this far from an obstacle are filled (default 0.3 m)")
+    from scanbot.plan.config import SliceConfig
+    sl = SliceConfig()
+    mp.add_argument("--resolution", type=float, default=sl.resolution_m, metavar="M",
+                    help=f"cell size (default {sl.resolution_m:g} m)")
+    mp.add_argument("--floor-z", type=float, default=sl.floor_z_m, metavar="M",
+                    help=f"height of the floor (default {sl.floor_z_m:g})")
+    mp.add_argument("--floor-clearance", type=float, default=sl.floor_clearance_m, metavar="M",
+                    help=f"surfaces lower than this above the floor are driven over (default {sl.floor_clearance_m:g} m)")
+    mp.add_argument("--robot-height", type=float, default=sl.robot_height_m, metavar="M",
+                    help=f"surfaces higher than this above the floor pass over the robot (default {sl.robot_height_m:g} m)")
+    mp.add_argument("--robot-radius", type=float, default=sl.robot_radius_m, metavar="M",
+                    help="free pockets no cell of which is this far from an obstacle are filled (default: the "
+                         f"planner's robot radius, {sl.robot_radius_m:g} m)")
     mp.add_argument("--compare", metavar="MAP.yaml", help="a robot's map to compare with the scene")
     mp.add_argument("--tolerance", type=float, default=0.1, metavar="M",
                     help="disagreements within this distance of agreement are ignored (default 0.1 m)")

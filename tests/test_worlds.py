@@ -11,7 +11,8 @@ from scanbot.capture.meshes import scene_from_mesh
 from scanbot.capture.render import Renderer
 from scanbot.capture.scene import box_quads, load_scene, merge_scenes, save_scene, scene_from_quads, tiles
 from scanbot.capture.sdf import scene_from_world
-from scanbot.capture.slicer import SliceConfig, compare_maps, map_from_scene
+from scanbot.capture.slicer import compare_maps, map_from_scene
+from scanbot.plan.config import SliceConfig
 from scanbot.cli import main
 from scanbot.gridmap import UNKNOWN, GridMap, load_map
 from scanbot.synthetic_worlds import FLAT_SHELF_XY, FLAT_TABLES, FLAT_WALLS_M
