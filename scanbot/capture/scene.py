@@ -375,12 +375,16 @@ def save_scene(scene: Scene, path: str | Path) -> Path:
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
     header = ["ply", "format binary_little_endian 1.0", f"comment {PLY_COMMENT}: {scene.source}"]
     textured = scene.uv is not None and bool(scene.textures)
+
+    def write_png(k: int) -> None:
+        with atomic_path(path.with_name(f"{path.stem}_texture_{k}.png")) as tmp:
+            Image.fromarray(scene.textures[k]).save(tmp, compress_level=1)
+
+    # the PNGs encode in threads (Pillow's encoder runs outside the GIL) while the PLY is written
+    pool = ThreadPoolExecutor(max_workers=os.cpu_count() or 1)
+    pngs = [pool.submit(write_png, k) for k in range(len(scene.textures))] if textured else []
     if textured:
-        for k, image in enumerate(scene.textures):
-            tex_name = f"{path.stem}_texture_{k}.png"
-            with atomic_path(path.with_name(tex_name)) as tmp:
-                Image.fromarray(image).save(tmp, compress_level=1)
-            header.append(f"comment TextureFile {tex_name}")
+        header += [f"comment TextureFile {path.stem}_texture_{k}.png" for k in range(len(scene.textures))]
         fields += [("s", "<f4"), ("t", "<f4")]
     if scene.vertex_colors is not None:
         fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
@@ -402,10 +406,15 @@ def save_scene(scene: Scene, path: str | Path) -> Path:
     face["i"] = scene.faces
     if textured:
         face["texnumber"] = (np.zeros(m, np.int32) if scene.face_texture is None else scene.face_texture)
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        f.write(("\n".join(header) + "\n").encode())
-        f.write(vert.tobytes())
-        f.write(face.tobytes())
+    try:
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
+            f.write(("\n".join(header) + "\n").encode())
+            f.write(vert.tobytes())
+            f.write(face.tobytes())
+    finally:
+        for png in pngs:
+            png.result()  # raises what a texture write raised
+        pool.shutdown()
     return path
 
 
