@@ -370,8 +370,8 @@ def cmd_map(args) -> int:
     from scanbot import formats
     from scanbot.capture.scene import load_scene
     from scanbot.capture.slicer import compare_maps, comparison_png, map_from_scene
-    from scanbot.plan.config import SliceConfig
     from scanbot.gridmap import load_map, save_map
+    from scanbot.plan.config import SliceConfig
 
     out = Path(args.output)
     if out.suffix.lower() not in (".yaml", ".yml"):
@@ -687,8 +687,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     sc = sub.add_parser("scene", help="build a textured scene mesh from a map, a Gazebo world or a mesh",
                         description="Build the 3D scene that capture renders and report compares with: from a ROS "
-                                    "map (walls extruded from occupied cells, floor and ceiling), a Gazebo SDF "
-                                    "world of boxes, or a mesh file (PLY/OBJ/GLB/DAE, its texture or colours kept).")
+                                    "map (walls extruded from occupied cells, floor and ceiling), a Gazebo / "
+                                    "Ignition SDF world (its models and includes, every visual: meshes, boxes, "
+                                    "cylinders, spheres, planes, where Gazebo puts them), or a mesh file "
+                                    "(DAE with its units and up axis, OBJ, GLB, PLY, STL; textures or colours "
+                                    "kept). Prints the extent, so a wrong unit shows.")
     sc.add_argument("source", metavar="MAP.yaml|W.world|MESH", help="what to build the scene from")
     sc.add_argument("-o", "--output", required=True, metavar="SCENE.ply", help="scene file to write")
     sc.add_argument("--wall-height", type=float, default=2.6, metavar="M", help="map walls' height (default 2.6)")
