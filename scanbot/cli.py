@@ -453,7 +453,7 @@ def cmd_capture(args) -> int:
 
 def cmd_capture_import(args) -> int:
     from scanbot import formats
-    from scanbot.capture.importers import generic, s2d3ds, structured3d, write_import
+    from scanbot.capture.importers import generic, matterport, s2d3ds, structured3d, write_import
 
     out = Path(args.output)
     _prepare_out(out, [formats.CAPTURE_JSON, formats.RGB_DIR, formats.DEPTH_DIR], args.overwrite)
@@ -462,6 +462,8 @@ def cmd_capture_import(args) -> int:
         raise ScanbotError(f"{src} is not a folder")
     if args.layout == "2d3ds":
         scans = s2d3ds.scan_folder(src)
+    elif args.layout == "matterport":
+        scans = matterport.scan_folder(src, args.connectivity and Path(args.connectivity), args.width)
     elif args.layout == "structured3d":
         scans = structured3d.scan_folder(src, args.yaw_offset)
     else:
@@ -764,14 +766,20 @@ def build_parser() -> argparse.ArgumentParser:
     ci = sub.add_parser("capture-import",
                         description="Convert a folder of real panoramas into a scanbot capture folder.")
     ci.prog = "scanbot capture import"
-    ci.add_argument("layout", choices=("2d3ds", "structured3d", "generic"),
-                    help="2d3ds: Stanford 2D-3D-S pano/; structured3d: Structured3D scenes; generic: rgb/ + depth/")
+    ci.add_argument("layout", choices=("matterport", "2d3ds", "structured3d", "generic"),
+                    help="matterport: a Matterport3D scan's skyboxes; 2d3ds: Stanford 2D-3D-S pano/; "
+                         "structured3d: Structured3D scenes; generic: rgb/ + depth/")
     ci.add_argument("source", metavar="FOLDER", help="the folder to import")
     ci.add_argument("-o", "--output", required=True, metavar="OUT", help="capture folder to write")
     ci.add_argument("--depth-unit", type=float, metavar="M", help="generic: metres per depth value (e.g. 0.001)")
     ci.add_argument("--depth-invalid", type=int, default=0, metavar="V", help="generic: value of no return (0)")
     ci.add_argument("--plan", metavar="PLAN.json", help="generic: place the scans at the plan's viewpoints")
     ci.add_argument("--camera-height", type=float, default=1.5, metavar="M", help="generic with --plan (1.5)")
+    ci.add_argument("--connectivity", metavar="FILE",
+                    help="matterport: the scan's connectivity JSON (default: connectivity/<scan>_connectivity.json "
+                         "beside the scan folder or above it)")
+    ci.add_argument("--width", type=int, default=2048, metavar="PX",
+                    help="matterport: width of the equirectangular panoramas made from the skyboxes (default 2048)")
     ci.add_argument("--yaw-offset", type=float, default=0.0, metavar="DEG",
                     help="structured3d: turn every panorama by this (default 0)")
     ci.add_argument("--overwrite", action="store_true", help="replace capture files already in OUT")

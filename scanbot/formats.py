@@ -237,6 +237,8 @@ def read_capture(folder: str | Path) -> dict:
             if key not in scan:
                 raise ScanbotError(f"{path}: scan {k} has no {key!r}")
         for key in ("rgb", "depth"):
+            if key == "depth" and scan[key] is None:
+                continue  # a colour-only scan (imported without depth): recon leaves it out and says so
             if not (path.parent / scan[key]).is_file():
                 raise ScanbotError(f"{path}: scan {scan['id']}: {scan[key]} does not exist")
         for key in ("world_from_cam_prior", "world_from_cam_true"):

@@ -164,9 +164,15 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
 
     capture_dir, out = Path(capture_dir).resolve(), Path(out).resolve()  # jobs may run in another folder
     cap = formats.read_capture(capture_dir)
-    scans = cap["scans"]
-    if not scans:
+    colour_only = [s["id"] for s in cap["scans"] if s["depth"] is None]
+    scans = [s for s in cap["scans"] if s["depth"] is not None]
+    if not cap["scans"]:
         raise ScanbotError(f"capture folder {capture_dir} holds no scans")
+    if not scans:
+        raise ScanbotError(f"capture folder {capture_dir}: every scan is colour-only (imported without depth); "
+                           "recon needs depth")
+    for scan_id in colour_only:
+        log.warning("scan %s has no depth (a colour-only import): recon cannot use it", scan_id)
     if plan_doc is None and (capture_dir / formats.PLAN_JSON).is_file():
         plan_doc = formats.read_plan(capture_dir / formats.PLAN_JSON)
     if plan_doc is None and cap.get("source", {}).get("plan") and Path(cap["source"]["plan"]).exists():
@@ -230,6 +236,8 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
     poses, connected = reg.final()
     records = sorted(reg.records.values(), key=lambda r: (r.source_idx, r.target_idx))
     verdict = verdict_of(records, ids, max_hop, connected, poses, plan_hop_pairs(plan_doc, len(ids), grid, max_hop))
+    if colour_only:  # scans recon could not use are scans the model lacks
+        verdict.update(colour_only=colour_only, all_connected=False)
     timings["pose_graph_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

@@ -18,8 +18,8 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class RawScan:
-    """One panorama as found: colour (H, W, 3) uint8, range (H, W) float32 metres (0 = none),
-    world_from_cam in scanbot's camera frame, or an error that names the file."""
+    """One panorama as found: ``load() -> (colour (H, W, 3) uint8, range (H, W) float32 metres (0 = none)
+    or None for a colour-only scan)``, world_from_cam in scanbot's camera frame; errors name the file."""
 
     scan_id: str
     rgb_path: Path
@@ -37,7 +37,7 @@ def write_import(scans: list[RawScan], out: Path, source: dict) -> tuple[Path, l
     for s in scans:
         try:
             rgb, depth = s.load()
-            if rgb.shape[:2] != depth.shape:
+            if depth is not None and rgb.shape[:2] != depth.shape:
                 raise ScanbotError(f"{s.depth_path}: depth is {depth.shape[1]}x{depth.shape[0]} but its colour "
                                    f"image {s.rgb_path.name} is {rgb.shape[1]}x{rgb.shape[0]}")
             if rgb.shape[1] != 2 * rgb.shape[0]:
@@ -57,7 +57,11 @@ def write_import(scans: list[RawScan], out: Path, source: dict) -> tuple[Path, l
             doc = formats.capture_header(rgb.shape[1], rgb.shape[0])
         entry = formats.scan_entry(s.scan_id, s.world_from_cam)
         formats.write_rgb(out / entry["rgb"], rgb)
-        formats.write_depth_png(out / entry["depth"], depth)
+        if depth is None:
+            entry["depth"] = None
+            log.warning("scan %s has no depth: imported colour-only (recon cannot use it)", s.scan_id)
+        else:
+            formats.write_depth_png(out / entry["depth"], depth)
         doc["scans"].append(entry)
     if doc is None:
         raise ScanbotError("no scan could be imported: " + (skipped[0] if skipped else "the folder holds none"))
