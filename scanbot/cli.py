@@ -469,7 +469,8 @@ def cmd_capture_import(args) -> int:
     else:
         plan_doc = formats.read_plan(args.plan) if args.plan else None
         scans = generic.scan_folder(src, args.depth_unit, args.depth_invalid, plan_doc, args.camera_height)
-    path, skipped = write_import(scans, out, {"kind": args.layout, "folder": str(src)})
+    path, skipped = write_import(scans, out, {"kind": args.layout, "folder": str(src)},
+                                 args.order and Path(args.order))
     print(f"scanbot capture import: {len(scans) - len(skipped)} of {len(scans)} scans -> {path}")
     for reason in skipped:
         print(f"  skipped: {reason}")
@@ -782,6 +783,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="matterport: width of the equirectangular panoramas made from the skyboxes (default 2048)")
     ci.add_argument("--yaw-offset", type=float, default=0.0, metavar="DEG",
                     help="structured3d: turn every panorama by this (default 0)")
+    ci.add_argument("--order", metavar="FILE",
+                    help="scan ids in tour order, one per line (default: natural order of the ids, scan_2 before "
+                         "scan_10); recon registers along this order")
     ci.add_argument("--overwrite", action="store_true", help="replace capture files already in OUT")
     ci.set_defaults(func=cmd_capture_import)
     # "scanbot capture import" is listed under capture; argparse has no public way to hide a subcommand

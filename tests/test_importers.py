@@ -103,3 +103,56 @@ def test_import_cli(tmp_path, renders, capsys):
     assert np.allclose(cap["scans"][0]["world_from_cam_prior"], np.eye(4))  # one scan, no poses: identity
     assert main(["capture", "import", "2d3ds", str(src), "-o", str(tmp_path / "d")]) == 2
     assert "not a 2D-3D-S" in capsys.readouterr().err
+
+
+def _generic_folder(root, renders, ids):
+    (root / "rgb").mkdir(parents=True)
+    (root / "depth").mkdir()
+    for name in ids:
+        Image.fromarray(renders[0][0]).save(root / "rgb" / f"{name}.png")
+        Image.fromarray(np.rint(renders[0][1] * 1000).astype(np.uint16)).save(root / "depth" / f"{name}.png")
+    return root
+
+
+@pytest.mark.parametrize("text, message", [
+    ('{"a": {"y": 1}, "b": {"x": 0, "y": 0}}', "scan 'a' has no x"),
+    ('{"a": [[1, 0, 0, 0], [0, 1, 0], [0, 0, 1, 0], [0, 0, 0, 1]], "b": {"x": 0, "y": 0}}', "ragged"),
+    ('{"a": [[1, 0, 0, 0], [0, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], "b": {"x": 0, "y": 0}}', "not a rotation"),
+    ('{"a": {"x": 0, "y": 0}, "a": {"x": 1, "y": 0}}', "'a' appears twice"),
+    ('{"a": {"x": "one", "y": 0}, "b": {"x": 0, "y": 0}}', "x must be a number"),
+    ("a,0,0\n", "not valid JSON"),
+])
+def test_generic_poses_file_errors_name_the_file_and_entry(tmp_path, renders, capsys, text, message):
+    src = _generic_folder(tmp_path / "g", renders, ["a", "b"])
+    (src / "poses.json").write_text(text)
+    assert main(["capture", "import", "generic", str(src), "-o", str(tmp_path / "c"), "--depth-unit", "0.001"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "poses.json" in err and len(err.strip().splitlines()) == 1
+
+
+def test_ids_in_natural_order_or_the_order_files(tmp_path, renders):
+    src = _generic_folder(tmp_path / "g", renders, ["scan_10", "scan_2", "scan_1"])
+    (src / "poses.csv").write_text("id,x,y,z,yaw_deg\nscan_1,0,0,1,0\nscan_2,1,0,1,0\nscan_10,2,0,1,0\n")
+    assert main(["capture", "import", "generic", str(src), "-o", str(tmp_path / "c"), "--depth-unit", "0.001"]) == 0
+    assert [s["id"] for s in formats.read_capture(tmp_path / "c")["scans"]] == ["scan_1", "scan_2", "scan_10"]
+    (tmp_path / "order.txt").write_text("# the tour\nscan_10\nscan_1\n\nscan_2\n")
+    assert main(["capture", "import", "generic", str(src), "-o", str(tmp_path / "d"), "--depth-unit", "0.001",
+                 "--order", str(tmp_path / "order.txt")]) == 0
+    assert [s["id"] for s in formats.read_capture(tmp_path / "d")["scans"]] == ["scan_10", "scan_1", "scan_2"]
+    (tmp_path / "bad.txt").write_text("scan_1\nscan_99\n")
+    assert main(["capture", "import", "generic", str(src), "-o", str(tmp_path / "e"), "--depth-unit", "0.001",
+                 "--order", str(tmp_path / "bad.txt")]) == 2
+
+
+def test_a_2d3ds_pose_with_a_singular_rotation_skips_that_scan_with_its_reason(tmp_path, renders):
+    src = tmp_path / "pano"
+    for sub in ("rgb", "depth", "pose"):
+        (src / sub).mkdir(parents=True)
+    for k, name in enumerate(("camera_a_office_frame_equirectangular", "camera_b_office_frame_equirectangular")):
+        rgb, rng_m = renders[0]
+        Image.fromarray(rgb).save(src / "rgb" / f"{name}_domain_rgb.png")
+        Image.fromarray(np.rint(rng_m * 512).astype(np.uint16)).save(src / "depth" / f"{name}_domain_depth.png")
+        rt = s2d3ds.cam_to_rt(POSES[0]) if k == 0 else np.zeros((3, 4))
+        (src / "pose" / f"{name}_domain_pose.json").write_text(json.dumps({"camera_rt_matrix": rt.tolist()}))
+    path, skipped = write_import(s2d3ds.scan_folder(src), tmp_path / "cap", {"kind": "2d3ds"})
+    assert len(skipped) == 1 and "not a rotation" in skipped[0] and "camera_b" in skipped[0]

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import logging
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,9 +29,39 @@ class RawScan:
     world_from_cam: np.ndarray | None
 
 
-def write_import(scans: list[RawScan], out: Path, source: dict) -> tuple[Path, list[str]]:
-    """Convert the scans that load; returns capture.json's path and the ``file: reason`` of the rest."""
+def natural_key(text: str) -> list:
+    """Sort key that orders the numbers in names by value: scan_2 before scan_10."""
+    return [(0, int(t), "") if t.isdigit() else (1, 0, t) for t in re.split(r"(\d+)", text) if t]
+
+
+def ordered(scans: list[RawScan], order_file: Path | None) -> list[RawScan]:
+    """The scans in the order a file lists their ids (one per line; blank lines and # comments skipped),
+    else in natural order of their ids. The order is the tour's: recon registers along it."""
+    if order_file is None:
+        return sorted(scans, key=lambda s: natural_key(s.scan_id))
+    if not Path(order_file).is_file():
+        raise ScanbotError(f"order file {order_file} does not exist")
+    ids = [ln.split("#")[0].strip() for ln in Path(order_file).read_text().splitlines()]
+    ids = [i for i in ids if i]
+    by_id = {s.scan_id: s for s in scans}
+    dupes = sorted({i for i in ids if ids.count(i) > 1})
+    if dupes:
+        raise ScanbotError(f"order file {order_file}: {', '.join(dupes)} listed twice")
+    unknown = [i for i in ids if i not in by_id]
+    if unknown:
+        raise ScanbotError(f"order file {order_file}: no scan {unknown[0]!r} in the source")
+    left = [s for s in scans if s.scan_id not in set(ids)]
+    if left:
+        log.warning("order file %s does not list %d scan(s) (%s...); they are not imported", order_file,
+                    len(left), left[0].scan_id)
+    return [by_id[i] for i in ids]
+
+
+def write_import(scans: list[RawScan], out: Path, source: dict, order_file: Path | None = None) -> tuple[Path, list[str]]:
+    """Convert the scans that load, in ``ordered`` order; returns capture.json's path and the
+    ``file: reason`` of the rest."""
     out = Path(out)
+    scans = ordered(scans, order_file)
     (out / formats.RGB_DIR).mkdir(parents=True, exist_ok=True)
     (out / formats.DEPTH_DIR).mkdir(parents=True, exist_ok=True)
     doc, skipped, size = None, [], None
@@ -67,6 +98,23 @@ def write_import(scans: list[RawScan], out: Path, source: dict) -> tuple[Path, l
         raise ScanbotError("no scan could be imported: " + (skipped[0] if skipped else "the folder holds none"))
     doc["source"] = {**source, "skipped": skipped}
     return formats.write_capture(out, doc), skipped
+
+
+def rigid(m, path: Path, scan_id: str) -> np.ndarray:
+    """A 4 x 4 world_from_cam from a nested list, or a one-line error naming the file and the scan."""
+    try:
+        m = np.asarray(m, dtype=float)
+    except (TypeError, ValueError):
+        raise ScanbotError(f"{path}: scan {scan_id!r}: the pose is not a 4 x 4 matrix of numbers (ragged rows?)") from None
+    if m.shape != (4, 4):
+        raise ScanbotError(f"{path}: scan {scan_id!r}: the pose must be 4 x 4 or x/y/z/yaw_deg, got shape {m.shape}")
+    r = m[:3, :3]
+    if not (np.all(np.isfinite(m)) and np.allclose(m[3], [0, 0, 0, 1])):
+        raise ScanbotError(f"{path}: scan {scan_id!r}: the pose's last row must be 0 0 0 1")
+    if not (np.allclose(r.T @ r, np.eye(3), atol=1e-4) and np.linalg.det(r) > 0):
+        raise ScanbotError(f"{path}: scan {scan_id!r}: the pose's rotation is not a rotation "
+                           f"(det {np.linalg.det(r):.3g}); singular or scaled matrices are not poses")
+    return m
 
 
 def read_image(path: Path) -> np.ndarray:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scanbot.capture.importers import RawScan, read_image, read_raw_depth
+from scanbot.capture.importers import RawScan, read_image, read_raw_depth, rigid
 from scanbot.errors import ScanbotError
 
 DEPTH_UNIT_M = 1.0 / 512.0
@@ -42,7 +42,7 @@ def pose_from_json(path: Path) -> np.ndarray:
         raise ScanbotError(f"{path}: camera_rt_matrix must be 3x4, got {rt.shape}")
     cam_from_world = np.eye(4)
     cam_from_world[:3, :] = rt[:3, :]
-    world_from_cv = np.linalg.inv(cam_from_world)
+    world_from_cv = np.linalg.inv(rigid(cam_from_world, path, path.stem))
     if "camera_location" in doc and not np.allclose(world_from_cv[:3, 3], doc["camera_location"], atol=1e-3):
         raise ScanbotError(f"{path}: camera_location disagrees with camera_rt_matrix")
     return world_from_cv @ CV_FROM_CAM
@@ -82,7 +82,8 @@ def scan_folder(src: Path) -> list[RawScan]:
         if "pose" in files:
             try:
                 pose = pose_from_json(files["pose"])
-            except ScanbotError:
-                pose = None
+            except ScanbotError as exc:  # this scan's failure, with its reason: the others are imported
+                def load(reason=str(exc)):
+                    raise ScanbotError(reason)
         scans.append(RawScan(key, rgb_p, depth_p, load, pose))
     return scans
