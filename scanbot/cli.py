@@ -415,6 +415,17 @@ def cmd_map(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from scanbot.export import MESH_FORMATS, export
+
+    out = Path(args.output)
+    if out.exists() and not args.overwrite and (args.format in MESH_FORMATS or any(out.iterdir())):
+        raise ScanbotError(f"{out} already exists; choose another -o or pass --overwrite")
+    path = export(args.format, Path(args.run), out)
+    print(f"scanbot export {args.format}: {Path(args.run)} -> {path}")
+    return 0
+
+
 def _capture_config(args):
     from dataclasses import replace
 
@@ -710,6 +721,19 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a world's ceiling: at the top of its geometry (auto, default), none, or at M metres")
     sc.add_argument("--overwrite", action="store_true", help="replace the scene file")
     sc.set_defaults(func=cmd_scene)
+
+    ex = sub.add_parser("export", help="write a run's result for other tools (mesh, nerfstudio)",
+                        description="Write a run's result in the formats other tools open: the fused mesh as PLY "
+                                    "or OBJ (metres, z up) or GLB (metres, y up as glTF requires), or a nerfstudio "
+                                    "dataset (transforms.json with equirectangular cameras, the registered "
+                                    "panoramas, a starting point cloud) to train a NeRF or Gaussian splats. "
+                                    "docs/formats.md, 'Exports', has the conventions.")
+    ex.add_argument("format", choices=("ply", "glb", "obj", "nerfstudio"), help="what to write")
+    ex.add_argument("run", metavar="RUN", help="a run folder (plan-and-scan's; recon/ and captures/ inside)")
+    ex.add_argument("-o", "--output", required=True, metavar="OUT",
+                    help="the mesh file (ply/glb/obj) or the dataset folder (nerfstudio)")
+    ex.add_argument("--overwrite", action="store_true", help="replace OUT")
+    ex.set_defaults(func=cmd_export)
 
     mp = sub.add_parser("map", help="slice a scene into a ROS map (and compare a robot's map with it)",
                         description="Slice a scene (scene PLY, mesh file or Gazebo world) between the floor "

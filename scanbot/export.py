@@ -1,0 +1,124 @@
+"""``scanbot export FORMAT RUN/ -o OUT``: a run's result in the files the next tools open.
+
+* ``ply`` / ``glb`` / ``obj``: the fused mesh (RUN/recon/mesh.ply) with its vertex colours, in metres.
+  PLY and OBJ keep scanbot's world frame (z up); GLB is y up, as glTF 2.0 requires (section 3.4: +Y up,
+  metres), so its vertices are turned by ``GLTF_FROM_WORLD``.
+* ``nerfstudio``: ``transforms.json`` with equirectangular cameras (nerfstudio's ``EQUIRECTANGULAR``
+  model), the registered panoramas under ``images/``, and ``sparse_pc.ply`` (the mesh's vertices) as the
+  starting points of Gaussian splats. ``transform_matrix`` is camera-to-world in nerfstudio's OpenGL
+  camera frame (x right, y up, z back): ``world_from_cam @ CAM_FROM_GL``. With fl_x = fl_y = w / 2,
+  nerfstudio's ray for pixel (x, y) is the ray scanbot's pixel <-> ray mapping gives that pixel.
+
+Only the scans the registration connected are exported (with their optimised poses).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from scanbot import formats
+from scanbot.errors import ScanbotError
+
+GL_FROM_CAM = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]])
+"""OpenGL camera axes (x right, y up, z back) from scanbot's (x forward, y left, z up)."""
+CAM_FROM_GL = np.eye(4)
+CAM_FROM_GL[:3, :3] = GL_FROM_CAM.T
+
+GLTF_FROM_WORLD = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
+"""glTF's y-up axes from scanbot's z-up world: (x, y, z) -> (x, z, -y)."""
+
+MESH_FORMATS = ("ply", "glb", "obj")
+FORMATS = MESH_FORMATS + ("nerfstudio",)
+
+
+def _mesh(run: Path):
+    import trimesh
+
+    path = run / formats.RUN_RECON / formats.MESH_PLY
+    if not path.is_file():
+        raise ScanbotError(f"{run} has no {formats.RUN_RECON}/{formats.MESH_PLY}: run scanbot recon (or "
+                           "plan-and-scan) first")
+    mesh = trimesh.load(path, process=False, force="mesh")
+    if len(mesh.faces) == 0:
+        raise ScanbotError(f"{path} holds no triangles")
+    return mesh
+
+
+def export_mesh(run: Path, kind: str, out: Path) -> Path:
+    """The run's mesh as PLY, GLB or OBJ (see the module's docstring for units and axes)."""
+    mesh = _mesh(run)
+    if kind == "glb":
+        mesh.vertices = mesh.vertices @ GLTF_FROM_WORLD.T
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with formats.atomic_path(out) as tmp:
+        data = mesh.export(file_type=kind)
+        if kind == "obj":
+            data = "# scanbot mesh: metres, z up (scanbot's world frame = the map frame)\n" + data
+        Path(tmp).write_bytes(data.encode() if isinstance(data, str) else data)
+    return out
+
+
+def _connected(run: Path) -> tuple[dict, list[tuple[dict, np.ndarray]]]:
+    rec = run / formats.RUN_RECON
+    cap_dir = _capture_dir(run)
+    cap = formats.read_capture(cap_dir)
+    poses = {s["id"]: np.asarray(s["world_from_cam"], float) for s in formats.read_poses(rec)["scans"]
+             if s["connected"]}
+    scans = [(s, poses[s["id"]]) for s in cap["scans"] if s["id"] in poses]
+    if not scans:
+        raise ScanbotError(f"{rec}: no scan is connected; nothing to export")
+    return cap, scans
+
+
+def _capture_dir(run: Path) -> Path:
+    config = run / formats.RUN_CONFIG
+    if config.is_file():
+        given = json.loads(config.read_text()).get("captures")
+        if given:
+            return Path(given)
+    return run / formats.RUN_CAPTURES
+
+
+def export_nerfstudio(run: Path, out: Path) -> Path:
+    """transforms.json + images/ + sparse_pc.ply (see the module's docstring)."""
+    cap, scans = _connected(run)
+    w, h = int(cap["camera"]["width"]), int(cap["camera"]["height"])
+    images = out / "images"
+    images.mkdir(parents=True, exist_ok=True)
+    frames = []
+    for scan, world_from_cam in scans:
+        src = _capture_dir(run) / scan["rgb"]
+        dst = images / f"{scan['id']}{src.suffix}"
+        shutil.copyfile(src, dst)
+        frames.append({"file_path": f"images/{dst.name}",
+                       "transform_matrix": (world_from_cam @ CAM_FROM_GL).tolist()})
+    doc = {"camera_model": "EQUIRECTANGULAR", "w": w, "h": h, "fl_x": w / 2, "fl_y": w / 2,
+           "cx": w / 2, "cy": h / 2, "frames": frames,
+           "scanbot": {"frame": "world = the map frame, z up, metres", "cameras": "OpenGL (x right, y up, z back)",
+                       "source": str(run)}}
+    mesh_path = run / formats.RUN_RECON / formats.MESH_PLY
+    if mesh_path.is_file():
+        import trimesh
+        mesh = trimesh.load(mesh_path, process=False, force="mesh")
+        colours = getattr(mesh.visual, "vertex_colors", None)
+        trimesh.PointCloud(mesh.vertices, colors=colours).export(out / "sparse_pc.ply")
+        doc["ply_file_path"] = "sparse_pc.ply"
+    formats.write_json(out / "transforms.json", doc)
+    return out / "transforms.json"
+
+
+def export(kind: str, run: Path, out: Path) -> Path:
+    run, out = Path(run), Path(out)
+    if not run.is_dir():
+        raise ScanbotError(f"run folder {run} does not exist")
+    if kind in MESH_FORMATS:
+        if out.suffix.lower() != f".{kind}":
+            raise ScanbotError(f"the {kind} file must end in .{kind}, got {out.name}")
+        return export_mesh(run, kind, out)
+    if kind == "nerfstudio":
+        return export_nerfstudio(run, out)
+    raise ScanbotError(f"unknown export format {kind!r} (known: {', '.join(FORMATS)})")

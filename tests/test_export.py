@@ -1,0 +1,91 @@
+"""scanbot export: meshes with their units and axes, and a nerfstudio dataset whose cameras reproduce
+the registered poses and rays (nerfstudio's equirectangular ray written out from its own definition)."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+from scanbot import formats
+from scanbot.cli import main
+from scanbot.geometry import level_pose, pixel_to_ray
+
+W, H = 64, 32
+
+
+@pytest.fixture
+def run(tmp_path):
+    """A run folder by hand: two scans (one connected), poses.json and a coloured mesh."""
+    run = tmp_path / "run"
+    cap = run / formats.RUN_CAPTURES
+    (cap / formats.RGB_DIR).mkdir(parents=True)
+    (cap / formats.DEPTH_DIR).mkdir()
+    doc = formats.capture_header(W, H)
+    poses = {"s0": level_pose(1.0, 2.0, 1.5, math.radians(20)), "s1": level_pose(3.0, 2.0, 1.4, math.radians(-75))}
+    poses["s1"][:3, :3] = poses["s1"][:3, :3] @ np.array([[1, 0, 0], [0, 0.99, -0.141067], [0, 0.141067, 0.99]])
+    for sid, pose in poses.items():
+        entry = formats.scan_entry(sid, pose)
+        formats.write_rgb(cap / entry["rgb"], np.full((H, W, 3), 100, np.uint8))
+        formats.write_depth_png(cap / entry["depth"], np.full((H, W), 2.0, np.float32))
+        doc["scans"].append(entry)
+    formats.write_capture(cap, doc)
+    rec = run / formats.RUN_RECON
+    rec.mkdir()
+    formats.write_json(rec / formats.POSES_JSON, {"format": formats.POSES_FORMAT, "scans": [
+        {"id": "s0", "connected": True, "world_from_cam": poses["s0"].tolist()},
+        {"id": "s1", "connected": True, "world_from_cam": poses["s1"].tolist()},
+        {"id": "s2", "connected": False, "world_from_cam": np.eye(4).tolist()}]})
+    box = trimesh.creation.box(extents=(2.0, 1.0, 0.5))
+    box.apply_translation((1.0, 2.0, 3.0))
+    box.visual.vertex_colors = np.tile([200, 30, 30, 255], (len(box.vertices), 1))
+    box.export(rec / formats.MESH_PLY)
+    return run, poses, np.asarray(box.vertices)
+
+
+def nerfstudio_ray(transform, x, y, w, h, fx):
+    """nerfstudio's EQUIRECTANGULAR ray of pixel (x, y) (pixel centres at + 0.5), in the world: image coords
+    to (coord_x, coord_y) = ((x - cx) / fx, -(y - cy) / fy), theta = -pi coord_x, phi = pi (0.5 - coord_y),
+    camera direction (-sin theta sin phi, cos phi, -cos theta sin phi), turned by the camera-to-world."""
+    cx, cy = w / 2, h / 2
+    cxn, cyn = (x - cx) / fx, -(y - cy) / fx
+    theta, phi = -math.pi * cxn, math.pi * (0.5 - cyn)
+    d = np.array([-math.sin(theta) * math.sin(phi), math.cos(phi), -math.cos(theta) * math.sin(phi)])
+    return np.asarray(transform)[:3, :3] @ d
+
+
+def test_nerfstudio_cameras_reproduce_the_poses_and_the_rays(run, tmp_path):
+    run_dir, poses, _ = run
+    out = tmp_path / "ns"
+    assert main(["export", "nerfstudio", str(run_dir), "-o", str(out)]) == 0
+    doc = json.loads((out / "transforms.json").read_text())
+    assert doc["camera_model"] == "EQUIRECTANGULAR" and (doc["w"], doc["h"]) == (W, H)
+    assert [f["file_path"] for f in doc["frames"]] == ["images/s0.png", "images/s1.png"]  # s2 not connected
+    assert (out / "images" / "s1.png").is_file() and (out / doc["ply_file_path"]).is_file()
+    gl_from_cam = np.array([[0, -1, 0, 0], [0, 0, 1, 0], [-1, 0, 0, 0], [0, 0, 0, 1.0]])  # x right, y up, z back
+    for frame, sid in zip(doc["frames"], ("s0", "s1")):
+        t = np.asarray(frame["transform_matrix"])
+        assert np.allclose(t @ gl_from_cam, poses[sid], atol=1e-9)  # back to world_from_cam
+        for i, j in ((0, 0), (5, 40), (16, 32), (31, 63), (10, 7)):
+            ours = poses[sid][:3, :3] @ pixel_to_ray(i, j, W, H)
+            theirs = nerfstudio_ray(t, j + 0.5, i + 0.5, doc["w"], doc["h"], doc["fl_x"])
+            assert np.allclose(ours, theirs, atol=1e-9)
+
+
+def test_meshes_keep_units_and_state_their_axes(run, tmp_path):
+    run_dir, _, verts = run
+    for kind in ("ply", "glb", "obj"):
+        assert main(["export", kind, str(run_dir), "-o", str(tmp_path / f"m.{kind}")]) == 0
+    ply = trimesh.load(tmp_path / "m.ply", process=False, force="mesh")
+    assert np.allclose(np.sort(ply.vertices, axis=0), np.sort(verts, axis=0), atol=1e-6)
+    glb = trimesh.load(tmp_path / "m.glb", process=False, force="mesh")
+    # glTF is y up: (x, y, z) -> (x, z, -y); the box's centre (1, 2, 3) lands at (1, 3, -2)
+    assert np.allclose(glb.vertices.mean(axis=0), [1.0, 3.0, -2.0], atol=1e-6)
+    assert (np.asarray(glb.visual.vertex_colors)[:, 0] == 200).all()
+    obj_text = (tmp_path / "m.obj").read_text()
+    assert obj_text.startswith("# scanbot mesh: metres, z up")
+    obj = trimesh.load(tmp_path / "m.obj", process=False, force="mesh")
+    assert np.allclose(obj.vertices.mean(axis=0), [1.0, 2.0, 3.0], atol=1e-6)
+    assert main(["export", "glb", str(run_dir), "-o", str(tmp_path / "m.glb")]) == 2  # never overwrites
+    assert main(["export", "glb", str(run_dir), "-o", str(tmp_path / "m.ply2")]) == 2
