@@ -416,12 +416,16 @@ def cmd_map(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from scanbot.export import MESH_FORMATS, export
+    from scanbot.export import FILE_FORMATS, export
 
     out = Path(args.output)
-    if out.exists() and not args.overwrite and (args.format in MESH_FORMATS or any(out.iterdir())):
+    if out.exists() and not args.overwrite and (args.format in FILE_FORMATS or not out.is_dir() or any(out.iterdir())):
         raise ScanbotError(f"{out} already exists; choose another -o or pass --overwrite")
-    path = export(args.format, Path(args.run), out)
+    bars = _Bars(enabled=True)
+    try:
+        path = export(args.format, Path(args.run), out, progress=lambda d, t: bars("export", d, t))
+    finally:
+        bars.close()
     print(f"scanbot export {args.format}: {Path(args.run)} -> {path}")
     return 0
 
@@ -464,14 +468,16 @@ def cmd_capture(args) -> int:
 
 def cmd_capture_import(args) -> int:
     from scanbot import formats
-    from scanbot.capture.importers import generic, matterport, s2d3ds, structured3d, write_import
+    from scanbot.capture.importers import e57, generic, matterport, s2d3ds, structured3d, write_import
 
     out = Path(args.output)
     _prepare_out(out, [formats.CAPTURE_JSON, formats.RGB_DIR, formats.DEPTH_DIR], args.overwrite)
     src = Path(args.source)
-    if not src.is_dir():
+    if args.layout == "e57":
+        scans = e57.scan_file(src, args.width)
+    elif not src.is_dir():
         raise ScanbotError(f"{src} is not a folder")
-    if args.layout == "2d3ds":
+    elif args.layout == "2d3ds":
         scans = s2d3ds.scan_folder(src)
     elif args.layout == "matterport":
         scans = matterport.scan_folder(src, args.connectivity and Path(args.connectivity), args.width)
@@ -722,13 +728,15 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--overwrite", action="store_true", help="replace the scene file")
     sc.set_defaults(func=cmd_scene)
 
-    ex = sub.add_parser("export", help="write a run's result for other tools (mesh, nerfstudio)",
+    ex = sub.add_parser("export", help="write a run's result for other tools (mesh, E57, nerfstudio)",
                         description="Write a run's result in the formats other tools open: the fused mesh as PLY "
-                                    "or OBJ (metres, z up) or GLB (metres, y up as glTF requires), or a nerfstudio "
+                                    "or OBJ (metres, z up) or GLB (metres, y up as glTF requires), the registered "
+                                    "scans as structured, posed E57 scans (CloudCompare and scanner software), or "
+                                    "a nerfstudio "
                                     "dataset (transforms.json with equirectangular cameras, the registered "
                                     "panoramas, a starting point cloud) to train a NeRF or Gaussian splats. "
                                     "docs/formats.md, 'Exports', has the conventions.")
-    ex.add_argument("format", choices=("ply", "glb", "obj", "nerfstudio"), help="what to write")
+    ex.add_argument("format", choices=("ply", "glb", "obj", "e57", "nerfstudio"), help="what to write")
     ex.add_argument("run", metavar="RUN", help="a run folder (plan-and-scan's; recon/ and captures/ inside)")
     ex.add_argument("-o", "--output", required=True, metavar="OUT",
                     help="the mesh file (ply/glb/obj) or the dataset folder (nerfstudio)")
@@ -791,10 +799,11 @@ def build_parser() -> argparse.ArgumentParser:
     ci = sub.add_parser("capture-import",
                         description="Convert a folder of real panoramas into a scanbot capture folder.")
     ci.prog = "scanbot capture import"
-    ci.add_argument("layout", choices=("matterport", "2d3ds", "structured3d", "generic"),
-                    help="matterport: a Matterport3D scan's skyboxes; 2d3ds: Stanford 2D-3D-S pano/; "
+    ci.add_argument("layout", choices=("matterport", "e57", "2d3ds", "structured3d", "generic"),
+                    help="matterport: a Matterport3D scan's skyboxes; e57: an E57 file's scans; "
+                         "2d3ds: Stanford 2D-3D-S pano/; "
                          "structured3d: Structured3D scenes; generic: rgb/ + depth/")
-    ci.add_argument("source", metavar="FOLDER", help="the folder to import")
+    ci.add_argument("source", metavar="SOURCE", help="the folder (or, for e57, the file) to import")
     ci.add_argument("-o", "--output", required=True, metavar="OUT", help="capture folder to write")
     ci.add_argument("--depth-unit", type=float, metavar="M", help="generic: metres per depth value (e.g. 0.001)")
     ci.add_argument("--depth-invalid", type=int, default=0, metavar="V", help="generic: value of no return (0)")
@@ -804,7 +813,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="matterport: the scan's connectivity JSON (default: connectivity/<scan>_connectivity.json "
                          "beside the scan folder or above it)")
     ci.add_argument("--width", type=int, default=2048, metavar="PX",
-                    help="matterport: width of the equirectangular panoramas made from the skyboxes (default 2048)")
+                    help="matterport, e57: width of the equirectangular panoramas made (default 2048)")
     ci.add_argument("--yaw-offset", type=float, default=0.0, metavar="DEG",
                     help="structured3d: turn every panorama by this (default 0)")
     ci.add_argument("--order", metavar="FILE",

@@ -3,6 +3,10 @@
 * ``ply`` / ``glb`` / ``obj``: the fused mesh (RUN/recon/mesh.ply) with its vertex colours, in metres.
   PLY and OBJ keep scanbot's world frame (z up); GLB is y up, as glTF 2.0 requires (section 3.4: +Y up,
   metres), so its vertices are turned by ``GLTF_FROM_WORLD``.
+* ``e57``: every registered scan as a structured ``data3D`` scan (row and column = its panorama's pixel,
+  cartesian points in the scan's own frame, x forward, y left, z up, metres, with their colours) posed by
+  its optimised world_from_cam (quaternion w, x, y, z and translation). Written with pye57, which cannot
+  write ``images2D``: the panoramas are not embedded.
 * ``nerfstudio``: ``transforms.json`` with equirectangular cameras (nerfstudio's ``EQUIRECTANGULAR``
   model), the registered panoramas under ``images/``, and ``sparse_pc.ply`` (the mesh's vertices) as the
   starting points of Gaussian splats. ``transform_matrix`` is camera-to-world in nerfstudio's OpenGL
@@ -32,7 +36,8 @@ GLTF_FROM_WORLD = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
 """glTF's y-up axes from scanbot's z-up world: (x, y, z) -> (x, z, -y)."""
 
 MESH_FORMATS = ("ply", "glb", "obj")
-FORMATS = MESH_FORMATS + ("nerfstudio",)
+FILE_FORMATS = MESH_FORMATS + ("e57",)
+FORMATS = FILE_FORMATS + ("nerfstudio",)
 
 
 def _mesh(run: Path):
@@ -111,7 +116,41 @@ def export_nerfstudio(run: Path, out: Path) -> Path:
     return out / "transforms.json"
 
 
-def export(kind: str, run: Path, out: Path) -> Path:
+def export_e57(run: Path, out: Path, progress=None) -> Path:
+    """Every connected scan as a structured, coloured, posed data3D scan (see the module's docstring)."""
+    import pye57
+    from scipy.spatial.transform import Rotation
+
+    from scanbot.geometry import pixel_rays
+
+    cap, scans = _connected(run)
+    w, h = int(cap["camera"]["width"]), int(cap["camera"]["height"])
+    rays = pixel_rays(w, h).reshape(-1, 3)
+    rows, cols = np.divmod(np.arange(w * h), w)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with formats.atomic_path(out) as tmp:
+        e57 = pye57.E57(str(tmp), mode="w")
+        try:
+            for n, (scan, world_from_cam) in enumerate(scans):
+                folder = _capture_dir(run)
+                rgb = formats.read_rgb(folder / scan["rgb"]).reshape(-1, 3)
+                rng = formats.read_depth_png(folder / scan["depth"]).reshape(-1).astype(np.float64)
+                ok = rng > 0
+                pts = rays[ok] * rng[ok, None]
+                qx, qy, qz, qw = Rotation.from_matrix(world_from_cam[:3, :3]).as_quat()
+                data = {"cartesianX": pts[:, 0], "cartesianY": pts[:, 1], "cartesianZ": pts[:, 2],
+                        "colorRed": rgb[ok, 0], "colorGreen": rgb[ok, 1], "colorBlue": rgb[ok, 2],
+                        "rowIndex": rows[ok].astype(np.uint16), "columnIndex": cols[ok].astype(np.uint16)}
+                e57.write_scan_raw(data, name=scan["id"], rotation=np.array([qw, qx, qy, qz]),
+                                   translation=world_from_cam[:3, 3].astype(np.float64))
+                if progress:
+                    progress(n + 1, len(scans))
+        finally:
+            e57.close()
+    return out
+
+
+def export(kind: str, run: Path, out: Path, progress=None) -> Path:
     run, out = Path(run), Path(out)
     if not run.is_dir():
         raise ScanbotError(f"run folder {run} does not exist")
@@ -119,6 +158,10 @@ def export(kind: str, run: Path, out: Path) -> Path:
         if out.suffix.lower() != f".{kind}":
             raise ScanbotError(f"the {kind} file must end in .{kind}, got {out.name}")
         return export_mesh(run, kind, out)
+    if kind == "e57":
+        if out.suffix.lower() != ".e57":
+            raise ScanbotError(f"the E57 file must end in .e57, got {out.name}")
+        return export_e57(run, out, progress)
     if kind == "nerfstudio":
         return export_nerfstudio(run, out)
     raise ScanbotError(f"unknown export format {kind!r} (known: {', '.join(FORMATS)})")

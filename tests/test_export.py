@@ -89,3 +89,55 @@ def test_meshes_keep_units_and_state_their_axes(run, tmp_path):
     assert np.allclose(obj.vertices.mean(axis=0), [1.0, 2.0, 3.0], atol=1e-6)
     assert main(["export", "glb", str(run_dir), "-o", str(tmp_path / "m.glb")]) == 2  # never overwrites
     assert main(["export", "glb", str(run_dir), "-o", str(tmp_path / "m.ply2")]) == 2
+
+
+def test_e57_export_reads_back_with_the_same_poses_and_points(run, tmp_path):
+    import pye57
+
+    run_dir, poses, _ = run
+    out = tmp_path / "scans.e57"
+    assert main(["export", "e57", str(run_dir), "-o", str(out)]) == 0
+    e57 = pye57.E57(str(out))
+    assert e57.scan_count == 2
+    header = pye57.ScanHeader(e57.data3d[1])
+    assert np.allclose(header.rotation_matrix, poses["s1"][:3, :3], atol=1e-9)
+    assert np.allclose(header.translation, poses["s1"][:3, 3], atol=1e-9)
+    raw = e57.read_scan_raw(1)
+    assert np.allclose(np.linalg.norm(np.stack([raw["cartesianX"], raw["cartesianY"], raw["cartesianZ"]]), axis=0), 2.0)
+    # and scanbot's own importer gives back the capture: poses, and range within the depth unit
+    assert main(["capture", "import", "e57", str(out), "-o", str(tmp_path / "cap"), "--width", str(W)]) == 0
+    cap = formats.read_capture(tmp_path / "cap")
+    for scan in cap["scans"]:
+        assert np.allclose(scan["world_from_cam_prior"], poses[scan["id"]], atol=1e-9)
+        back = formats.read_depth_png(tmp_path / "cap" / scan["depth"])
+        assert np.abs(back - 2.0).max() <= formats.DEPTH_UNIT_M
+
+
+def test_an_unstructured_e57_written_elsewhere_is_gridded_by_angle(tmp_path):
+    import pye57
+
+    # a scanner's unstructured scan: points on a 3 m sphere around it, in its own frame, one red point ahead
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(20000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    pts = np.vstack([d * 3.0, [[1.0, 0.0, 0.0]]])
+    red = np.zeros((len(pts), 3), np.uint8)
+    red[-1] = (255, 0, 0)
+    path = tmp_path / "site.e57"
+    f = pye57.E57(str(path), mode="w")
+    f.write_scan_raw({"cartesianX": pts[:, 0], "cartesianY": pts[:, 1], "cartesianZ": pts[:, 2],
+                      "colorRed": red[:, 0], "colorGreen": red[:, 1], "colorBlue": red[:, 2]}, name="station_1",
+                     rotation=np.array([math.cos(0.25), 0, 0, math.sin(0.25)]), translation=np.array([5.0, 1.0, 1.2]))
+    f.close()
+    assert main(["capture", "import", "e57", str(path), "-o", str(tmp_path / "cap"), "--width", "128"]) == 0
+    cap = formats.read_capture(tmp_path / "cap")
+    scan = cap["scans"][0]
+    assert scan["id"] == "station_1"
+    # quaternion (cos 0.25, 0, 0, sin 0.25): a turn of 0.5 rad about z
+    assert np.allclose(scan["world_from_cam_prior"], level_pose(5.0, 1.0, 1.2, 0.5), atol=1e-9)
+    depth = formats.read_depth_png(tmp_path / "cap" / scan["depth"])
+    assert np.median(depth[depth > 0]) == pytest.approx(3.0, abs=0.001)
+    rgb = formats.read_rgb(tmp_path / "cap" / scan["rgb"])
+    # the point 1 m straight ahead is the nearest in its pixel: the centre pixel of the panorama
+    assert depth[31, 63] == pytest.approx(1.0, abs=0.001) or depth[32, 64] == pytest.approx(1.0, abs=0.001)
+    assert (rgb[31:33, 63:65, 0] == 255).any()

@@ -1,0 +1,104 @@
+"""ASTM E2807 (E57) files, read with pye57 (the maintained binding of libE57Format).
+
+Every ``data3D`` scan becomes one equirectangular RGB-D panorama: its points, in the scan's own frame (the
+file's units are metres, as the standard says), are gridded by angle onto the panorama with scanbot's
+pixel <-> ray mapping (the scan's x forward, y left, z up; azimuth from +x towards +y, elevation up), the
+nearest point winning a pixel; colour from the points' ``colorRed/Green/Blue`` (else their intensity, else
+grey). A structured scan written on that grid (row and column indices) comes back pixel for pixel.
+world_from_cam is the scan's ``pose`` (rotation quaternion w, x, y, z and translation), identity when it
+has none. ``images2D`` are not read (pye57 does not read them).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from scanbot.capture.importers import RawScan
+from scanbot.errors import ScanbotError
+from scanbot.geometry import ray_to_pixel
+
+
+def grid_points(points: np.ndarray, colours: np.ndarray | None, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Points (N, 3) in the camera frame -> (rgb (H, W, 3) uint8, range (H, W) float32, 0 = none)."""
+    height = width // 2
+    rng = np.linalg.norm(points, axis=1)
+    ok = np.isfinite(rng) & (rng > 0)
+    points, rng = points[ok], rng[ok]
+    colours = np.full((len(points), 3), 128, np.uint8) if colours is None else colours[ok]
+    i, j = ray_to_pixel(points, width, height)
+    row = np.clip(np.rint(i).astype(np.int64), 0, height - 1)
+    col = np.rint(j).astype(np.int64) % width
+    flat = row * width + col
+    order = np.lexsort((rng, flat))            # by pixel, nearest first
+    first = np.ones(len(order), bool)
+    first[1:] = flat[order][1:] != flat[order][:-1]
+    keep = order[first]
+    range_m = np.zeros(height * width, np.float32)
+    rgb = np.zeros((height * width, 3), np.uint8)
+    range_m[flat[keep]] = rng[keep]
+    rgb[flat[keep]] = colours[keep]
+    return rgb.reshape(height, width, 3), range_m.reshape(height, width)
+
+
+def scan_file(path: Path, width: int = 2048) -> list[RawScan]:
+    import pye57
+
+    path = Path(path)
+    if not path.is_file():
+        raise ScanbotError(f"{path} does not exist")
+    if width < 16 or width % 2:
+        raise ScanbotError(f"--width must be an even number of pixels >= 16, got {width}")
+    try:
+        e57 = pye57.E57(str(path))
+        count = e57.scan_count
+    except Exception as exc:  # libE57Format raises its own exception types
+        raise ScanbotError(f"{path} is not an E57 file it can read: {exc}") from None
+    if count == 0:
+        raise ScanbotError(f"{path} holds no data3D scans")
+    scans = []
+    for k in range(count):
+        header = pye57.ScanHeader(e57.data3d[k])
+        node = header.node
+        name = str(node["name"].value()) if node.isDefined("name") else ""
+        name = re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or f"scan_{k:03d}"  # it names files
+        if any(s.scan_id == name for s in scans):
+            name = f"{name}_{k:03d}"
+        try:
+            world_from_cam = np.eye(4)
+            world_from_cam[:3, :3] = header.rotation_matrix
+            world_from_cam[:3, 3] = header.translation
+        except Exception as exc:
+            raise ScanbotError(f"{path}: scan {k} ({name}): its pose cannot be read: {exc}") from None
+
+        def load(k=k, name=name):
+            try:
+                data = e57.read_scan_raw(k, ignore_unsupported_fields=True)
+            except Exception as exc:
+                raise ScanbotError(f"{path}: scan {k} ({name}) cannot be read: {exc}") from None
+            if "cartesianX" in data:
+                pts = np.stack([data["cartesianX"], data["cartesianY"], data["cartesianZ"]], axis=1)
+                bad = data.get("cartesianInvalidState")
+            elif "sphericalRange" in data:
+                r, az, el = data["sphericalRange"], data["sphericalAzimuth"], data["sphericalElevation"]
+                pts = np.stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)], axis=1)
+                bad = data.get("sphericalInvalidState")
+            else:
+                raise ScanbotError(f"{path}: scan {k} ({name}) has neither cartesian nor spherical points")
+            if bad is not None:
+                pts = np.where((np.asarray(bad) != 0)[:, None], np.nan, pts)
+            if all(c in data for c in ("colorRed", "colorGreen", "colorBlue")):
+                colours = np.stack([data["colorRed"], data["colorGreen"], data["colorBlue"]], axis=1).astype(np.uint8)
+            elif "intensity" in data:
+                inten = np.asarray(data["intensity"], float)
+                span = max(float(np.nanmax(inten) - np.nanmin(inten)), 1e-12)
+                grey = np.clip((inten - np.nanmin(inten)) / span * 255, 0, 255).astype(np.uint8)
+                colours = np.repeat(grey[:, None], 3, axis=1)
+            else:
+                colours = None
+            return grid_points(pts.astype(np.float64), colours, width)
+
+        scans.append(RawScan(name, path, path, load, world_from_cam))
+    return scans
