@@ -728,18 +728,18 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--overwrite", action="store_true", help="replace the scene file")
     sc.set_defaults(func=cmd_scene)
 
-    ex = sub.add_parser("export", help="write a run's result for other tools (mesh, E57, nerfstudio)",
+    ex = sub.add_parser("export", help="write a run's result for other tools (mesh, E57, COLMAP, nerfstudio)",
                         description="Write a run's result in the formats other tools open: the fused mesh as PLY "
                                     "or OBJ (metres, z up) or GLB (metres, y up as glTF requires), the registered "
-                                    "scans as structured, posed E57 scans (CloudCompare and scanner software), or "
-                                    "a nerfstudio "
+                                    "scans as structured, posed E57 scans (CloudCompare and scanner software), a "
+                                    "COLMAP model of their cube faces, or a nerfstudio "
                                     "dataset (transforms.json with equirectangular cameras, the registered "
                                     "panoramas, a starting point cloud) to train a NeRF or Gaussian splats. "
                                     "docs/formats.md, 'Exports', has the conventions.")
-    ex.add_argument("format", choices=("ply", "glb", "obj", "e57", "nerfstudio"), help="what to write")
+    ex.add_argument("format", choices=("ply", "glb", "obj", "e57", "colmap", "nerfstudio"), help="what to write")
     ex.add_argument("run", metavar="RUN", help="a run folder (plan-and-scan's; recon/ and captures/ inside)")
     ex.add_argument("-o", "--output", required=True, metavar="OUT",
-                    help="the mesh file (ply/glb/obj) or the dataset folder (nerfstudio)")
+                    help="the file (ply, glb, obj, e57) or the folder (colmap, nerfstudio)")
     ex.add_argument("--overwrite", action="store_true", help="replace OUT")
     ex.set_defaults(func=cmd_export)
 

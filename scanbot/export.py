@@ -7,6 +7,11 @@
   cartesian points in the scan's own frame, x forward, y left, z up, metres, with their colours) posed by
   its optimised world_from_cam (quaternion w, x, y, z and translation). Written with pye57, which cannot
   write ``images2D``: the panoramas are not embedded.
+* ``colmap``: a COLMAP model in COLMAP's text format (``cameras.txt``, ``images.txt``, ``points3D.txt``, as
+  COLMAP's documentation defines them) and ``images/``: each panorama as its six cube faces (PINHOLE,
+  90 deg, f = c = F / 2, the faces of ``recon/fuse.py``), posed cam_from_world = face_from_cam x
+  cam_from_world; points3D are mesh vertices seen unoccluded by some face, with their tracks (the faces'
+  depth decides what is seen).
 * ``nerfstudio``: ``transforms.json`` with equirectangular cameras (nerfstudio's ``EQUIRECTANGULAR``
   model), the registered panoramas under ``images/``, and ``sparse_pc.ply`` (the mesh's vertices) as the
   starting points of Gaussian splats. ``transform_matrix`` is camera-to-world in nerfstudio's OpenGL
@@ -37,7 +42,10 @@ GLTF_FROM_WORLD = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
 
 MESH_FORMATS = ("ply", "glb", "obj")
 FILE_FORMATS = MESH_FORMATS + ("e57",)
-FORMATS = FILE_FORMATS + ("nerfstudio",)
+FORMATS = FILE_FORMATS + ("colmap", "nerfstudio")
+
+COLMAP_POINTS = 200_000
+"""At most this many mesh vertices become COLMAP points3D (evenly subsampled)."""
 
 
 def _mesh(run: Path):
@@ -150,6 +158,85 @@ def export_e57(run: Path, out: Path, progress=None) -> Path:
     return out
 
 
+def export_colmap(run: Path, out: Path, progress=None) -> Path:
+    """A COLMAP text model of the cube faces (see the module's docstring)."""
+    from PIL import Image
+    from scipy.spatial.transform import Rotation
+
+    from scanbot.recon.fuse import cam_from_face, face_images, face_size
+
+    cap, scans = _connected(run)
+    size = face_size(int(cap["camera"]["width"]))
+    f = c = size / 2.0
+    images_dir = out / "images"
+    images_dir.mkdir(parents=True, exist_ok=True)
+    points, colours = _mesh_points(run)
+    obs: dict[int, list[tuple[int, int]]] = {}    # point id -> [(image id, point2D index)]
+    lines = []
+    image_id = 0
+    for n, (scan, world_from_cam) in enumerate(scans):
+        folder = _capture_dir(run)
+        rgb = formats.read_rgb(folder / scan["rgb"])
+        rng = formats.read_depth_png(folder / scan["depth"])
+        for k, colour, z_depth in face_images(rgb, rng, size):
+            image_id += 1
+            name = f"{scan['id']}_face{k}.png"
+            Image.fromarray(colour).save(images_dir / name)
+            face_from_world = np.linalg.inv(world_from_cam @ cam_from_face(k))
+            qx, qy, qz, qw = Rotation.from_matrix(face_from_world[:3, :3]).as_quat()
+            tx, ty, tz = face_from_world[:3, 3]
+            lines.append(f"{image_id} " + " ".join(_num(v) for v in (qw, qx, qy, qz, tx, ty, tz)) + f" 1 {name}")
+            seen = _seen_in_face(points, face_from_world, z_depth, f, c)
+            lines.append(" ".join(f"{_num(u)} {_num(v)} {pid}" for pid, u, v in seen))
+            for idx, (pid, _, _) in enumerate(seen):
+                obs.setdefault(pid, []).append((image_id, idx))
+        if progress:
+            progress(n + 1, len(scans))
+    (out / "cameras.txt").write_text("# Camera list with one line of data per camera:\n"
+                                     "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
+                                     f"1 PINHOLE {size} {size} {_num(f)} {_num(f)} {_num(c)} {_num(c)}\n")
+    (out / "images.txt").write_text("# Image list with two lines of data per image:\n"
+                                    "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n"
+                                    "#   POINTS2D[] as (X, Y, POINT3D_ID)\n" + "\n".join(lines) + "\n")
+    rows = ["# 3D point list with one line of data per point:",
+            "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)"]
+    for pid in sorted(obs):
+        x, y, z = points[pid]
+        r, g, b = colours[pid]
+        rows.append(f"{pid} {_num(x)} {_num(y)} {_num(z)} {r} {g} {b} 0 " + " ".join(f"{i} {j}" for i, j in obs[pid]))
+    (out / "points3D.txt").write_text("\n".join(rows) + "\n")
+    return out / "images.txt"
+
+
+def _num(v) -> str:
+    """A number as COLMAP's text files take it, exactly (the shortest repr of the float64)."""
+    return repr(float(v))
+
+
+def _mesh_points(run: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Up to COLMAP_POINTS of the mesh's vertices (evenly subsampled) and their colours (uint8)."""
+    mesh = _mesh(run)
+    step = max(1, len(mesh.vertices) // COLMAP_POINTS)
+    verts = np.asarray(mesh.vertices, float)[::step]
+    cols = np.asarray(getattr(mesh.visual, "vertex_colors", np.full((len(mesh.vertices), 4), 180)))[::step, :3]
+    return verts, cols.astype(np.uint8)
+
+
+def _seen_in_face(points: np.ndarray, face_from_world: np.ndarray, z_depth: np.ndarray, f: float,
+                  c: float, tol_m: float = 0.05) -> list[tuple[int, float, float]]:
+    """(point id, x, y) of the points inside a face whose depth agrees with the face's z-depth there."""
+    p = points @ face_from_world[:3, :3].T + face_from_world[:3, 3]
+    size = z_depth.shape[0]
+    front = p[:, 2] > 1e-6
+    x = np.where(front, f * p[:, 0] / np.where(front, p[:, 2], 1) + c, -1)
+    y = np.where(front, f * p[:, 1] / np.where(front, p[:, 2], 1) + c, -1)
+    inside = front & (x >= 0) & (x < size) & (y >= 0) & (y < size)
+    ids = np.flatnonzero(inside)
+    zd = z_depth[y[ids].astype(int), x[ids].astype(int)]
+    ok = (zd > 0) & (np.abs(zd - p[ids, 2]) <= tol_m)
+    return [(int(i), float(x[i]), float(y[i])) for i in ids[ok]]
+
+
 def export(kind: str, run: Path, out: Path, progress=None) -> Path:
     run, out = Path(run), Path(out)
     if not run.is_dir():
@@ -162,6 +249,8 @@ def export(kind: str, run: Path, out: Path, progress=None) -> Path:
         if out.suffix.lower() != ".e57":
             raise ScanbotError(f"the E57 file must end in .e57, got {out.name}")
         return export_e57(run, out, progress)
+    if kind == "colmap":
+        return export_colmap(run, out, progress)
     if kind == "nerfstudio":
         return export_nerfstudio(run, out)
     raise ScanbotError(f"unknown export format {kind!r} (known: {', '.join(FORMATS)})")

@@ -141,3 +141,67 @@ def test_an_unstructured_e57_written_elsewhere_is_gridded_by_angle(tmp_path):
     # the point 1 m straight ahead is the nearest in its pixel: the centre pixel of the panorama
     assert depth[31, 63] == pytest.approx(1.0, abs=0.001) or depth[32, 64] == pytest.approx(1.0, abs=0.001)
     assert (rgb[31:33, 63:65, 0] == 255).any()
+
+
+def _read_colmap_text(folder):
+    """COLMAP's text model as its documentation defines it (independently of the exporter)."""
+    cams = {}
+    for line in (folder / "cameras.txt").read_text().splitlines():
+        if line and not line.startswith("#"):
+            cid, model, w, h, *params = line.split()
+            cams[int(cid)] = (model, int(w), int(h), [float(p) for p in params])
+    lines = [ln for ln in (folder / "images.txt").read_text().splitlines() if not ln.startswith("#")]
+    images = {}
+    for head, pts in zip(lines[0::2], lines[1::2]):
+        iid, qw, qx, qy, qz, tx, ty, tz, cid, name = head.split()
+        vals = pts.split()
+        images[int(iid)] = {"q": np.array([qw, qx, qy, qz], float), "t": np.array([tx, ty, tz], float),
+                            "camera": int(cid), "name": name,
+                            "points2d": [(float(vals[i]), float(vals[i + 1]), int(vals[i + 2])) for i in range(0, len(vals), 3)]}
+    points = {}
+    for line in (folder / "points3D.txt").read_text().splitlines():
+        if line and not line.startswith("#"):
+            v = line.split()
+            points[int(v[0])] = (np.array(v[1:4], float), [(int(v[i]), int(v[i + 1])) for i in range(8, len(v), 2)])
+    return cams, images, points
+
+
+def _quat_to_matrix(q):
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def test_colmap_model_of_cube_faces_round_trips_and_reprojects(run, tmp_path):
+    run_dir, poses, _ = run
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=2.0)  # what scan s0's 2 m range sees
+    sphere.apply_translation(poses["s0"][:3, 3])
+    sphere.visual.vertex_colors = np.tile([10, 200, 30, 255], (len(sphere.vertices), 1))
+    sphere.export(run_dir / formats.RUN_RECON / formats.MESH_PLY)
+    out = tmp_path / "colmap"
+    assert main(["export", "colmap", str(run_dir), "-o", str(out)]) == 0
+    cams, images, points = _read_colmap_text(out)
+    (model, w, h, (fx, fy, cx, cy)), = cams.values()
+    assert model == "PINHOLE" and w == h == W // 4 and fx == fy == cx == cy == w / 2  # 90 degrees
+    assert len(images) == 12 and all((out / "images" / im["name"]).is_file() for im in images.values())
+    axes = set()
+    for im in images.values():
+        r = _quat_to_matrix(im["q"])
+        sid = im["name"].split("_face")[0]
+        world_from_face = np.eye(4)
+        world_from_face[:3, :3], world_from_face[:3, 3] = r.T, -r.T @ im["t"]
+        # the face camera sits at the scan, looking along one of the scan's six axes, level faces upright
+        assert np.allclose(world_from_face[:3, 3], poses[sid][:3, 3], atol=1e-9)
+        fwd_in_cam = poses[sid][:3, :3].T @ world_from_face[:3, 2]
+        assert np.allclose(np.abs(fwd_in_cam).max(), 1.0, atol=1e-9)
+        axes.add((sid, tuple(np.rint(fwd_in_cam).astype(int))))
+    assert len(axes) == 12
+    assert len(points) > 100
+    for pid, (xyz, track) in points.items():
+        for iid, idx in track:
+            im = images[iid]
+            p = _quat_to_matrix(im["q"]) @ xyz + im["t"]
+            x, y, point_id = im["points2d"][idx]
+            assert point_id == pid and p[2] > 0
+            assert np.allclose([fx * p[0] / p[2] + cx, fy * p[1] / p[2] + cy], [x, y], atol=1e-6)
