@@ -5,8 +5,8 @@
   metres), so its vertices are turned by ``GLTF_FROM_WORLD``.
 * ``e57``: every registered scan as a structured ``data3D`` scan (row and column = its panorama's pixel,
   cartesian points in the scan's own frame, x forward, y left, z up, metres, with their colours) posed by
-  its optimised world_from_cam (quaternion w, x, y, z and translation). Written with pye57, which cannot
-  write ``images2D``: the panoramas are not embedded.
+  its optimised world_from_cam (quaternion w, x, y, z and translation), and its panorama as an
+  ``images2D`` spherical JPEG image with the scan's pose (written through pye57's libE57Format nodes).
 * ``colmap``: a COLMAP model in COLMAP's text format (``cameras.txt``, ``images.txt``, ``points3D.txt``, as
   COLMAP's documentation defines them) and ``images/``: each panorama as its six cube faces (PINHOLE,
   90 deg, f = c = F / 2, the faces of ``recon/fuse.py``), posed cam_from_world = face_from_cam x
@@ -151,6 +151,9 @@ def export_e57(run: Path, out: Path, progress=None) -> Path:
                         "rowIndex": rows[ok].astype(np.uint16), "columnIndex": cols[ok].astype(np.uint16)}
                 e57.write_scan_raw(data, name=scan["id"], rotation=np.array([qw, qx, qy, qz]),
                                    translation=world_from_cam[:3, 3].astype(np.float64))
+                _spherical_image(e57, scan["id"], e57.data3d[len(e57.data3d) - 1]["guid"].value(),
+                                 formats.read_rgb(folder / scan["rgb"]), np.array([qw, qx, qy, qz]),
+                                 world_from_cam[:3, 3])
                 if progress:
                     progress(n + 1, len(scans))
         finally:
@@ -235,6 +238,46 @@ def _seen_in_face(points: np.ndarray, face_from_world: np.ndarray, z_depth: np.n
     zd = z_depth[y[ids].astype(int), x[ids].astype(int)]
     ok = (zd > 0) & (np.abs(zd - p[ids, 2]) <= tol_m)
     return [(int(i), float(x[i]), float(y[i])) for i in ids[ok]]
+
+
+def _spherical_image(e57, name: str, data3d_guid: str, rgb: np.ndarray, quat_wxyz: np.ndarray,
+                     translation: np.ndarray) -> None:
+    """The panorama as the scan's images2D entry: a JPEG in a sphericalRepresentation (E57 section 8.4:
+    imageWidth, imageHeight, pixelWidth = 2 pi / W, pixelHeight = pi / H), posed like its scan."""
+    import io
+    import uuid
+
+    from PIL import Image
+    from pye57 import libe57
+
+    imf = e57.image_file
+    buf = io.BytesIO()
+    Image.fromarray(rgb).save(buf, format="JPEG", quality=95)
+    data = np.frombuffer(buf.getvalue(), np.uint8)
+    h, w = rgb.shape[:2]
+    node = libe57.StructureNode(imf)
+    node.set("guid", libe57.StringNode(imf, "{%s}" % uuid.uuid4()))
+    node.set("name", libe57.StringNode(imf, name))
+    node.set("associatedData3DGuid", libe57.StringNode(imf, data3d_guid))
+    pose = libe57.StructureNode(imf)
+    rot, trans = libe57.StructureNode(imf), libe57.StructureNode(imf)
+    for key, val in zip("wxyz", quat_wxyz):
+        rot.set(key, libe57.FloatNode(imf, float(val)))
+    for key, val in zip("xyz", translation):
+        trans.set(key, libe57.FloatNode(imf, float(val)))
+    pose.set("rotation", rot)
+    pose.set("translation", trans)
+    node.set("pose", pose)
+    sph = libe57.StructureNode(imf)
+    blob = libe57.BlobNode(imf, len(data))
+    sph.set("jpegImage", blob)
+    sph.set("imageWidth", libe57.IntegerNode(imf, w))
+    sph.set("imageHeight", libe57.IntegerNode(imf, h))
+    sph.set("pixelWidth", libe57.FloatNode(imf, 2 * np.pi / w))
+    sph.set("pixelHeight", libe57.FloatNode(imf, np.pi / h))
+    node.set("sphericalRepresentation", sph)
+    e57.root["images2D"].append(node)
+    blob.write(data, 0, len(data))
 
 
 def export(kind: str, run: Path, out: Path, progress=None) -> Path:

@@ -205,3 +205,26 @@ def test_colmap_model_of_cube_faces_round_trips_and_reprojects(run, tmp_path):
             x, y, point_id = im["points2d"][idx]
             assert point_id == pid and p[2] > 0
             assert np.allclose([fx * p[0] / p[2] + cx, fy * p[1] / p[2] + cy], [x, y], atol=1e-6)
+
+
+def test_e57_export_embeds_each_panorama_as_a_spherical_image(run, tmp_path):
+    import pye57
+
+    from scanbot.capture.importers.e57 import spherical_images
+
+    run_dir, _, _ = run
+    cap = run_dir / formats.RUN_CAPTURES
+    doc = formats.read_capture(cap)
+    pano = np.zeros((H, W, 3), np.uint8)
+    pano[:, : W // 2] = (250, 20, 20)  # left half red, right half blue
+    pano[:, W // 2:] = (20, 20, 250)
+    formats.write_rgb(cap / doc["scans"][0]["rgb"], pano)
+    out = tmp_path / "s.e57"
+    assert main(["export", "e57", str(run_dir), "-o", str(out)]) == 0
+    e57 = pye57.E57(str(out))
+    images = spherical_images(e57)
+    guid0 = e57.data3d[0]["guid"].value()
+    assert len(images) == 2 and images[guid0].shape == (H, W, 3)
+    assert images[guid0][:, :4, 0].mean() > 200 and images[guid0][:, -4:, 2].mean() > 200
+    sph = e57.root["images2D"][0]["sphericalRepresentation"]
+    assert sph["imageWidth"].value() == W and sph["pixelWidth"].value() == pytest.approx(2 * math.pi / W)

@@ -3,14 +3,16 @@
 Every ``data3D`` scan becomes one equirectangular RGB-D panorama: its points, in the scan's own frame (the
 file's units are metres, as the standard says), are gridded by angle onto the panorama with scanbot's
 pixel <-> ray mapping (the scan's x forward, y left, z up; azimuth from +x towards +y, elevation up), the
-nearest point winning a pixel; colour from the points' ``colorRed/Green/Blue`` (else their intensity, else
-grey). A structured scan written on that grid (row and column indices) comes back pixel for pixel.
-world_from_cam is the scan's ``pose`` (rotation quaternion w, x, y, z and translation), identity when it
-has none. ``images2D`` are not read (pye57 does not read them).
+nearest point winning a pixel; colour from the scan's ``images2D`` spherical image where one is associated
+with it (its JPEG or PNG, resized to the panorama; taken to use scanbot's column <-> azimuth mapping),
+else from the points' ``colorRed/Green/Blue``, else their intensity, else grey. A structured scan
+written on that grid comes back pixel for pixel. world_from_cam is the scan's ``pose`` (rotation
+quaternion w, x, y, z and translation), identity when it has none. Pinhole images2D are not used.
 """
 
 from __future__ import annotations
 
+import logging
 import re
 from pathlib import Path
 
@@ -19,6 +21,8 @@ import numpy as np
 from scanbot.capture.importers import RawScan
 from scanbot.errors import ScanbotError
 from scanbot.geometry import ray_to_pixel
+
+log = logging.getLogger(__name__)
 
 
 def grid_points(points: np.ndarray, colours: np.ndarray | None, width: int) -> tuple[np.ndarray, np.ndarray]:
@@ -43,6 +47,32 @@ def grid_points(points: np.ndarray, colours: np.ndarray | None, width: int) -> t
     return rgb.reshape(height, width, 3), range_m.reshape(height, width)
 
 
+def spherical_images(e57) -> dict[str, np.ndarray]:
+    """data3D guid -> the colour image of its images2D spherical representation (JPEG or PNG), if any."""
+    import io
+
+    from PIL import Image
+
+    out = {}
+    root = e57.root
+    if not root.isDefined("images2D"):
+        return out
+    images = root["images2D"]
+    for k in range(images.childCount()):
+        node = images[k]
+        if not (node.isDefined("sphericalRepresentation") and node.isDefined("associatedData3DGuid")):
+            continue
+        sph = node["sphericalRepresentation"]
+        key = "jpegImage" if sph.isDefined("jpegImage") else ("pngImage" if sph.isDefined("pngImage") else None)
+        if key is None:
+            continue
+        blob = sph[key]
+        data = np.zeros(blob.byteCount(), np.uint8)
+        blob.read(data, 0, len(data))
+        out[str(node["associatedData3DGuid"].value())] = np.asarray(Image.open(io.BytesIO(data.tobytes())).convert("RGB"))
+    return out
+
+
 def scan_file(path: Path, width: int = 2048) -> list[RawScan]:
     import pye57
 
@@ -58,6 +88,11 @@ def scan_file(path: Path, width: int = 2048) -> list[RawScan]:
         raise ScanbotError(f"{path} is not an E57 file it can read: {exc}") from None
     if count == 0:
         raise ScanbotError(f"{path} holds no data3D scans")
+    try:
+        images = spherical_images(e57)
+    except Exception as exc:  # a broken image is not a broken scan: colour from the points instead
+        log.warning("%s: its images2D cannot be read (%s); colour from the points", path, exc)
+        images = {}
     scans = []
     for k in range(count):
         header = pye57.ScanHeader(e57.data3d[k])
@@ -73,7 +108,9 @@ def scan_file(path: Path, width: int = 2048) -> list[RawScan]:
         except Exception as exc:
             raise ScanbotError(f"{path}: scan {k} ({name}): its pose cannot be read: {exc}") from None
 
-        def load(k=k, name=name):
+        guid = str(node["guid"].value()) if node.isDefined("guid") else ""
+
+        def load(k=k, name=name, image=images.get(guid)):
             try:
                 data = e57.read_scan_raw(k, ignore_unsupported_fields=True)
             except Exception as exc:
@@ -98,7 +135,12 @@ def scan_file(path: Path, width: int = 2048) -> list[RawScan]:
                 colours = np.repeat(grey[:, None], 3, axis=1)
             else:
                 colours = None
-            return grid_points(pts.astype(np.float64), colours, width)
+            rgb, range_m = grid_points(pts.astype(np.float64), colours, width)
+            if image is not None:  # the scan's spherical image, on scanbot's grid
+                import cv2
+                rgb = cv2.resize(image, (width, width // 2), interpolation=cv2.INTER_AREA
+                                 if image.shape[1] > width else cv2.INTER_LINEAR)
+            return rgb, range_m
 
         scans.append(RawScan(name, path, path, load, world_from_cam))
     return scans
