@@ -18,6 +18,7 @@ bilinear within a face, range by the nearest depth sample (never interpolated ac
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import re
@@ -57,13 +58,15 @@ FACE_ROTATIONS = np.stack([_ry(180.0) @ _FLIP @ t @ _FLIP for t in _MATTERSIM])
 _PANO = re.compile(r"^(?P<pano>.+)_skybox0_sami\.jpg$")
 
 
+@functools.lru_cache(maxsize=4)
 def face_sampling(width: int, height: int, face_px: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For every pixel of a width x height panorama: the face it looks into (H, W) int, and the face
-    pixel coordinates (u, v) (H, W) float32 of its ray (pixel centres at integer + 0.5, as the layout)."""
+    pixel coordinates (u, v) (H, W) float32 of its ray (cv2.remap's: pixel centres at integers). Computed
+    once per size: every panorama of a house shares it."""
     d_cv = pixel_rays(width, height).reshape(-1, 3) @ CV_FROM_CAM.T       # rays in the camera frame
-    local = np.einsum("kji,nj->kni", FACE_ROTATIONS, d_cv)                # face_from_camera = R^T
-    face = np.argmax(local[:, :, 2], axis=0)
-    n = local[face, np.arange(len(face))]
+    depth_along = np.stack([d_cv @ r[:, 2] for r in FACE_ROTATIONS])      # along each face's axis
+    face = np.argmax(depth_along, axis=0)
+    n = np.einsum("nj,nji->ni", d_cv, FACE_ROTATIONS[face])              # face_from_camera = R^T
     half = face_px / 2.0
     u = n[:, 0] / n[:, 2] * half + half - 0.5
     v = n[:, 1] / n[:, 2] * half + half - 0.5
