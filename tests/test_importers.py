@@ -37,6 +37,15 @@ def check_geometry(folder, true_poses):
         assert distance_to_box(pts).max() < 0.003   # 1/512 m and 1 mm quantisation
 
 
+def rt_as_2d3ds_writes_it(world_from_cam):
+    """camera_rt_matrix as the 2D-3D-S README defines it (not the importer's inverse): world -> camera in
+    the OpenCV frame, rows = the camera's x right, y down, z forward (the panorama's centre) in world
+    coordinates, t = -R c."""
+    forward, left, up = world_from_cam[:3, 0], world_from_cam[:3, 1], world_from_cam[:3, 2]
+    r = np.stack([-left, -up, forward])
+    return np.hstack([r, (-r @ world_from_cam[:3, 3])[:, None]])
+
+
 def test_2d3ds_single_and_double_underscores(tmp_path, renders):
     src = tmp_path / "pano"
     for sub in ("rgb", "depth", "pose"):
@@ -49,7 +58,7 @@ def test_2d3ds_single_and_double_underscores(tmp_path, renders):
         raw[0, 0] = 65535  # a missing return
         Image.fromarray(raw).save(src / "depth" / (name.format("depth") + ".png"))
         (src / "pose" / (name.format("pose") + ".json")).write_text(json.dumps(
-            {"camera_rt_matrix": s2d3ds.cam_to_rt(pose).tolist(), "camera_location": pose[:3, 3].tolist()}))
+            {"camera_rt_matrix": rt_as_2d3ds_writes_it(pose).tolist(), "camera_location": pose[:3, 3].tolist()}))
     path, skipped = write_import(s2d3ds.scan_folder(src), tmp_path / "cap", {"kind": "2d3ds"})
     assert skipped == []
     check_geometry(tmp_path / "cap", POSES)
@@ -152,7 +161,7 @@ def test_a_2d3ds_pose_with_a_singular_rotation_skips_that_scan_with_its_reason(t
         rgb, rng_m = renders[0]
         Image.fromarray(rgb).save(src / "rgb" / f"{name}_domain_rgb.png")
         Image.fromarray(np.rint(rng_m * 512).astype(np.uint16)).save(src / "depth" / f"{name}_domain_depth.png")
-        rt = s2d3ds.cam_to_rt(POSES[0]) if k == 0 else np.zeros((3, 4))
+        rt = rt_as_2d3ds_writes_it(POSES[0]) if k == 0 else np.zeros((3, 4))
         (src / "pose" / f"{name}_domain_pose.json").write_text(json.dumps({"camera_rt_matrix": rt.tolist()}))
     path, skipped = write_import(s2d3ds.scan_folder(src), tmp_path / "cap", {"kind": "2d3ds"})
     assert len(skipped) == 1 and "not a rotation" in skipped[0] and "camera_b" in skipped[0]

@@ -48,12 +48,6 @@ def pose_from_json(path: Path) -> np.ndarray:
     return world_from_cv @ CV_FROM_CAM
 
 
-def cam_to_rt(world_from_cam: np.ndarray) -> np.ndarray:
-    """The inverse conversion (for writing test folders): scanbot pose -> camera_rt_matrix (3x4)."""
-    world_from_cv = world_from_cam @ np.linalg.inv(CV_FROM_CAM)
-    return np.linalg.inv(world_from_cv)[:3, :]
-
-
 def scan_folder(src: Path) -> list[RawScan]:
     src = Path(src)
     found: dict[str, dict[str, Path]] = {}
