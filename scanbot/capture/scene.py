@@ -380,7 +380,8 @@ def save_scene(scene: Scene, path: str | Path) -> Path:
         with atomic_path(path.with_name(f"{path.stem}_texture_{k}.png")) as tmp:
             Image.fromarray(scene.textures[k]).save(tmp, compress_level=1)
 
-    # the PNGs encode in threads (Pillow's encoder runs outside the GIL) while the PLY is written
+    # the PNGs encode in threads (Pillow's encoder runs outside the GIL) while the PLY is written; the PLY
+    # is renamed into place last
     pool = ThreadPoolExecutor(max_workers=os.cpu_count() or 1)
     pngs = [pool.submit(write_png, k) for k in range(len(scene.textures))] if textured else []
     if textured:
@@ -407,13 +408,14 @@ def save_scene(scene: Scene, path: str | Path) -> Path:
     if textured:
         face["texnumber"] = (np.zeros(m, np.int32) if scene.face_texture is None else scene.face_texture)
     try:
-        with atomic_path(path) as tmp, open(tmp, "wb") as f:
-            f.write(("\n".join(header) + "\n").encode())
-            f.write(vert.tobytes())
-            f.write(face.tobytes())
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                f.write(("\n".join(header) + "\n").encode())
+                f.write(vert.tobytes())
+                f.write(face.tobytes())
+            for png in pngs:  # the PLY appears only once its textures are all written: a scene is done
+                png.result()  # when its PLY exists (raises what a texture write raised)
     finally:
-        for png in pngs:
-            png.result()  # raises what a texture write raised
         pool.shutdown()
     return path
 
