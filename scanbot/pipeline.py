@@ -52,8 +52,8 @@ STAGES = ("plan", "scene", "capture", "recon", "report")
 
 def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | None = None,
                   world: Path | None = None, captures: Path | None = None, overwrite: bool = False,
-                  image: Path | None = None, model_path: tuple[str | Path, ...] = (), progress: Callable[[str, int, int], None] | None = None,
-                  executor: Executor | None = None) -> dict:
+                  image: Path | None = None, model_path: tuple[str | Path, ...] = (),
+                  progress: Callable[[str, int, int], None] | None = None, executor: Executor | None = None) -> dict:
     """Run every stage that is not done yet. Returns the final summary (also in report.json).
     Rendering, cloud preparation, registration and fusion tiles run through ``executor``
     (default: this process)."""
@@ -119,7 +119,7 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
 
     def do_scene():
         if scene is not None:
-            sc = load_scene(scene)
+            sc = load_scene(scene, model_path=model_path)
         elif world is not None:
             sc = scene_from_world(world, model_path=model_path)
         else:
