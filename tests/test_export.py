@@ -228,3 +228,11 @@ def test_e57_export_embeds_each_panorama_as_a_spherical_image(run, tmp_path):
     assert images[guid0][:, :4, 0].mean() > 200 and images[guid0][:, -4:, 2].mean() > 200
     sph = e57.root["images2D"][0]["sphericalRepresentation"]
     assert sph["imageWidth"].value() == W and sph["pixelWidth"].value() == pytest.approx(2 * math.pi / W)
+
+
+def test_a_file_that_is_not_e57_is_a_one_line_error(tmp_path, capfd):
+    bad = tmp_path / "bad.e57"
+    bad.write_bytes(b"not an e57 file at all")
+    assert main(["capture", "import", "e57", str(bad), "-o", str(tmp_path / "cap")]) == 2
+    err = capfd.readouterr().err
+    assert "is not an E57 file" in err and len(err.strip().splitlines()) == 1

@@ -12,8 +12,11 @@ quaternion w, x, y, z and translation), identity when it has none. Pinhole image
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +76,20 @@ def spherical_images(e57) -> dict[str, np.ndarray]:
     return out
 
 
+@contextlib.contextmanager
+def _native_stderr_silenced():
+    """Route file descriptor 2 to /dev/null for the block (C++ libraries write there directly)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def scan_file(path: Path, width: int = 2048) -> list[RawScan]:
     import pye57
 
@@ -82,10 +99,11 @@ def scan_file(path: Path, width: int = 2048) -> list[RawScan]:
     if width < 16 or width % 2:
         raise ScanbotError(f"--width must be an even number of pixels >= 16, got {width}")
     try:
-        e57 = pye57.E57(str(path))
-        count = e57.scan_count
+        with _native_stderr_silenced():  # libE57Format prints its own debug trace on a bad file
+            e57 = pye57.E57(str(path))
+            count = e57.scan_count
     except Exception as exc:  # libE57Format raises its own exception types
-        raise ScanbotError(f"{path} is not an E57 file it can read: {exc}") from None
+        raise ScanbotError(f"{path} is not an E57 file it can read: {str(exc).splitlines()[0]}") from None
     if count == 0:
         raise ScanbotError(f"{path} holds no data3D scans")
     try:
