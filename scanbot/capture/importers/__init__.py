@@ -4,7 +4,9 @@
 from __future__ import annotations
 
 import logging
+import os
 import re
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -57,43 +59,60 @@ def ordered(scans: list[RawScan], order_file: Path | None) -> list[RawScan]:
     return [by_id[i] for i in ids]
 
 
+def _load(scan: RawScan):
+    try:
+        return scan.load()
+    except ScanbotError as exc:
+        return exc
+
+
 def write_import(scans: list[RawScan], out: Path, source: dict, order_file: Path | None = None) -> tuple[Path, list[str]]:
     """Convert the scans that load, in ``ordered`` order; returns capture.json's path and the
-    ``file: reason`` of the rest."""
+    ``file: reason`` of the rest. Scans are read and their images written in threads (decoding, resampling
+    and PNG encoding run outside the GIL), a few at a time; the checks and capture.json stay in order."""
     out = Path(out)
     scans = ordered(scans, order_file)
     (out / formats.RGB_DIR).mkdir(parents=True, exist_ok=True)
     (out / formats.DEPTH_DIR).mkdir(parents=True, exist_ok=True)
     doc, skipped, size = None, [], None
-    for s in scans:
-        try:
-            rgb, depth = s.load()
-            if depth is not None and rgb.shape[:2] != depth.shape:
-                raise ScanbotError(f"{s.depth_path}: depth is {depth.shape[1]}x{depth.shape[0]} but its colour "
-                                   f"image {s.rgb_path.name} is {rgb.shape[1]}x{rgb.shape[0]}")
-            if rgb.shape[1] != 2 * rgb.shape[0]:
-                raise ScanbotError(f"{s.rgb_path}: an equirectangular panorama is twice as wide as high, "
-                                   f"got {rgb.shape[1]}x{rgb.shape[0]}")
-            if size is not None and rgb.shape[:2] != size:
-                raise ScanbotError(f"{s.rgb_path}: {rgb.shape[1]}x{rgb.shape[0]}, but the first scan is "
-                                   f"{size[1]}x{size[0]}")
-            if s.world_from_cam is None:
-                raise ScanbotError(f"{s.rgb_path}: no pose for this scan")
-        except ScanbotError as exc:
-            skipped.append(str(exc))
-            log.warning("skipping a scan: %s", exc)
-            continue
-        size = rgb.shape[:2]
-        if doc is None:
-            doc = formats.capture_header(rgb.shape[1], rgb.shape[0])
-        entry = formats.scan_entry(s.scan_id, s.world_from_cam)
-        formats.write_rgb(out / entry["rgb"], rgb)
-        if depth is None:
-            entry["depth"] = None
-            log.warning("scan %s has no depth: imported colour-only (recon cannot use it)", s.scan_id)
-        else:
-            formats.write_depth_png(out / entry["depth"], depth)
-        doc["scans"].append(entry)
+    workers = os.cpu_count() or 1
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for start in range(0, len(scans), 2 * workers):  # a bounded number of panoramas in memory
+            chunk = scans[start:start + 2 * workers]
+            writes = []
+            for s, got in zip(chunk, pool.map(_load, chunk)):
+                try:
+                    if isinstance(got, ScanbotError):
+                        raise got
+                    rgb, depth = got
+                    if depth is not None and rgb.shape[:2] != depth.shape:
+                        raise ScanbotError(f"{s.depth_path}: depth is {depth.shape[1]}x{depth.shape[0]} but its "
+                                           f"colour image {s.rgb_path.name} is {rgb.shape[1]}x{rgb.shape[0]}")
+                    if rgb.shape[1] != 2 * rgb.shape[0]:
+                        raise ScanbotError(f"{s.rgb_path}: an equirectangular panorama is twice as wide as high, "
+                                           f"got {rgb.shape[1]}x{rgb.shape[0]}")
+                    if size is not None and rgb.shape[:2] != size:
+                        raise ScanbotError(f"{s.rgb_path}: {rgb.shape[1]}x{rgb.shape[0]}, but the first scan is "
+                                           f"{size[1]}x{size[0]}")
+                    if s.world_from_cam is None:
+                        raise ScanbotError(f"{s.rgb_path}: no pose for this scan")
+                except ScanbotError as exc:
+                    skipped.append(str(exc))
+                    log.warning("skipping a scan: %s", exc)
+                    continue
+                size = rgb.shape[:2]
+                if doc is None:
+                    doc = formats.capture_header(rgb.shape[1], rgb.shape[0])
+                entry = formats.scan_entry(s.scan_id, s.world_from_cam)
+                writes.append(pool.submit(formats.write_rgb, out / entry["rgb"], rgb))
+                if depth is None:
+                    entry["depth"] = None
+                    log.warning("scan %s has no depth: imported colour-only (recon cannot use it)", s.scan_id)
+                else:
+                    writes.append(pool.submit(formats.write_depth_png, out / entry["depth"], depth))
+                doc["scans"].append(entry)
+            for w in writes:
+                w.result()
     if doc is None:
         raise ScanbotError("no scan could be imported: " + (skipped[0] if skipped else "the folder holds none"))
     doc["source"] = {**source, "skipped": skipped}

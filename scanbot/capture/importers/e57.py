@@ -17,6 +17,7 @@ import logging
 import os
 import re
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -112,6 +113,7 @@ def scan_file(path: Path, width: int = 2048) -> list[RawScan]:
         log.warning("%s: its images2D cannot be read (%s); colour from the points", path, exc)
         images = {}
     scans = []
+    lock = threading.Lock()
     for k in range(count):
         header = pye57.ScanHeader(e57.data3d[k])
         node = header.node
@@ -130,7 +132,8 @@ def scan_file(path: Path, width: int = 2048) -> list[RawScan]:
 
         def load(k=k, name=name, image=images.get(guid)):
             try:
-                data = e57.read_scan_raw(k, ignore_unsupported_fields=True)
+                with lock:  # libE57Format's file handle is not shared safely between threads
+                    data = e57.read_scan_raw(k, ignore_unsupported_fields=True)
             except Exception as exc:
                 raise ScanbotError(f"{path}: scan {k} ({name}) cannot be read: {exc}") from None
             if "cartesianX" in data:
