@@ -84,12 +84,6 @@ class GridMap:
         ix, iy = np.asarray(ix), np.asarray(iy)
         return (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
 
-    def extent_m(self) -> tuple[float, float, float, float]:
-        """(xmin, xmax, ymin, ymax) of the grid in its own axis-aligned frame (yaw ignored), metres."""
-        h, w = self.shape
-        return (self.origin_x_m, self.origin_x_m + w * self.resolution_m,
-                self.origin_y_m, self.origin_y_m + h * self.resolution_m)
-
 
 # --------------------------------------------------------------------------- reading
 

@@ -28,8 +28,9 @@ from scipy import ndimage, sparse
 from scanbot.gridmap import GridMap
 from scanbot.plan.bound import lower_bound
 from scanbot.plan.config import PlanConfig
+from scanbot.plan.hop import HopRule, within
 from scanbot.plan.region import EIGHT, Region
-from scanbot.plan.visibility import VisibilityKernel, add_counts, segments_clear, transpose_sets
+from scanbot.plan.visibility import VisibilityKernel, add_counts, transpose_sets
 
 log = logging.getLogger(__name__)
 
@@ -98,7 +99,7 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     # the hop region H on the lattice: candidates within max hop and in sight of a chosen viewpoint
     cand_mask = np.zeros((h, w), dtype=bool)
     cand_mask[ciy, cix] = True
-    hop = VisibilityKernel(free, cand_mask, config.max_hop_m / res)
+    hop = HopRule.of_grid(grid, config.max_hop_m).region_kernel(cand_mask)
     cand_id = np.full(h * w, -1, dtype=np.int64)
     cand_id[ciy * w + cix] = np.arange(n_c)
     lat_shape = ((h + s - 1) // s, (w + s - 1) // s)
@@ -214,22 +215,6 @@ def _bfs(drivable, ix, iy):
     return dist
 
 
-def hop_adjacency(grid: GridMap, config: PlanConfig, cells: np.ndarray) -> sparse.csr_matrix:
-    """G_v: symmetric (V, V) matrix of Euclidean lengths (m) between viewpoints within max hop and in
-    line of sight through free cells."""
-    n = len(cells)
-    if n < 2:
-        return sparse.csr_matrix((n, n))
-    i, j = np.triu_indices(n, 1)
-    d = np.hypot(*(cells[i] - cells[j]).T) * grid.resolution_m
-    close = d <= config.max_hop_m + 1e-9
-    i, j, d = i[close], j[close], d[close]
-    ok = segments_clear(grid.free, cells[i, 0], cells[i, 1], cells[j, 0], cells[j, 1])
-    i, j, d = i[ok], j[ok], d[ok]
-    m = sparse.coo_matrix((np.r_[d, d], (np.r_[i, j], np.r_[j, i])), shape=(n, n))
-    return m.tocsr()
-
-
 def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: sparse.csr_matrix,
             chosen: np.ndarray, cix, ciy, clearance: np.ndarray, seen_count: np.ndarray,
             gain: np.ndarray, slack: int) -> np.ndarray:
@@ -248,17 +233,17 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
     def cells_of(k: int) -> np.ndarray:
         return S.indices[S.indptr[k]:S.indptr[k + 1]]
 
-    res = grid.resolution_m
-    hop_cells2 = (config.max_hop_m / res) ** 2 + 1e-9
+    rule = HopRule.of_grid(grid, config.max_hop_m)
     edge: dict[tuple[int, int], bool] = {}  # hop-rule links between candidates, checked once
 
     def linked(a: int, others: list[int]) -> list[int]:
         o = np.asarray(others, dtype=np.int64)
-        near = o[(cix[o] - cix[a]) ** 2 + (ciy[o] - ciy[a]) ** 2 <= hop_cells2]
+        near = o[within(rule.distance_m(np.stack([cix[o], ciy[o]], axis=1), [[cix[a], ciy[a]]]), rule.max_hop_m)]
         todo = [b for b in near if (min(a, b), max(a, b)) not in edge]
         if todo:
             t = np.asarray(todo, dtype=np.int64)
-            ok = segments_clear(grid.free, np.full(len(t), cix[a]), np.full(len(t), ciy[a]), cix[t], ciy[t])
+            ok = rule.linked(np.stack([np.full(len(t), cix[a]), np.full(len(t), ciy[a])], axis=1),
+                             np.stack([cix[t], ciy[t]], axis=1))
             for b, v in zip(todo, ok):
                 edge[(min(a, b), max(a, b))] = bool(v)
         return [int(b) for b in near if edge[(min(a, b), max(a, b))]]

@@ -27,12 +27,35 @@ def map_rgb(grid: GridMap, seen: np.ndarray | None = None, cleaning=None) -> np.
     return img
 
 
+def draw_map(ax, grid: GridMap, img: np.ndarray, crop_to_known: bool = True) -> None:
+    """Draw ``img`` (H, W, 3, in grid order, e.g. ``map_rgb``) on a matplotlib axis in map-frame metres:
+    cell (ix, iy) lands on ``grid.cell_to_world(ix, iy)``, turned by the origin's yaw, so that anything
+    drawn at map-frame coordinates (viewpoints, poses) sits on its cell. With ``crop_to_known`` the
+    view is cropped to the known cells (two cells of margin)."""
+    from matplotlib.transforms import Affine2D
+
+    h, w = grid.shape
+    res = grid.resolution_m
+    im = ax.imshow(img, origin="lower", extent=(0.0, w * res, 0.0, h * res), interpolation="nearest")
+    im.set_transform(Affine2D().rotate(grid.origin_yaw_rad).translate(grid.origin_x_m, grid.origin_y_m)
+                     + ax.transData)
+    known = ~grid.unknown if crop_to_known else np.ones(grid.shape, dtype=bool)
+    iy, ix = np.nonzero(known) if known.any() else (np.array([0, h - 1]), np.array([0, w - 1]))
+    # the corners of the known cells' bounding box (cell edges, two cells of margin) in the map frame
+    u = np.array([ix.min() - 2.5, ix.max() + 2.5])
+    v = np.array([iy.min() - 2.5, iy.max() + 2.5])
+    uu, vv = np.meshgrid(u, v)
+    cx, cy = grid.cell_to_world(uu.ravel(), vv.ravel())
+    ax.set_xlim(cx.min(), cx.max())
+    ax.set_ylim(cy.min(), cy.max())
+    ax.set_aspect("equal")
+
+
 def draw_on(ax, grid: GridMap, xy: np.ndarray, kinds: list[str], legs: list[np.ndarray],
             seen: np.ndarray | None, title: str, numbers: bool = True, approach=None, cleaning=None) -> None:
-    """Draw one plan on a matplotlib axis, in map-frame metres (yaw shown as in the grid's own frame).
+    """Draw one plan on a matplotlib axis, in map-frame metres (the map turned by its origin's yaw).
     ``grid`` is the map as given; ``cleaning`` (or None) marks what map cleaning changed."""
-    x0, x1, y0, y1 = grid.extent_m()
-    ax.imshow(map_rgb(grid, seen, cleaning), origin="lower", extent=(x0, x1, y0, y1), interpolation="nearest")
+    draw_map(ax, grid, map_rgb(grid, seen, cleaning))
     if cleaning is not None and cleaning.cleaned_cells:
         a = grid.resolution_m ** 2
         if cleaning.dropped.any():
@@ -55,15 +78,6 @@ def draw_on(ax, grid: GridMap, xy: np.ndarray, kinds: list[str], legs: list[np.n
             for k, (x, y) in enumerate(xy):
                 ax.annotate(str(k), (x, y), xytext=(2, 2), textcoords="offset points", fontsize=5,
                             color="#7a0000", zorder=5)
-    # crop to the known part of the map
-    known = ~grid.unknown
-    if known.any():
-        iy, ix = np.nonzero(known)
-        cx0, cy0 = grid.cell_to_world(ix.min() - 2, iy.min() - 2)
-        cx1, cy1 = grid.cell_to_world(ix.max() + 2, iy.max() + 2)
-        if grid.origin_yaw_rad == 0:
-            ax.set_xlim(min(cx0, cx1), max(cx0, cx1))
-            ax.set_ylim(min(cy0, cy1), max(cy0, cy1))
     ax.set_title(title, fontsize=8)
     ax.set_aspect("equal")
     ax.tick_params(labelsize=6)
@@ -80,7 +94,8 @@ def save_plan_figure(grid: GridMap, plan, path: str | Path) -> Path:
              f"est. {m['est_scan_time_s'] / 60:.0f} min")
     known = ~grid.unknown
     iy, ix = np.nonzero(known) if known.any() else (np.array([0, grid.shape[0]]), np.array([0, grid.shape[1]]))
-    aspect = (iy.max() - iy.min() + 4) / max(ix.max() - ix.min() + 4, 1)
+    cx, cy = grid.cell_to_world(np.r_[ix.min(), ix.min(), ix.max(), ix.max()], np.r_[iy.min(), iy.max(), iy.min(), iy.max()])
+    aspect = (np.ptp(cy) + 4 * grid.resolution_m) / max(np.ptp(cx) + 4 * grid.resolution_m, grid.resolution_m)
     fig, ax = plt.subplots(figsize=(8, float(np.clip(8 * aspect + 0.8, 3, 12))), dpi=150)
     draw_on(ax, grid, plan.xy_m, [v.kind for v in plan.viewpoints], plan.legs, plan.seen, title,
             approach=plan.approach, cleaning=plan.cleaning)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from scanbot.gridmap import GridMap
+from scanbot.plan.hop import HopRule
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.region import Region
 from scanbot.plan.visibility import VisibilityKernel, segment_clear
@@ -29,17 +30,8 @@ def seen_cells(grid: GridMap, targets: np.ndarray, cells: np.ndarray, scan_range
 
 
 def hop_violations(grid: GridMap, cells: np.ndarray, max_hop_m: float) -> list[int]:
-    """Visit-order indices k >= 1 with no earlier viewpoint within max hop and in line of sight."""
-    bad = []
-    res = grid.resolution_m
-    for k in range(1, len(cells)):
-        d = np.hypot(*(cells[:k] - cells[k]).T) * res
-        near = np.flatnonzero(d <= max_hop_m + 1e-9)
-        inside = bool(grid.contains(cells[k, 0], cells[k, 1]))
-        if not inside or not any(grid.contains(*cells[j]) and segment_clear(grid.free, *cells[j], *cells[k])
-                                 for j in near):
-            bad.append(k)
-    return bad
+    """Visit-order indices k >= 1 with no earlier viewpoint within max hop and in line of sight (plan/hop.py)."""
+    return HopRule.of_grid(grid, max_hop_m).violations(cells)
 
 
 def leg_collisions(grid: GridMap, drivable: np.ndarray, legs_m: list[np.ndarray]) -> list[int]:

@@ -29,9 +29,9 @@ from scipy.spatial import Delaunay, QhullError, cKDTree
 from scanbot.errors import PlanError
 from scanbot.gridmap import GridMap
 from scanbot.plan.config import PlanConfig
-from scanbot.plan.cover import hop_adjacency
+from scanbot.plan.hop import HopRule, within
 from scanbot.plan.paths import PathFinder, polyline_length_cells
-from scanbot.plan.visibility import segment_clear, segments_clear
+from scanbot.plan.visibility import segments_clear
 
 log = logging.getLogger(__name__)
 
@@ -146,7 +146,7 @@ class Roadmap:
     gr: sparse.csr_matrix
 
 
-def _steiner_chain(grid: GridMap, drivable: np.ndarray, config: PlanConfig, a, b):
+def _steiner_chain(grid: GridMap, drivable: np.ndarray, config: PlanConfig, rule: HopRule, a, b):
     """Cells strictly between a and b, evenly spaced and snapped, so that every hop is <= max hop and
     in sight. None if no such chain of <= 16 nodes stays on drivable cells."""
     res = grid.resolution_m
@@ -159,16 +159,15 @@ def _steiner_chain(grid: GridMap, drivable: np.ndarray, config: PlanConfig, a, b
         t = np.arange(1, k + 1) / (k + 1)
         mid = np.rint(np.asarray(a)[None, :] + t[:, None] * (np.asarray(b) - np.asarray(a))[None, :]).astype(np.int64)
         chain = np.vstack([np.asarray(a)[None], mid, np.asarray(b)[None]]).astype(np.int64)
-        d = np.hypot(*np.diff(chain, axis=0).T) * res
-        if (d <= config.max_hop_m + 1e-9).all() and drivable[mid[:, 1], mid[:, 0]].all() and all(
-                segment_clear(grid.free, *chain[i], *chain[i + 1]) for i in range(len(chain) - 1)):
+        if drivable[mid[:, 1], mid[:, 0]].all() and rule.linked(chain[:-1], chain[1:]).all():
             return mid
     return None
 
 
 def build_roadmap(grid: GridMap, drivable: np.ndarray, config: PlanConfig, cells: np.ndarray) -> Roadmap:
     v = len(cells)
-    gv = hop_adjacency(grid, config, cells).tocoo()
+    rule = HopRule.of_grid(grid, config.max_hop_m)
+    gv = rule.adjacency(cells).tocoo()
     rows, cols, vals = list(gv.row), list(gv.col), list(gv.data)
     node_cells = [tuple(c) for c in cells]
     res = grid.resolution_m
@@ -186,13 +185,13 @@ def build_roadmap(grid: GridMap, drivable: np.ndarray, config: PlanConfig, cells
     if edges:
         e = np.array(edges)
         d = np.hypot(*(cells[e[:, 0]] - cells[e[:, 1]]).T) * res
-        keep = (d > config.max_hop_m + 1e-9) & (d <= config.roadmap_max_edge_m + 1e-9)
+        keep = ~within(d, config.max_hop_m) & (d <= config.roadmap_max_edge_m + 1e-9)
         e = e[keep]
         if len(e):
             ok = segments_clear(drivable, cells[e[:, 0], 0], cells[e[:, 0], 1], cells[e[:, 1], 0], cells[e[:, 1], 1])
             e = e[ok]
         for i, j in e:
-            mid = _steiner_chain(grid, drivable, config, cells[i], cells[j])
+            mid = _steiner_chain(grid, drivable, config, rule, cells[i], cells[j])
             if mid is None:
                 continue
             ids = [int(i)]
@@ -231,13 +230,10 @@ def repair_order(grid: GridMap, config: PlanConfig, roadmap: Roadmap, order: lis
     done = np.zeros(len(cells), dtype=bool)
     stats = {"detours_v": 0, "detours_r": 0, "unrepaired": 0}
 
+    rule = HopRule.of_grid(grid, config.max_hop_m)
+
     def hop_ok(node: int) -> bool:
-        if not scanned:
-            return True
-        prev = cells[scanned]
-        d = np.hypot(*(prev - cells[node]).T) * res
-        near = np.flatnonzero(d <= config.max_hop_m + 1e-9)
-        return any(segment_clear(grid.free, *cells[p], *cells[node]) for p in np.asarray(scanned)[near])
+        return not scanned or rule.linked_to_any(cells[node], cells[scanned])
 
     def psi(path: list[int]) -> float:
         length = float(np.hypot(*np.diff(cells[path], axis=0).T).sum()) * res

@@ -24,6 +24,7 @@ from typing import Callable
 import numpy as np
 
 from scanbot.geometry import invert
+from scanbot.plan import hop
 from scanbot.recon.config import ReconConfig
 from scanbot.recon.posegraph import optimise, prior_information
 from scanbot.recon.register import PairRecord
@@ -197,7 +198,7 @@ def register_all(ids: list[str], priors: list[np.ndarray], driven_m: list[float]
                 d = float(np.linalg.norm(pos[s] - pos[t]))
                 rec = PairRecord(s, t, ids[s], ids[t], consecutive=(s - t == 1), prior_distance_m=d,
                                  line_of_sight=los, round=rnd)
-                jobs.append((rec, start, gate, d <= max_hop_m))
+                jobs.append((rec, start, gate, bool(hop.within(np.linalg.norm(pos[s, :2] - pos[t, :2]), max_hop_m))))
         if not jobs:
             break
         before = len(reg.kept())

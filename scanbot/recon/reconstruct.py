@@ -23,6 +23,7 @@ import numpy as np
 from scanbot import formats
 from scanbot.errors import ScanbotError
 from scanbot.executor import Executor, LocalExecutor
+from scanbot.plan import hop
 from scanbot.recon.clouds import CloudStore, cloud_from_images
 from scanbot.recon.config import ReconConfig
 from scanbot.recon.register import PairRecord, register_pair
@@ -42,26 +43,27 @@ class Reconstruction:
     mesh_path: Path | None
 
 
-def _map_for_plan(plan_doc: dict | None):
-    """The plan's occupancy map, to test line of sight between scans (None when it cannot be read)."""
+def hop_rule_of_plan(plan_doc: dict | None, max_hop_m: float):
+    """The plan's hop rule (plan/hop.py) on the map the plan was made on (cleaned as the plan says),
+    to test line of sight between scans; None when there is no plan or its map cannot be read."""
     if not plan_doc or not plan_doc.get("map"):
         return None
     from scanbot.gridmap import load_map
+    from scanbot.plan.config import PlanConfig
+    from scanbot.plan.hop import HopRule
+    from scanbot.plan.planner import working_map
     try:
-        return load_map(plan_doc["map"])
+        grid = load_map(plan_doc["map"])
+        grid, _ = working_map(grid, PlanConfig.from_dict(plan_doc.get("params") or {}))
     except ScanbotError as exc:
         log.warning("line of sight unknown: %s", exc)
         return None
+    return HopRule.of_grid(grid, max_hop_m)
 
 
-def line_of_sight(grid, a_xy, b_xy) -> bool | None:
-    if grid is None:
-        return None
-    from scanbot.plan.visibility import segment_clear
-    (ax, bx), (ay, by) = grid.world_to_cell([a_xy[0], b_xy[0]], [a_xy[1], b_xy[1]])
-    if not (grid.contains(ax, ay) and grid.contains(bx, by)):
-        return False
-    return bool(segment_clear(grid.free, int(ax), int(ay), int(bx), int(by)))
+def line_of_sight(rule, a_xy, b_xy) -> bool | None:
+    """In sight on the plan's map; None when there is no map (nothing is known)."""
+    return None if rule is None else rule.in_sight_xy(a_xy, b_xy)
 
 
 def _prepare_job(args) -> tuple[str, int, float]:
@@ -91,19 +93,13 @@ def _register_job(args) -> PairRecord:
                          trust_init=gate is not None, features=feats, step_m=step_m)
 
 
-def plan_hop_pairs(plan_doc: dict | None, n: int, grid, max_hop_m: float) -> dict[tuple[int, int], float]:
+def plan_hop_pairs(plan_doc: dict | None, n: int, rule) -> dict[tuple[int, int], float]:
     """The pairs the plan's hop rule speaks of: viewpoints within the hop limit and in sight on the map,
-    {(later, earlier): distance}; empty when the capture is not the plan's tour."""
+    {(later, earlier): distance}; empty when the capture is not the plan's tour or there is no map."""
     vps = (plan_doc or {}).get("viewpoints") or []
-    if len(vps) != n:
+    if len(vps) != n or rule is None:
         return {}
-    xy = np.array([[v["x"], v["y"]] for v in vps], dtype=float)
-    out = {}
-    for s in range(n):
-        for t in np.flatnonzero(np.linalg.norm(xy[:s] - xy[s], axis=1) <= max_hop_m):
-            if line_of_sight(grid, xy[s], xy[t]) is not False:
-                out[(s, int(t))] = float(np.linalg.norm(xy[s] - xy[t]))
-    return out
+    return rule.pairs_xy(np.array([[v["x"], v["y"]] for v in vps], dtype=float))
 
 
 def verdict_of(records: list[PairRecord], ids: list[str], max_hop_m: float, connected: list[int],
@@ -115,14 +111,14 @@ def verdict_of(records: list[PairRecord], ids: list[str], max_hop_m: float, conn
     n = len(ids)
     kept = [r for r in records if r.accepted and not r.pruned]
 
-    def distance(r) -> float:
+    def distance(r) -> float:  # in the map plane, as the hop rule measures
         if r.source_idx in poses and r.target_idx in poses:
-            return float(np.linalg.norm(poses[r.source_idx][:3, 3] - poses[r.target_idx][:3, 3]))
+            return float(np.linalg.norm(poses[r.source_idx][:2, 3] - poses[r.target_idx][:2, 3]))
         return r.prior_distance_m
 
     by_key = {(r.source_idx, r.target_idx): r for r in records}
     failed = {(r.source_idx, r.target_idx): (distance(r), r.reason) for r in records
-              if distance(r) <= max_hop_m and r.line_of_sight is not False and not (r.accepted and not r.pruned)}
+              if hop.within(distance(r), max_hop_m) and r.line_of_sight is not False and not (r.accepted and not r.pruned)}
     for key, d in (plan_pairs or {}).items():
         r = by_key.get(key)
         if r is None:
@@ -214,7 +210,7 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
 
     t0 = time.perf_counter()
     # line of sight needs the map frame: priors from features are in scan 0's frame
-    grid = _map_for_plan(plan_doc) if config.priors == "capture" else None
+    rule = hop_rule_of_plan(plan_doc, max_hop) if config.priors == "capture" else None
     done = [0]
 
     def run_pairs(jobs):
@@ -229,13 +225,13 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
         return out_records
 
     reg = register_all(ids, priors, driven, Drift.of_capture(cap, config), config, run_pairs,
-                       lambda a, b: line_of_sight(grid, a, b), max_hop, radius, trust_priors=trust)
+                       lambda a, b: line_of_sight(rule, a, b), max_hop, radius, trust_priors=trust)
     timings["registration_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     poses, connected = reg.final()
     records = sorted(reg.records.values(), key=lambda r: (r.source_idx, r.target_idx))
-    verdict = verdict_of(records, ids, max_hop, connected, poses, plan_hop_pairs(plan_doc, len(ids), grid, max_hop))
+    verdict = verdict_of(records, ids, max_hop, connected, poses, plan_hop_pairs(plan_doc, len(ids), rule))
     if colour_only:  # scans recon could not use are scans the model lacks
         verdict.update(colour_only=colour_only, all_connected=False)
     timings["pose_graph_s"] = time.perf_counter() - t0

@@ -72,11 +72,10 @@ def overlap_graph_png(grid, poses: dict[int, np.ndarray], pairs: list[dict], tit
     import matplotlib.pyplot as plt
     from matplotlib import colormaps
 
-    from scanbot.plan.figure import map_rgb
+    from scanbot.plan.figure import draw_map, map_rgb
     fig, ax = plt.subplots(figsize=(7, 6))
     if grid is not None:
-        x0, x1, y0, y1 = grid.extent_m()
-        ax.imshow(map_rgb(grid), origin="lower", extent=(x0, x1, y0, y1), interpolation="nearest")
+        draw_map(ax, grid, map_rgb(grid))
     cmap = colormaps["viridis"]
     for p in pairs:
         a, b = poses.get(p["source_idx"]), poses.get(p["target_idx"])
