@@ -74,10 +74,10 @@ def runs_of(case: str, seeds: list[int]):
                 yield (f"office {w:g} x {h:g} m, seed {seed}", office_floor(w, h, seed=seed), None,
                        replace(CAPTURE_PRESETS["default"], seed=seed, **DEMO), rc, None)
     elif case == "real-like":
-        yield ("office.yaml, real-like", ROOT / "data" / "office.yaml", None,
+        yield ("office.yaml, real-like", ROOT / "scanbot" / "data" / "office.yaml", None,
                replace(CAPTURE_PRESETS["real-like"], seed=1), rc, None)
     elif case == "visual":
-        yield ("office.yaml, --priors visual", ROOT / "data" / "office.yaml", None,
+        yield ("office.yaml, --priors visual", ROOT / "scanbot" / "data" / "office.yaml", None,
                replace(CAPTURE_PRESETS["default"], seed=1, **DEMO), replace(rc, priors="visual"), None)
 
 

@@ -68,10 +68,28 @@ class Run:
     wall_s: float = 0.0
 
 
-def default_maps() -> list[Path]:
-    """The paper's six maps in ../shared/data/explore_bench/maps/paper/, when present."""
-    here = Path(__file__).resolve().parents[2] / "shared" / "data" / "explore_bench" / "maps" / "paper"
-    return sorted(here.glob("*.yaml")) if here.is_dir() else []
+EXPLORE_BENCH_ENV = "SCANBOT_EXPLORE_BENCH"
+"""Environment variable naming the Explore-Bench folder (with maps/paper/ and worlds/), as --explore-bench does."""
+
+
+def explore_bench(folder: str | Path | None = None) -> Path:
+    """The Explore-Bench folder: ``folder`` (--explore-bench), else $SCANBOT_EXPLORE_BENCH; a one-line
+    error when neither is given or it lacks maps/paper/."""
+    import os
+    given = folder or os.environ.get(EXPLORE_BENCH_ENV)
+    if not given:
+        raise ScanbotError("the paper's maps and worlds are not bundled (their licence is unstated): pass "
+                           f"--explore-bench DIR, the Explore-Bench folder with maps/paper/ and worlds/, or set "
+                           f"{EXPLORE_BENCH_ENV}")
+    root = Path(given)
+    if not (root / "maps" / "paper").is_dir():
+        raise ScanbotError(f"Explore-Bench folder {root} has no maps/paper/ (from --explore-bench or {EXPLORE_BENCH_ENV})")
+    return root
+
+
+def default_maps(folder: str | Path | None = None) -> list[Path]:
+    """The paper's six maps in the Explore-Bench folder's maps/paper/ (``explore_bench``)."""
+    return sorted((explore_bench(folder) / "maps" / "paper").glob("*.yaml"))
 
 
 def map_names(paths: list[Path]) -> list[str]:
@@ -258,13 +276,14 @@ E2E_GRID_SPACING_M = 3.0
 """The grid of the end-to-end bench is sparser than the hop limit: what the hop rule buys shows there."""
 
 
-def run_e2e(worlds: list[Path], out: Path, methods=E2E_METHODS, preset: str = "demo", progress=None) -> list[dict]:
-    """plan-and-scan per method on each Explore-Bench world (the map beside it in maps/paper/), then
-    a table of registration verdicts and mesh quality: e2e.md and e2e.json in ``out``."""
-    from scanbot.pipeline import RUN_PRESETS, plan_and_scan
+def run_e2e(worlds: list[Path], out: Path, methods=E2E_METHODS, preset: str = "demo", progress=None,
+            explore_bench_dir: str | Path | None = None) -> list[dict]:
+    """plan-and-scan per method on each Explore-Bench world (its map in the Explore-Bench folder's
+    maps/paper/), then a table of registration verdicts and mesh quality: e2e.md and e2e.json in ``out``."""
+    from scanbot.pipeline import RUN_PRESETS, exit_code_of, plan_and_scan
 
     rows = []
-    maps_dir = Path(__file__).resolve().parents[2] / "shared" / "data" / "explore_bench" / "maps" / "paper"
+    maps_dir = explore_bench(explore_bench_dir) / "maps" / "paper"
     total = len(worlds) * len(methods)
     for world in worlds:
         map_path = maps_dir / f"{Path(world).stem}.yaml"
@@ -289,7 +308,7 @@ def run_e2e(worlds: list[Path], out: Path, methods=E2E_METHODS, preset: str = "d
                              "f_score": rep["mesh_quality"]["f_score"], "recall": rep["mesh_quality"]["recall"],
                              "recall_whole_truth": rep.get("mesh_quality_whole_truth", {}).get("recall"),
                              "completeness_median_m": rep["mesh_quality"]["completeness_median_m"],
-                             "report": str(run / "report" / "report.html")})
+                             "report": str(run / "report" / "report.html"), "exit_code": int(exit_code_of(rep))})
             except ScanbotError as exc:
                 rows.append({"world": Path(world).stem, "method": method, "status": "failed", "reason": str(exc)})
     if progress is not None:

@@ -10,15 +10,10 @@ import time
 from pathlib import Path
 
 from scanbot import __version__
-from scanbot.errors import ConfigError, ScanbotError
+from scanbot.errors import ConfigError, Exit, ScanbotError, worst
 
 log = logging.getLogger("scanbot")
 
-EXIT_TARGET_MISSED = 3
-"""Exit code of `scanbot plan` when the plan is written but misses its coverage target (2: bad input)."""
-
-DATA_DIR = Path(__file__).resolve().parent.parent / "data"
-DEFAULT_MAP = DATA_DIR / "office.yaml"
 
 
 # --------------------------------------------------------------------------- helpers
@@ -103,77 +98,19 @@ def _minutes(seconds: float) -> str:
 
 # --------------------------------------------------------------------------- plan
 
-def _add_plan_options(p: argparse.ArgumentParser, method: bool = True) -> None:
-    from scanbot.plan.config import METHOD_NAMES, PlanConfig
-    d = PlanConfig()
-    g = p.add_argument_group("planner")
-    if method:
-        g.add_argument("--method", choices=METHOD_NAMES, default=d.method,
-                       help="scanbot: the paper's planner (default); bcd, contour, grid, gkvm, nbv: its baselines")
-    g.add_argument("--scan-range", type=float, default=d.scan_range_m, metavar="M",
-                   help=f"range within which a scan sees a cell, metres (default {d.scan_range_m})")
-    g.add_argument("--max-hop", type=float, default=d.max_hop_m, metavar="M",
-                   help=f"every scan needs an earlier one this close and in sight (default {d.max_hop_m})")
-    g.add_argument("--robot-radius", type=float, default=d.robot_radius_m, metavar="M",
-                   help=f"robot radius for clearance and paths, metres (default {d.robot_radius_m})")
-    g.add_argument("--coverage", type=float, default=d.coverage, metavar="F",
-                   help=f"target fraction of target cells seen, in (0, 1] (default {d.coverage})")
-    g.add_argument("--start", type=_xy, default=None, metavar="X,Y",
-                   help="robot start in the map frame, metres: picks the region and starts the tour")
-    g.add_argument("--eta", type=float, default=None,
-                   help="penalty of one Steiner scan in psi (Eq. 7), in [0, 1) "
-                        "(default: capture time x speed metres per scan, eta = c / (1 + c))")
-    g.add_argument("--capture-time", type=float, default=d.capture_time_s, metavar="S",
-                   help=f"seconds per panorama (default {d.capture_time_s})")
-    g.add_argument("--speed", type=float, default=d.speed_mps, metavar="M/S",
-                   help=f"driving speed for the time estimate (default {d.speed_mps})")
-    g.add_argument("--candidate-spacing", type=float, default=d.candidate_spacing_m, metavar="M",
-                   help=f"spacing of the viewpoint candidate lattice (default {d.candidate_spacing_m})")
-    g.add_argument("--tsp-time", type=float, default=d.tsp_time_limit_s, metavar="S",
-                   help="seconds of guided local search for the tour (default 0: local optimum only)")
-    g.add_argument("--no-prune", action="store_true", help="keep the greedy cover as it is (no local search)")
-    g.add_argument("--obstacle-length", type=float, default=d.obstacle_length_m, metavar="M",
-                   help=f"length scale of phi's obstacle term exp(-d_obs / L), metres (default {d.obstacle_length_m}: "
-                        "the paper's exp(-d_obs) in metres; smaller values let scans stand in doorways)")
-    g.add_argument("--min-gain", type=float, default=d.min_gain_m2, metavar="M2",
-                   help=f"add no scan that newly sees less than this target area, unless the hop rule needs it "
-                        f"(default {d.min_gain_m2} m2; 0: any gain, as the paper)")
-    c = p.add_argument_group("map cleaning (docs/formats.md, 'Map cleaning')")
-    c.add_argument("--clean", dest="clean", action="store_true", default=d.clean,
-                   help="clean the map before planning (default): speckle in open floor becomes free; free "
-                        "slivers, spray fans and gaps in walls narrower than --clean-sliver are ignored")
-    c.add_argument("--no-clean", dest="clean", action="store_false", help="plan on the map exactly as given")
-    c.add_argument("--clean-speck", type=float, default=d.clean_speck_m, metavar="M",
-                   help=f"non-free clusters in open floor that fit in a square this wide are speckle "
-                        f"(default {d.clean_speck_m})")
-    c.add_argument("--clean-sliver", type=float, default=None, metavar="M",
-                   help="free parts narrower than this are ignored (default: the robot radius)")
-    b = p.add_argument_group("baselines")
-    b.add_argument("--grid-spacing", type=float, default=d.grid_spacing_m, metavar="M",
-                   help=f"grid: spacing of the scan grid (default {d.grid_spacing_m})")
-    b.add_argument("--lane-spacing", type=float, default=None, metavar="M",
-                   help="bcd, contour: lane / track spacing (default: the scan range)")
-    b.add_argument("--gkvm-length-scale", type=float, default=None, metavar="M",
-                   help="gkvm: RBF length scale (default: the scan range)")
-    b.add_argument("--gkvm-threshold", type=float, default=d.gkvm_variance_threshold, metavar="V",
-                   help=f"gkvm: stop below this posterior variance (default {d.gkvm_variance_threshold})")
-    b.add_argument("--gkvm-budget", type=int, default=d.gkvm_max_viewpoints, metavar="N",
-                   help="gkvm: most pseudo-observations (default 0: no budget)")
-    b.add_argument("--nbv-lambda", type=float, default=d.nbv_lambda_per_m, metavar="L",
-                   help=f"nbv: distance weight per metre (default {d.nbv_lambda_per_m})")
-
-
-def _plan_config(args):
+def _add_plan_options(p: argparse.ArgumentParser, method: bool = True, taken: set | None = None,
+                      prefix: str = "") -> None:
+    """Every PlanConfig field as an option (scanbot/options.py), its docstring as its help."""
+    from scanbot.options import add_options
     from scanbot.plan.config import PlanConfig
-    return PlanConfig(method=getattr(args, "method", "scanbot"), grid_spacing_m=args.grid_spacing,
-                      lane_spacing_m=args.lane_spacing, gkvm_length_scale_m=args.gkvm_length_scale,
-                      gkvm_variance_threshold=args.gkvm_threshold, gkvm_max_viewpoints=args.gkvm_budget,
-                      nbv_lambda_per_m=args.nbv_lambda, scan_range_m=args.scan_range, max_hop_m=args.max_hop, robot_radius_m=args.robot_radius,
-                      coverage=args.coverage, start_xy_m=args.start, eta=args.eta,
-                      capture_time_s=args.capture_time, speed_mps=args.speed,
-                      candidate_spacing_m=args.candidate_spacing, tsp_time_limit_s=args.tsp_time,
-                      prune=not args.no_prune, min_gain_m2=args.min_gain, obstacle_length_m=args.obstacle_length,
-                      clean=args.clean, clean_speck_m=args.clean_speck, clean_sliver_m=args.clean_sliver)
+    add_options(p, PlanConfig, "planner (docs/formats.md, 'Plan settings'; map cleaning: 'Map cleaning')",
+                prefix=prefix, taken=taken, skip=() if method else ("method",))
+
+
+def _plan_config(args, base=None):
+    from scanbot.options import given, updated
+    from scanbot.plan.config import PlanConfig
+    return updated(base or PlanConfig(), given(args, PlanConfig))
 
 
 def coverage_shortfall(plan) -> str | None:
@@ -252,9 +189,9 @@ def run_plan(map_path: Path, image: Path | None, out: Path, config, overwrite: b
     if not quiet:
         _print_plan_summary(result, out, written)
     if short:
-        print(f"scanbot plan: {short} (plan written; exit code {EXIT_TARGET_MISSED})", file=sys.stderr)
-        return EXIT_TARGET_MISSED
-    return 0
+        print(f"scanbot plan: {short} (plan written; exit code {int(Exit.COVERAGE)})", file=sys.stderr)
+        return int(Exit.COVERAGE)
+    return int(Exit.OK)
 
 
 def cmd_plan(args) -> int:
@@ -263,12 +200,13 @@ def cmd_plan(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from scanbot.bench import RESULTS_JSON, RESULTS_MD, default_maps, run_bench, run_e2e
+    """Exit code: FAILED when a run made no plan (or no run folder), else the worst of scanbot's own runs
+    (COVERAGE, REGISTRATION); the baselines are measured, not held to the targets."""
+    from scanbot.bench import RESULTS_JSON, RESULTS_MD, default_maps, explore_bench, run_bench, run_e2e
     from scanbot.plan.config import METHOD_NAMES
 
     if args.e2e:
-        worlds = [Path(w) for w in args.maps] or [Path(__file__).resolve().parents[2] / "shared" / "data" /
-                                                  "explore_bench" / "worlds" / "loop.world"]
+        worlds = [Path(w) for w in args.maps] or [explore_bench(args.explore_bench) / "worlds" / "loop.world"]
         for w in worlds:
             if w.suffix != ".world" or not w.is_file():
                 raise ScanbotError(f"--e2e takes Explore-Bench .world files, got {w}")
@@ -277,17 +215,15 @@ def cmd_bench(args) -> int:
         methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
         bars = _Bars(enabled=not args.quiet)
         try:
-            run_e2e(worlds, out, methods or ("scanbot", "gkvm", "grid"),
-                    progress=lambda label, d, t: bars("e2e", d, t))
+            rows = run_e2e(worlds, out, methods or ("scanbot", "gkvm", "grid"),
+                           progress=lambda label, d, t: bars("e2e", d, t), explore_bench_dir=args.explore_bench)
         finally:
             bars.close()
         print((out / "e2e.md").read_text())
-        return 0
+        return int(worst(Exit.FAILED if r["status"] != "ok" else r["exit_code"] if r["method"] == "scanbot" else 0
+                         for r in rows))
 
-    maps = [Path(m) for m in args.maps] or default_maps()
-    if not maps:
-        raise ScanbotError("no maps given, and the paper's maps (../shared/data/explore_bench/maps/paper/) "
-                           "are not beside this checkout")
+    maps = [Path(m) for m in args.maps] or default_maps(args.explore_bench)
     methods = [m.strip() for m in args.methods.split(",")] if args.methods else list(METHOD_NAMES)
     out = Path(args.output)
     _prepare_out(out, [RESULTS_JSON, RESULTS_MD, "plans"], args.overwrite)
@@ -300,16 +236,22 @@ def cmd_bench(args) -> int:
             if bar is not None:
                 bar.set_postfix_str(label)
 
+    config = _plan_config(args)
     try:
-        runs = run_bench(maps, methods, out, _plan_config(args), args.time_limit, progress)
+        runs = run_bench(maps, methods, out, config, args.time_limit, progress)
     finally:
         bars.close()
     failed = [r for r in runs if r.status != "ok"]
+    missed = [r for r in runs if r.status == "ok" and r.method == "scanbot"
+              and r.metrics["coverage"] < config.coverage - 1e-12]
     if not args.quiet:
         print((out / RESULTS_MD).read_text())
         print(f"wrote {out / RESULTS_JSON}, {out / RESULTS_MD} and {len(maps)} figure(s) fig_*.png"
               + (f"; {len(failed)} run(s) without a plan" if failed else ""))
-    return 0
+    for r in missed:
+        print(f"scanbot bench: {r.map}: scanbot's coverage {100 * r.metrics['coverage']:.2f} % is below the target "
+              f"{100 * config.coverage:g} %", file=sys.stderr)
+    return int(worst([Exit.FAILED] * bool(failed) + [Exit.COVERAGE] * bool(missed)))
 
 
 # --------------------------------------------------------------------------- scene and capture
@@ -430,18 +372,10 @@ def cmd_export(args) -> int:
     return 0
 
 
-def _capture_config(args):
-    from dataclasses import replace
-
-    from scanbot.capture.render import CAPTURE_PRESETS
-    cfg = CAPTURE_PRESETS[args.preset]
-    kw = {k: v for k, v in dict(width=args.width, height=args.height, camera_height_m=args.camera_height,
-                                seed=args.seed, max_range_m=args.max_range,
-                                drift_translation_per_m=args.drift_translation,
-                                drift_yaw_deg_per_m=args.drift_yaw).items() if v is not None}
-    if "width" in kw and "height" not in kw:
-        kw["height"] = kw["width"] // 2
-    return replace(cfg, **kw)
+def _capture_config(args, prefix: str = "", base=None):
+    from scanbot.capture.render import CAPTURE_PRESETS, CaptureConfig
+    from scanbot.options import given, updated
+    return updated(base or CAPTURE_PRESETS[args.preset], given(args, CaptureConfig, prefix))
 
 
 def cmd_capture(args) -> int:
@@ -494,21 +428,10 @@ def cmd_capture_import(args) -> int:
     return 0
 
 
-def _recon_config(args):
-    from dataclasses import replace
-
-    from scanbot.recon.config import RECON_PRESETS
-    cfg = RECON_PRESETS[args.preset]
-    kw = {k: v for k, v in dict(tsdf_voxel_m=args.voxel, tsdf_trunc_m=args.trunc, tile_m=args.tile,
-                                min_overlap=args.min_overlap, pair_radius_m=args.pair_radius,
-                                max_hop_m=args.max_hop).items() if v is not None}
-    if args.no_visual:
-        kw["visual_check"] = False
-    if args.priors:
-        kw["priors"] = args.priors
-    if "tsdf_voxel_m" in kw and "tsdf_trunc_m" not in kw:
-        kw["tsdf_trunc_m"] = max(cfg.tsdf_trunc_m, 3 * kw["tsdf_voxel_m"])
-    return replace(cfg, **kw)
+def _recon_config(args, prefix: str = "", base=None):
+    from scanbot.options import given, updated
+    from scanbot.recon.config import RECON_PRESETS, ReconConfig
+    return updated(base or RECON_PRESETS[args.preset], given(args, ReconConfig, prefix))
 
 
 def _print_recon_summary(rec) -> None:
@@ -552,26 +475,32 @@ def cmd_recon(args) -> int:
 def _print_run_summary(run: Path, rep: dict) -> None:
     from scanbot import formats
     p, r, mq = rep.get("plan", {}), rep.get("registration", {}), rep.get("mesh_quality")
+    whole = rep.get("mesh_quality_whole_truth")
     v = r.get("verdict", {})
-    lines = [f"scanbot plan-and-scan: {run}",
-             f"  viewpoints   {p.get('n_viewpoints')} ({p.get('n_steiner')} Steiner), coverage "
-             f"{100 * p.get('coverage', 0):.2f} %, estimated scan time {p.get('est_scan_time_s', 0) / 60:.0f} min",
-             f"  registration {'all scans connected' if v.get('all_connected') else 'NOT all connected'}, hop rule "
-             f"{'holds' if v.get('hop_rule_holds') else 'broken'} ({r.get('n_accepted')} of {r.get('n_pairs')} pairs)"]
+    lines = [f"scanbot plan-and-scan: {run}"]
+    for st in rep.get("stages", []):
+        lines.append(f"  {st['stage']:<12} {st['status']}" + (f" in {st['seconds']:.1f} s" if st.get("seconds") else "")
+                     + (f": {st['why']}" if st["status"] != "reused" else ""))
+    lines += [f"  viewpoints   {p.get('n_viewpoints')} ({p.get('n_steiner')} Steiner), coverage "
+              f"{100 * p.get('coverage', 0):.2f} % (target {100 * (p.get('coverage_target') or 0):g} %), "
+              f"estimated scan time {p.get('est_scan_time_s', 0) / 60:.0f} min",
+              f"  registration {v.get('n_connected')} of {v.get('n_scans')} scans connected, hop rule "
+              f"{'holds' if v.get('hop_rule_holds') else 'broken'} ({r.get('n_accepted')} of {r.get('n_pairs')} pairs kept"
+              f"{'' if v.get('hop_rule_holds') else ', ' + str(len(v.get('hop_pairs_rejected', []))) + ' within the hop limit rejected'})"]
     if rep.get("poses"):
         lines.append(f"  poses        ATE RMSE {100 * rep['poses']['ate_rmse_m']:.2f} cm against the truth")
     if mq:
-        lines.append(f"  mesh         F-score {mq['f_score']:.3f} at {100 * mq['tau_m']:g} cm, accuracy "
-                     f"{1000 * mq['accuracy_median_m']:.1f} mm, completeness {1000 * mq['completeness_median_m']:.1f} mm"
-                     f" (medians), {rep['mesh_statistics']['triangles']:,} triangles")
+        lines.append(f"  mesh         F-score {mq['f_score']:.3f} at {100 * mq['tau_m']:g} cm on the surface the scans saw"
+                     + (f"; {100 * whole['reconstructed_share_of_truth']:.0f} % of the whole true surface reconstructed"
+                        if whole else "")
+                     + f"; {rep['mesh_statistics']['triangles']:,} triangles")
     lines.append(f"  report       {run / formats.RUN_REPORT / formats.REPORT_HTML}")
     print("\n".join(lines))
 
 
-def _run_pipeline(map_path: Path, run: Path, preset: str, args, overwrite: bool) -> int:
-    from scanbot.pipeline import RUN_PRESETS, plan_and_scan
+def _run_pipeline(inputs, run: Path, cfg, preset: str | None, args, overwrite: bool) -> int:
+    from scanbot.pipeline import exit_code_of, plan_and_scan
 
-    cfg = RUN_PRESETS[preset]
     bars = _Bars(enabled=not args.quiet)
 
     def progress(label: str, done: int, total: int) -> None:
@@ -581,23 +510,60 @@ def _run_pipeline(map_path: Path, run: Path, preset: str, args, overwrite: bool)
 
     try:
         with _executor(args) as ex:
-            rep = plan_and_scan(map_path, run, cfg, scene=getattr(args, "scene", None) and Path(args.scene),
-                                world=getattr(args, "world", None) and Path(args.world),
-                                model_path=tuple(getattr(args, "model_path", None) or ()),
-                                captures=getattr(args, "captures", None) and Path(args.captures),
-                                overwrite=overwrite, progress=progress, executor=ex)
+            rep = plan_and_scan(Path(inputs.map), run, cfg, scene=inputs.scene, world=inputs.world,
+                                model_path=inputs.model_path, captures=inputs.captures, image=inputs.image,
+                                overwrite=overwrite, progress=progress, executor=ex, preset=preset)
     finally:
         bars.close()
     if not args.quiet:
         _print_run_summary(run, rep)
-    return 0
+    code = exit_code_of(rep)
+    if code != Exit.OK:
+        what = ("the registration verdict is not clean" if code == Exit.REGISTRATION else
+                "the plan's coverage is below its target")
+        print(f"scanbot: {what} (run written to {run}; exit code {int(code)})", file=sys.stderr)
+    return int(code)
+
+
+def _run_settings(args, preset_default: str = "default"):
+    """(inputs, config, preset) of plan-and-scan and demo. ``--config FILE`` replays a run's config.json
+    (its inputs and settings); otherwise a preset. Inputs and options given on the command line go on top."""
+    from dataclasses import replace
+
+    from scanbot.capture.render import CaptureConfig
+    from scanbot.options import given
+    from scanbot.pipeline import RUN_PRESETS, RunInputs, read_run_config
+    from scanbot.plan.config import PlanConfig
+    from scanbot.recon.config import ReconConfig
+
+    if getattr(args, "config", None):
+        if args.preset:
+            raise ScanbotError("give --config or --preset, not both (--config replays the run's own settings)")
+        base, cfg, preset = read_run_config(args.config)
+    else:
+        preset = args.preset or preset_default
+        base, cfg = RunInputs(""), RUN_PRESETS[preset]
+    sources = {k: getattr(args, k, None) for k in ("scene", "world", "captures")}
+    if sum(bool(v) for v in sources.values()) > 1:
+        raise ScanbotError("give at most one of --scene, --world and --captures")
+    if not any(sources.values()):  # the replayed run's source, if any
+        sources = {k: getattr(base, k) for k in sources}
+    map_path = getattr(args, "map", None) or base.map
+    if not map_path:
+        raise ScanbotError("give the map (MAP.yaml), or --config RUN/config.json to replay a run")
+    inputs = RunInputs(str(map_path), getattr(args, "image", None) or base.image,
+                       **{k: v and str(v) for k, v in sources.items()},
+                       model_path=tuple(getattr(args, "model_path", None) or base.model_path))
+    cfg = cfg.updated(plan=given(args, PlanConfig, "plan."), capture=given(args, CaptureConfig, "capture."),
+                      recon=given(args, ReconConfig, "recon."))
+    if getattr(args, "wall_height", None) is not None:
+        cfg = replace(cfg, wall_height_m=args.wall_height)
+    return inputs, cfg, preset
 
 
 def cmd_plan_and_scan(args) -> int:
-    given = [x for x in (args.scene, args.world, args.captures) if x]
-    if len(given) > 1:
-        raise ScanbotError("give at most one of --scene, --world and --captures")
-    return _run_pipeline(Path(args.map), Path(args.output), args.preset, args, args.overwrite)
+    inputs, cfg, preset = _run_settings(args)
+    return _run_pipeline(inputs, Path(args.output), cfg, preset, args, args.overwrite)
 
 
 def cmd_batch(args) -> int:
@@ -619,7 +585,12 @@ def cmd_batch(args) -> int:
     for r in doc["sites"]:
         if r["status"] == "failed":
             print(f"  failed  {r['name']}: {r['error']}")
-    return 1 if doc["n_failed"] else 0
+        elif r.get("exit_code"):
+            print(f"  {r['name']}: {r['outcome']}")
+    code = worst([Exit.FAILED if r["status"] == "failed" else r.get("exit_code", 0) for r in doc["sites"]])
+    if code != Exit.OK:
+        print(f"scanbot batch: exit code {int(code)} ({code.name.lower()}; docs/formats.md, 'Exit codes')", file=sys.stderr)
+    return int(code)
 
 
 def cmd_report(args) -> int:
@@ -650,12 +621,13 @@ def cmd_report(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    if not DEFAULT_MAP.is_file():
-        raise ScanbotError(f"the bundled map {DEFAULT_MAP} is missing; reinstall scanbot from its repository")
+    from scanbot.pipeline import default_map
     out = Path(args.output)
     print(f"scanbot demo: plan, render, reconstruct and report the bundled office map into {out}/", file=sys.stderr)
-    # the demo folder is the demo's own: re-running it skips the stages it finished before
-    return _run_pipeline(DEFAULT_MAP, out, "demo", args, overwrite=False)
+    args.map = str(default_map())
+    inputs, cfg, preset = _run_settings(args, preset_default="demo")
+    # the demo folder is the demo's own: re-running it reuses the stages made before with these settings
+    return _run_pipeline(inputs, out, cfg, preset, args, overwrite=False)
 
 
 # --------------------------------------------------------------------------- main
@@ -664,6 +636,25 @@ def _add_model_path(p) -> None:
     p.add_argument("--model-path", action="append", metavar="DIR",
                    help="a folder of Gazebo models for model:// URIs (repeatable; searched before "
                         "GAZEBO_MODEL_PATH, GZ_SIM_RESOURCE_PATH, ~/.gazebo/models and the world's folder)")
+
+
+def _add_capture_options(p, taken: set | None = None, prefix: str = "") -> None:
+    """Every CaptureConfig field as an option (scanbot/options.py); the defaults are the preset's."""
+    from scanbot.capture.render import CaptureConfig
+    from scanbot.options import add_options
+    add_options(p, CaptureConfig, "capture: the simulated camera and odometry (docs/formats.md, 'Capture settings')",
+                prefix=prefix, taken=taken, defaults_from=" in the default preset")
+
+
+def _add_recon_options(p, taken: set | None = None, prefix: str = "") -> None:
+    """Every ReconConfig field as an option (scanbot/options.py); the defaults are the preset's."""
+    from scanbot.options import add_options
+    from scanbot.recon.config import ReconConfig
+    add_options(p, ReconConfig, "recon: registration, verdict and fusion (docs/formats.md, 'Recon settings')",
+                prefix=prefix, taken=taken, defaults_from=" in the default preset")
+
+
+RUN_PRESET_NAMES = ("default", "demo", "tiny", "perfect", "real-like")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -692,7 +683,10 @@ def build_parser() -> argparse.ArgumentParser:
                                    "limit) and write results.json, results.md (Tables I-II, path, scan time, "
                                    "hop violations) and one figure per map with a panel per method.")
     b.add_argument("maps", nargs="*", metavar="MAP.yaml",
-                   help="maps (default: the paper's six in ../shared/data/explore_bench/maps/paper/)")
+                   help="maps (default: the paper's six in the Explore-Bench folder's maps/paper/)")
+    b.add_argument("--explore-bench", metavar="DIR",
+                   help="the Explore-Bench folder (maps/paper/, worlds/) for the default maps and worlds "
+                        "(default: $SCANBOT_EXPLORE_BENCH)")
     b.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
     b.add_argument("--methods", metavar="LIST", help="comma-separated methods (default: all)")
     b.add_argument("--time-limit", type=float, default=120.0, metavar="S",
@@ -783,14 +777,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="default: 2048x1024 with noise, exposure changes and drift; tiny: 256x128; perfect: no "
                          "noise, no drift; real-like: like a Matterport Pro capture (range in 6.4 cm steps, "
                          "hole-filled patches, depth within 45 deg of the horizon, tripods at 0.7 and 1.55 m)")
-    ca.add_argument("--width", type=int, help="panorama width (height = width / 2)")
-    ca.add_argument("--height", type=int, help=argparse.SUPPRESS)
-    ca.add_argument("--camera-height", type=float, metavar="M", help="camera above the floor (default 1.5)")
-    ca.add_argument("--max-range", type=float, metavar="M", help="no return beyond (default 12)")
-    ca.add_argument("--drift-translation", type=float, metavar="M/M",
-                    help="prior drift, a random walk: x, y sigma added per metre driven (default 0.02)")
-    ca.add_argument("--drift-yaw", type=float, metavar="DEG/M", help="the same for yaw (default 0.3)")
-    ca.add_argument("--seed", type=int, help="sensor and drift seed (default 0)")
+    _add_capture_options(ca)
     ca.add_argument("--overwrite", action="store_true", help="replace capture files already in OUT")
     _add_backend(ca, "processes that render (default 1)")
     ca.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -834,17 +821,9 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("captures", metavar="CAPTURES", help="capture folder (capture.json)")
     rc.add_argument("-o", "--output", required=True, metavar="OUT", help="recon folder")
     rc.add_argument("--plan", metavar="PLAN.json", help="the plan (adds line of sight between scans)")
-    rc.add_argument("--preset", choices=("default", "tiny"), default="default")
-    rc.add_argument("--voxel", type=float, metavar="M", help="TSDF voxel size (default 0.025)")
-    rc.add_argument("--trunc", type=float, metavar="M", help="TSDF truncation (default 0.08)")
-    rc.add_argument("--min-overlap", type=float, metavar="F", help="accept pairs above this overlap (0.2)")
-    rc.add_argument("--pair-radius", type=float, metavar="M", help="loop closures within (default 2 x max hop)")
-    rc.add_argument("--max-hop", type=float, metavar="M", help="hop limit of the verdict (default: the plan's)")
-    rc.add_argument("--priors", choices=("capture", "visual"),
-                    help="visual: ignore the capture's poses and place the scans from SIFT matches lifted by depth")
-    rc.add_argument("--no-visual", action="store_true",
-                    help="no SIFT features (no second opinion, no feature starts; corridors need texture)")
-    rc.add_argument("--tile", type=float, metavar="M", help="fusion tile width (default 8; one job per tile)")
+    rc.add_argument("--preset", choices=("default", "tiny"), default="default",
+                    help="default: for 1024-2048 px panoramas; tiny: for 256 px ones (no visual check, coarse TSDF)")
+    _add_recon_options(rc)
     _add_backend(rc, "processes for clouds, pairs and fusion tiles (default 1)")
     rc.add_argument("--overwrite", action="store_true", help="replace recon files already in OUT")
     rc.add_argument("-q", "--quiet", action="store_true", help="no progress bars and no summary")
@@ -853,20 +832,32 @@ def build_parser() -> argparse.ArgumentParser:
     ps = sub.add_parser("plan-and-scan", help="plan, render (or read real scans), reconstruct and report",
                         description="Run plan -> scene -> capture -> recon -> report into one run folder. "
                                     "Without --scene/--world the map is extruded into a scene; with --captures "
-                                    "real scans are reconstructed instead of rendered. Finished stages are "
-                                    "skipped on a re-run unless --overwrite.")
-    ps.add_argument("map", metavar="MAP.yaml", help="ROS map_server YAML")
+                                    "real scans are reconstructed instead of rendered. Every option of plan, "
+                                    "capture and recon is an option here (an option both plan and recon have is "
+                                    "--recon-... for recon). A re-run reuses each stage whose manifest matches "
+                                    "its inputs and settings and makes the others again (and says why); "
+                                    "--config RUN/config.json replays a run. Exit codes: docs/formats.md.")
+    ps.add_argument("map", nargs="?", metavar="MAP.yaml", help="ROS map_server YAML (optional with --config)")
     ps.add_argument("-o", "--output", required=True, metavar="RUN", help="run folder")
+    ps.add_argument("--config", metavar="CONFIG.json",
+                    help="replay a run: its config.json (inputs and every setting); options given as well override it")
+    ps.add_argument("--image", metavar="IMG", help="map image to use instead of the YAML's image:")
     ps.add_argument("--scene", metavar="SCENE", help="scene mesh to render (PLY/OBJ/GLB/DAE)")
     ps.add_argument("--world", metavar="W.world", help="Gazebo world to render")
     _add_model_path(ps)
     ps.add_argument("--captures", metavar="DIR", help="a capture folder of real scans (no rendering)")
-    ps.add_argument("--preset", choices=("default", "demo", "tiny", "perfect", "real-like"), default="default",
+    ps.add_argument("--preset", choices=RUN_PRESET_NAMES, default=None,
                     help="default: 2048x1024 panoramas; demo: 1024x512; tiny: 256x128; perfect: no noise or drift; "
                          "real-like: 2048x1024 like a Matterport Pro capture (scanbot capture --help)")
+    ps.add_argument("--wall-height", type=float, metavar="M", help="walls extruded from the map (default 2.6)")
     _add_backend(ps, "processes for rendering, clouds, pairs and fusion tiles (default 1)")
-    ps.add_argument("--overwrite", action="store_true", help="redo every stage")
+    ps.add_argument("--overwrite", action="store_true", help="make every stage again")
     ps.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
+    taken = {"output", "config", "image", "scene", "world", "model-path", "captures", "preset", "wall-height",
+             "workers", "scheduler", "overwrite", "quiet", "verbose", "help", "version"}
+    _add_plan_options(ps, taken=taken, prefix="plan.")
+    _add_capture_options(ps, taken=taken, prefix="capture.")
+    _add_recon_options(ps, taken=taken, prefix="recon.")
     ps.set_defaults(func=cmd_plan_and_scan)
 
     bt = sub.add_parser("batch", help="plan-and-scan many sites from a SITES.yaml, with an index page",
@@ -892,10 +883,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.set_defaults(func=cmd_report)
 
     d = sub.add_parser("demo", help="plan, render, reconstruct and report the bundled office map",
-                       description="Run plan-and-scan (preset demo: 1024x512 panoramas) on the bundled map "
-                                   "data/office.yaml; a few minutes on two cores.")
+                       description="Run plan-and-scan (preset demo: 1024x512 panoramas) on the map bundled with "
+                                   "scanbot (a 16 m x 10 m office floor); a few minutes on two cores.")
     d.add_argument("-o", "--output", default="scanbot-demo", metavar="OUT",
-                   help="run folder (default scanbot-demo; a re-run skips what is done)")
+                   help="run folder (default scanbot-demo; a re-run reuses what is done)")
+    d.add_argument("--preset", choices=RUN_PRESET_NAMES, default=None,
+                   help="demo (default): 1024x512 panoramas; tiny: 256x128, under a minute")
     _add_backend(d, "processes for rendering, clouds, pairs and fusion tiles (default 2)")
     d.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
     d.set_defaults(func=cmd_demo, workers=2)
@@ -916,13 +909,13 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except ConfigError as exc:
         print(f"scanbot: error: invalid parameter: {exc}", file=sys.stderr)
-        return 2
+        return int(Exit.ERROR)
     except ScanbotError as exc:
         print(f"scanbot: error: {exc}", file=sys.stderr)
-        return 2
+        return int(Exit.ERROR)
     except KeyboardInterrupt:
         print("scanbot: interrupted", file=sys.stderr)
-        return 130
+        return int(Exit.INTERRUPTED)
 
 
 if __name__ == "__main__":

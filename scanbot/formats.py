@@ -24,13 +24,21 @@ WAYPOINTS_YAML = "waypoints.yaml"
 PLAN_CONFIG = "config.json"
 
 
+def _temp_tag() -> str:
+    """``host~pid~random`` of a temporary file: whose it is (the sweep leaves a live writer's alone)."""
+    import re
+    import socket
+    host = re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname()) or "host"
+    return f"{host}~{os.getpid()}~{uuid.uuid4().hex[:8]}"
+
+
 @contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """A temporary path beside ``path`` (same suffix, for writers that go by it) that replaces ``path``
     in one step when the block ends without an error. A reader, or a task retried after its worker
-    died, never sees half a file."""
+    died, never sees half a file. The name says which process writes it (``_temp_tag``)."""
     path = Path(path)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp{path.suffix}")
+    tmp = path.with_name(f".{path.stem}.{_temp_tag()}.tmp{path.suffix}")
     try:
         yield tmp
         os.replace(tmp, path)
@@ -42,14 +50,46 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 TEMP_GLOB = ".*.tmp*"
 
 
+def is_temp(path: Path) -> bool:
+    return path.name.startswith(".") and ".tmp" in path.name
+
+
+def _temp_owner(path: Path) -> tuple[str, int] | None:
+    """(host, pid) from a temporary file's name; None for a name without them."""
+    import re
+    m = re.search(r"\.([A-Za-z0-9-]+)~(\d+)~[0-9a-f]{8}\.tmp", path.name)
+    if m:
+        return m.group(1), int(m.group(2))
+    m = re.search(r"\.(\d+)-[0-9a-f]{8}\.tmp", path.name)  # an older scanbot's: pid only, this host
+    return (None, int(m.group(1))) if m else None
+
+
 def sweep_temps(folder: str | Path) -> int:
     """Remove the temporary files that a killed writer left behind (``atomic_path`` names), anywhere
-    under ``folder``. Call it only when no writer is at work there. Returns how many were removed."""
+    under ``folder``, but none that a live writer owns: on this host, one whose process still runs;
+    from another host, one touched within ``runfolder.STALE_S``. Returns how many were removed."""
+    import re
+    import socket
+
+    from scanbot.runfolder import owner_alive
+    here = re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname()) or "host"
     n = 0
     for p in Path(folder).rglob(TEMP_GLOB):
-        if p.is_file():
-            p.unlink(missing_ok=True)
-            n += 1
+        if not p.is_file():
+            continue
+        owner = _temp_owner(p)
+        try:
+            touched = p.stat().st_mtime
+        except OSError:
+            continue
+        if owner is not None:
+            host, pid = owner
+            if host in (None, here):
+                host = socket.gethostname()
+            if owner_alive(host, pid, touched) and pid != os.getpid():
+                continue
+        p.unlink(missing_ok=True)
+        n += 1
     return n
 
 
@@ -289,3 +329,4 @@ REPORT_JSON = "report.json"
 REPORT_HTML = "report.html"
 REPORT_FORMAT = "scanbot.report/1"
 STAGE_LOG = "stages.json"
+MANIFEST_JSON = "manifest.json"  # in each stage's folder (runfolder.py)

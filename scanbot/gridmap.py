@@ -45,6 +45,9 @@ class GridMap:
     origin_y_m: float = 0.0
     origin_yaw_rad: float = 0.0
     source: str = ""
+    """The YAML it was read from ('' when made in memory)."""
+    image_source: str = ""
+    """The image it was read from."""
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -229,7 +232,8 @@ def load_map(yaml_path: str | Path, image: str | Path | None = None) -> GridMap:
             log.warning("map %s: image has an alpha channel; map_server would average it in and "
                         "call %d cells free that scanbot keeps non-free", path, n_diff)
     return GridMap(occupancy=np.ascontiguousarray(np.flipud(occ)), resolution_m=res,
-                   origin_x_m=ox, origin_y_m=oy, origin_yaw_rad=yaw, source=str(path))
+                   origin_x_m=ox, origin_y_m=oy, origin_yaw_rad=yaw, source=str(path),
+                   image_source=str(img_path))
 
 
 # --------------------------------------------------------------------------- writing

@@ -1,8 +1,11 @@
 """``plan-and-scan``: plan -> scene -> capture -> recon -> report over one run folder.
 
-Each stage reads the files of the one before and writes its own (names in ``formats``); a stage whose
-outputs exist is skipped unless ``overwrite``. A failing stage leaves the earlier ones intact, and
-the error says how to resume.
+Each stage reads the files of the one before and writes its own (names in ``formats``) and a manifest
+(runfolder.py): its config, its inputs' digests, the version and its outputs' digests. A stage is
+reused only when its manifest matches what it would be made from now; otherwise it and every stage
+after it are made again, and the outcome says which and why. ``RUN/config.json`` holds the inputs and
+the resolved config (``read_run_config`` replays it). One writer at a time (the run folder's lock).
+A failing stage leaves the earlier ones intact, and the error says how to resume.
 """
 
 from __future__ import annotations
@@ -10,13 +13,14 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import dataclass, replace
+import shutil
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Callable
 
-from scanbot import formats
+from scanbot import __version__, formats, runfolder
 from scanbot.capture.render import CAPTURE_PRESETS, CaptureConfig
-from scanbot.errors import ScanbotError
+from scanbot.errors import Exit, ScanbotError
 from scanbot.executor import Executor
 from scanbot.plan.config import PRESETS as PLAN_PRESETS
 from scanbot.plan.config import PlanConfig
@@ -25,8 +29,14 @@ from scanbot.recon.config import RECON_PRESETS, ReconConfig
 log = logging.getLogger(__name__)
 
 
+RUN_FORMAT = "scanbot.run/1"
+
+
 @dataclass(frozen=True)
 class RunConfig:
+    """Every setting of a run: one config per stage (each a dataclass whose fields are options,
+    scanbot/options.py) and the height of walls extruded from a map."""
+
     plan: PlanConfig
     capture: CaptureConfig
     recon: ReconConfig
@@ -35,6 +45,63 @@ class RunConfig:
     def to_dict(self) -> dict:
         return {"plan": self.plan.to_dict(), "capture": self.capture.to_dict(), "recon": self.recon.to_dict(),
                 "wall_height_m": self.wall_height_m}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RunConfig":
+        return cls(PlanConfig.from_dict(d.get("plan") or {}), CaptureConfig.from_dict(d.get("capture") or {}),
+                   ReconConfig.from_dict(d.get("recon") or {}), float(d.get("wall_height_m", 2.6)))
+
+    def updated(self, plan: dict | None = None, capture: dict | None = None, recon: dict | None = None) -> "RunConfig":
+        """This config with the given field changes per stage (options.updated)."""
+        from scanbot.options import updated
+        return replace(self, plan=updated(self.plan, plan or {}), capture=updated(self.capture, capture or {}),
+                       recon=updated(self.recon, recon or {}))
+
+
+@dataclass(frozen=True)
+class RunInputs:
+    """What a run is made from: the map and at most one of a scene, a world and a capture folder."""
+
+    map: str
+    image: str | None = None
+    scene: str | None = None
+    world: str | None = None
+    captures: str | None = None
+    model_path: tuple[str, ...] = ()
+
+    def resolved(self) -> "RunInputs":
+        """Absolute paths, so that config.json replays from any folder."""
+        ab = lambda p: str(Path(p).resolve()) if p else None  # noqa: E731
+        return RunInputs(ab(self.map), ab(self.image), ab(self.scene), ab(self.world), ab(self.captures),
+                         tuple(ab(m) for m in self.model_path))
+
+
+def read_run_config(path: str | Path) -> tuple[RunInputs, RunConfig, str | None]:
+    """A run's config.json -> (inputs, config, preset it started from). One-line errors."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / formats.RUN_CONFIG
+    if not path.is_file():
+        raise ScanbotError(f"run config {path} does not exist")
+    try:
+        doc = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ScanbotError(f"run config {path} is not valid JSON: {exc}") from None
+    if not isinstance(doc, dict) or not doc.get("map"):
+        raise ScanbotError(f"run config {path} has no 'map': it is not a plan-and-scan config.json")
+    inp = doc.get("inputs", doc)  # older files kept the inputs at the top level
+    try:
+        inputs = RunInputs(str(inp["map"]), inp.get("image"), inp.get("scene"), inp.get("world"), inp.get("captures"),
+                           tuple(inp.get("model_path") or ()))
+        config = RunConfig.from_dict(doc)
+    except (TypeError, ValueError, KeyError) as exc:
+        raise ScanbotError(f"run config {path}: {exc}") from None
+    return inputs, config, doc.get("preset")
+
+
+def run_config_doc(inputs: RunInputs, config: RunConfig, preset: str | None) -> dict:
+    return {"format": RUN_FORMAT, "scanbot_version": __version__, "preset": preset,
+            "map": inputs.map, "inputs": asdict(inputs), **config.to_dict()}
 
 
 RUN_PRESETS = {
@@ -47,16 +114,82 @@ RUN_PRESETS = {
     "real-like": RunConfig(PLAN_PRESETS["default"], CAPTURE_PRESETS["real-like"], RECON_PRESETS["default"]),
 }
 
+def default_map() -> Path:
+    """The bundled default map (a 16 m x 10 m office floor, scanbot/data/office.yaml, made by
+    scanbot/data/make_office_map.py), shipped inside the package."""
+    from importlib.resources import files
+    path = Path(str(files("scanbot") / "data" / "office.yaml"))
+    if not path.is_file():
+        raise ScanbotError(f"the bundled map {path} is missing from this installation; reinstall scanbot")
+    return path
+
+
 STAGES = ("plan", "scene", "capture", "recon", "report")
+OURS = {formats.RUN_PLAN, formats.RUN_SCENE, formats.RUN_CAPTURES, formats.RUN_RECON, formats.RUN_REPORT,
+        formats.RUN_CONFIG, formats.STAGE_LOG, formats.SITE_ERROR_TXT, runfolder.LOCK_NAME}
+"""What a run folder holds; a folder with anything else and no config.json is not one."""
+
+
+@dataclass
+class StageOutcome:
+    stage: str
+    status: str  # "made", "reused" or "not needed"
+    why: str
+    seconds: float | None = None
+
+
+def _capture_files(folder: Path) -> dict[str, Path]:
+    """A capture folder's capture.json and every image it lists."""
+    doc = formats.read_capture(folder)
+    files = {formats.CAPTURE_JSON: folder / formats.CAPTURE_JSON}
+    for s in doc["scans"]:
+        for key in ("rgb", "depth"):
+            if s.get(key):
+                files[s[key]] = folder / s[key]
+    return files
+
+
+def _scene_files(path: Path) -> dict[str, Path]:
+    """A scene file and the texture images saved beside it (save_scene's names)."""
+    files = {path.name: path}
+    for tex in sorted(path.parent.glob(f"{path.stem}_texture*.png")):
+        files[tex.name] = tex
+    return files
+
+
+def _check_run_folder(run: Path) -> None:
+    if run.exists() and not run.is_dir():
+        raise ScanbotError(f"run folder {run} exists and is not a folder")
+    if run.is_dir() and not (run / formats.RUN_CONFIG).is_file():
+        other = sorted(p.name for p in run.iterdir() if p.name not in OURS)
+        if other:
+            raise ScanbotError(f"{run} is not a scanbot run folder (it holds {other[0]!r} and no {formats.RUN_CONFIG}); "
+                               "choose another -o")
 
 
 def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | None = None,
                   world: Path | None = None, captures: Path | None = None, overwrite: bool = False,
                   image: Path | None = None, model_path: tuple[str | Path, ...] = (),
-                  progress: Callable[[str, int, int], None] | None = None, executor: Executor | None = None) -> dict:
-    """Run every stage that is not done yet. Returns the final summary (also in report.json).
-    Rendering, cloud preparation, registration and fusion tiles run through ``executor``
-    (default: this process)."""
+                  progress: Callable[[str, int, int], None] | None = None, executor: Executor | None = None,
+                  preset: str | None = None) -> dict:
+    """Make every stage that is not done for these inputs and this config. Returns the final report
+    document (report.json) with ``stages``: per stage, whether it was made or reused, and why.
+    Rendering, cloud preparation, registration and fusion tiles run through ``executor`` (default: this
+    process)."""
+    inputs = RunInputs(str(map_path), image and str(image), scene and str(scene), world and str(world),
+                       captures and str(captures), tuple(str(m) for m in model_path)).resolved()
+    run = Path(run)
+    _check_run_folder(run)
+    with runfolder.locked(run):
+        formats.sweep_temps(run)  # half-written files of a run that was killed
+        formats.write_json(run / formats.RUN_CONFIG, run_config_doc(inputs, config, preset))
+        outcomes = _run_stages(inputs, run, config, overwrite, progress or (lambda *a: None), executor)
+        rep = json.loads((run / formats.RUN_REPORT / formats.REPORT_JSON).read_text())
+    rep["stages"] = [asdict(o) for o in outcomes]
+    return rep
+
+
+def _run_stages(inputs: RunInputs, run: Path, config: RunConfig, overwrite: bool, tick, executor) -> list[StageOutcome]:
     from scanbot.capture.capture import capture as capture_stage
     from scanbot.capture.scene import load_scene, save_scene, scene_from_map
     from scanbot.capture.sdf import scene_from_world
@@ -66,43 +199,12 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
     from scanbot.recon.reconstruct import reconstruct
     from scanbot.report.report import make_report
 
-    run.mkdir(parents=True, exist_ok=True)
-    formats.sweep_temps(run)  # half-written files of a run that was killed
-    tick = progress or (lambda *a: None)
-    log_path = run / formats.STAGE_LOG
-    stage_s = json.loads(log_path.read_text()) if log_path.is_file() and not overwrite else {}
-    formats.write_json(run / formats.RUN_CONFIG, {"map": str(map_path), "scene": str(scene) if scene else None,
-                                                  "world": str(world) if world else None,
-                                                  "model_path": [str(m) for m in model_path],
-                                                  "captures": str(captures) if captures else None,
-                                                  **config.to_dict()})
+    map_path, image = Path(inputs.map), inputs.image and Path(inputs.image)
+    model_path = inputs.model_path
     d_plan, d_scene, d_cap = run / formats.RUN_PLAN, run / formats.RUN_SCENE, run / formats.RUN_CAPTURES
     d_rec, d_rep = run / formats.RUN_RECON, run / formats.RUN_REPORT
     scene_ply = d_scene / formats.SCENE_PLY
-    cap_dir = Path(captures) if captures else d_cap
-    done = {"plan": (d_plan / formats.PLAN_JSON).is_file(),
-            "scene": captures is not None or scene_ply.is_file(),
-            "capture": captures is not None or (d_cap / formats.CAPTURE_JSON).is_file(),
-            "recon": (d_rec / formats.POSES_JSON).is_file() and (d_rec / formats.MESH_PLY).is_file(),
-            "report": (d_rep / formats.REPORT_JSON).is_file()}
-
-    def run_stage(name: str, fn) -> None:
-        if done[name] and not overwrite:
-            log.info("stage %s: done already, skipped", name)
-            tick(f"{name} (done)", STAGES.index(name) + 1, len(STAGES))
-            return
-        tick(name, STAGES.index(name), len(STAGES))
-        t0 = time.perf_counter()
-        try:
-            fn()
-        except ScanbotError as exc:
-            raise ScanbotError(f"stage {name} failed: {exc}. The earlier stages are kept in {run}; fix the "
-                               "cause and run the same command again to resume") from None
-        stage_s[name] = time.perf_counter() - t0
-        formats.sweep_temps(run)  # the stage's jobs are all done: what a killed worker left is stale
-        formats.write_json(log_path, stage_s)
-        tick(name, STAGES.index(name) + 1, len(STAGES))
-
+    cap_dir = Path(inputs.captures) if inputs.captures else d_cap
     grid_holder = {}
 
     def grid():
@@ -110,25 +212,38 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
             grid_holder["g"] = load_map(map_path, image=image)
         return grid_holder["g"]
 
+    def map_files():
+        g = grid()
+        return {"map": Path(g.source), "map image": Path(g.image_source)}
+
+    def plan_json():
+        return {f"{formats.RUN_PLAN}/{formats.PLAN_JSON}": d_plan / formats.PLAN_JSON}
+
+    # per stage: (folder, needed, config, inputs (a function: upstream outputs exist only once made), make)
+    def scene_spec():
+        if inputs.scene:
+            return {"source": "scene", "model_path": list(model_path)}, lambda: _scene_files(Path(inputs.scene))
+        if inputs.world:
+            return {"source": "world", "model_path": list(model_path)}, lambda: {"world": Path(inputs.world)}
+        return {"source": "map", "wall_height_m": config.wall_height_m}, map_files
+
     def do_plan():
-        d_plan.mkdir(parents=True, exist_ok=True)
         p = plan(grid(), config.plan)
         save_plan_figure(grid(), p, d_plan / formats.PLAN_PNG)
         formats.write_waypoints(p, d_plan)
-        formats.write_plan(p, d_plan)  # last: the plan stage is done when plan.json exists
+        formats.write_plan(p, d_plan)
 
     def do_scene():
-        if scene is not None:
-            sc = load_scene(scene, model_path=model_path)
-        elif world is not None:
-            sc = scene_from_world(world, model_path=model_path)
+        if inputs.scene:
+            sc = load_scene(inputs.scene, model_path=model_path)
+        elif inputs.world:
+            sc = scene_from_world(Path(inputs.world), model_path=model_path)
         else:
             sc = scene_from_map(grid(), config.wall_height_m)
         save_scene(sc, scene_ply)
 
     def do_capture():
-        plan_doc = formats.read_plan(d_plan)
-        capture_stage(plan_doc, scene_ply, config.capture, d_cap,
+        capture_stage(formats.read_plan(d_plan), scene_ply, config.capture, d_cap,
                       {"plan": str(d_plan / formats.PLAN_JSON), "scene": str(scene_ply)},
                       progress=lambda k, n: tick(f"capture {k}/{n}", 2, len(STAGES)), executor=executor)
 
@@ -139,6 +254,85 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
     def do_report():
         make_report(d_rep, d_rec / formats.MESH_PLY, scene_ply if scene_ply.is_file() else None, run)
 
-    for name, fn in zip(STAGES, (do_plan, do_scene, do_capture, do_recon, do_report)):
-        run_stage(name, fn)
-    return json.loads((d_rep / formats.REPORT_JSON).read_text())
+    scene_cfg, scene_inputs = scene_spec()
+    rendered = inputs.captures is None
+    stages = [
+        ("plan", d_plan, True, config.plan.to_dict(), map_files, do_plan),
+        ("scene", d_scene, rendered, scene_cfg, scene_inputs, do_scene),
+        ("capture", d_cap, rendered, config.capture.to_dict(),
+         lambda: {**plan_json(), **runfolder.outputs_of(d_scene)}, do_capture),
+        ("recon", d_rec, True, config.recon.to_dict(),
+         lambda: {**plan_json(), **{f"captures/{k}": v for k, v in _capture_files(cap_dir).items()}}, do_recon),
+        ("report", d_rep, True, {"tau_m": 0.05},
+         lambda: {**plan_json(), **runfolder.outputs_of(d_rec),
+                  **(runfolder.outputs_of(d_scene) if scene_ply.is_file() else {})}, do_report),
+    ]
+    given = {Path(p) for p in (inputs.scene, inputs.world, inputs.captures, inputs.map, inputs.image) if p}
+    outcomes: list[StageOutcome] = []
+    made_before = None
+    for k, (name, folder, needed, cfg, stage_inputs, make) in enumerate(stages):
+        if not needed:
+            outcomes.append(StageOutcome(name, "not needed", "the scans come from --captures"))
+            tick(f"{name} (not needed)", k + 1, len(STAGES))
+            continue
+        try:
+            want = runfolder.wanted(name, cfg, stage_inputs(), runfolder.read_manifest(folder))
+        except ScanbotError as exc:
+            raise _failed(name, exc, run) from None
+        why = "--overwrite" if overwrite else runfolder.why_stale(folder, want)
+        if why is None and made_before:
+            why = f"the {made_before} stage before it was made again"
+        if why is None:
+            outcomes.append(StageOutcome(name, "reused", "made before from the same inputs and config"))
+            log.info("stage %s: reused", name)
+            tick(f"{name} (reused)", k + 1, len(STAGES))
+            continue
+        inside = [p for p in given if folder.resolve() in p.resolve().parents]
+        if inside:
+            raise ScanbotError(f"{inside[0]} lies inside {folder}, which the {name} stage makes anew; move it out")
+        log.info("stage %s: made, because %s", name, why)
+        tick(name, k, len(STAGES))
+        shutil.rmtree(folder, ignore_errors=True)  # its old outputs (the run folder is ours: _check_run_folder)
+        folder.mkdir(parents=True)
+        t0 = time.perf_counter()
+        try:
+            make()
+        except ScanbotError as exc:
+            raise _failed(name, exc, run) from None
+        seconds = time.perf_counter() - t0
+        formats.sweep_temps(run)  # the stage's jobs are all done: what a killed worker left is stale
+        runfolder.write_manifest(folder, want, seconds)
+        made_before = made_before or name
+        outcomes.append(StageOutcome(name, "made", why, round(seconds, 2)))
+        if name != "report":
+            _write_stage_log(run, stages)
+        tick(name, k + 1, len(STAGES))
+    _write_stage_log(run, stages)
+    return outcomes
+
+
+def _failed(stage: str, exc: Exception, run: Path) -> ScanbotError:
+    return ScanbotError(f"stage {stage} failed: {exc}. The earlier stages are kept in {run}; fix the cause and "
+                        "run the same command again to resume")
+
+
+def exit_code_of(rep: dict) -> Exit:
+    """A run's exit code from its report (errors.Exit): REGISTRATION when the verdict is not clean,
+    COVERAGE when the plan is below its target, else OK."""
+    p = rep.get("plan") or {}
+    v = (rep.get("registration") or {}).get("verdict") or {}
+    if not (v.get("all_connected") and v.get("hop_rule_holds")):
+        return Exit.REGISTRATION
+    if p.get("coverage_target") is not None and p.get("coverage", 0.0) < p["coverage_target"] - 1e-12:
+        return Exit.COVERAGE
+    return Exit.OK
+
+
+def _write_stage_log(run: Path, stages) -> None:
+    """stages.json: the seconds each stage took when it was made (from the manifests), for the report."""
+    log_doc = {}
+    for name, folder, *_ in stages:
+        m = runfolder.read_manifest(folder)
+        if m and m.get("seconds") is not None:
+            log_doc[name] = m["seconds"]
+    formats.write_json(run / formats.STAGE_LOG, log_doc)

@@ -67,7 +67,7 @@ def test_existing_outputs_are_not_overwritten(room_yaml, tmp_path, capsys):
     (["--coverage", "2"], "coverage"),
     (["--start=-5,-5"], "outside the map"),
     (["--start", "0.05,0.05"], "unknown space"),
-    (["--start", "1,2,3"], "expected x,y"),
+    (["--start", "1,2,3"], "two finite numbers x,y"),
 ])
 def test_bad_parameters_one_line(room_yaml, tmp_path, capsys, extra, needle):
     code, _, err = run(["plan", room_yaml, "-o", tmp_path / "o", *extra], capsys)
@@ -129,8 +129,8 @@ def test_console_script_plans_the_bundled_map(tmp_path):
         assert r.returncode == 0 and "usage" in r.stdout, cmd
     r = subprocess.run(exe + ["capture", "import", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "2d3ds" in r.stdout
-    from scanbot.cli import DEFAULT_MAP
-    r = subprocess.run(exe + ["plan", str(DEFAULT_MAP), "-o", str(tmp_path / "p"), "-q"], capture_output=True, text=True)
+    from scanbot.pipeline import default_map
+    r = subprocess.run(exe + ["plan", str(default_map()), "-o", str(tmp_path / "p"), "-q"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     doc = json.loads((tmp_path / "p" / "plan.json").read_text())
     assert doc["metrics"]["hop_violations"] == 0 and doc["metrics"]["coverage"] >= 0.99

@@ -10,7 +10,8 @@ six degrees of freedom) for the pose priors.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
+from typing import ClassVar
 
 import numpy as np
 
@@ -21,6 +22,14 @@ from scanbot.geometry import invert, pixel_rays
 
 @dataclass(frozen=True)
 class CaptureConfig:
+    FLAGS: ClassVar[dict] = {
+        "camera_height_m": "camera-height", "tripod_heights_m": "tripod-heights", "max_range_m": "max-range",
+        "depth_band_deg": "depth-band", "depth_step_m": "depth-step", "hole_fill_share": "hole-fill",
+        "exposure_sigma": "exposure", "drift_translation_per_m": "drift-translation",
+        "drift_vertical_per_m": "drift-vertical", "drift_yaw_deg_per_m": "drift-yaw",
+        "drift_tilt_deg_per_m": "drift-tilt"}
+    """Command-line spelling of the fields (scanbot/options.py); the rest are the field names with dashes."""
+
     width: int = 2048
     """Panorama width in pixels (height = width / 2 unless set)."""
     height: int = 1024
@@ -88,6 +97,13 @@ class CaptureConfig:
     def from_dict(cls, d: dict) -> "CaptureConfig":
         names = set(cls.__dataclass_fields__)
         return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in names})
+
+    def updated(self, changes: dict) -> "CaptureConfig":
+        """This config with ``changes``; a new width without a height keeps the 2:1 panorama."""
+        changes = dict(changes)
+        if "width" in changes and "height" not in changes:
+            changes["height"] = changes["width"] // 2
+        return replace(self, **changes)
 
     def prior_drift(self) -> dict:
         """The drift model of the priors, as capture.json states it for the reconstruction."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields
+from typing import ClassVar
 
 from scanbot.errors import ConfigError
 
@@ -14,6 +15,18 @@ METHOD_NAMES = ("scanbot", "bcd", "contour", "grid", "gkvm", "nbv")
 
 @dataclass(frozen=True)
 class PlanConfig:
+    FLAGS: ClassVar[dict] = {
+        "scan_range_m": "scan-range", "max_hop_m": "max-hop", "robot_radius_m": "robot-radius", "start_xy_m": "start",
+        "capture_time_s": "capture-time", "speed_mps": "speed", "candidate_spacing_m": "candidate-spacing",
+        "roadmap_max_edge_m": "roadmap-max-edge", "tsp_time_limit_s": "tsp-time", "clean_speck_m": "clean-speck",
+        "clean_sliver_m": "clean-sliver", "obstacle_length_m": "obstacle-length", "min_gain_m2": "min-gain",
+        "grid_spacing_m": "grid-spacing", "lane_spacing_m": "lane-spacing", "gkvm_length_scale_m": "gkvm-length-scale",
+        "gkvm_variance_threshold": "gkvm-threshold", "gkvm_max_viewpoints": "gkvm-budget",
+        "nbv_lambda_per_m": "nbv-lambda"}
+    """Command-line spelling of the fields (scanbot/options.py); the rest are the field names with dashes."""
+    CHOICES: ClassVar[dict] = {"method": METHOD_NAMES}
+    METAVARS: ClassVar[dict] = {"start_xy_m": "X,Y"}
+
     method: str = "scanbot"
     """One of METHOD_NAMES."""
     scan_range_m: float = 2.0

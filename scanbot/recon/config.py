@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
+from typing import ClassVar
 
 from scanbot.errors import ConfigError
 
 
 @dataclass(frozen=True)
 class ReconConfig:
+    FLAGS: ClassVar[dict] = {"tsdf_voxel_m": "voxel", "tsdf_trunc_m": "trunc", "tile_m": "tile",
+                             "min_overlap": "min-overlap", "pair_radius_m": "pair-radius", "max_hop_m": "max-hop",
+                             "visual_check": "visual", "max_range_m": "cloud-max-range"}
+    """Command-line spelling of the fields (scanbot/options.py); the rest are the field names with dashes."""
+    CHOICES: ClassVar[dict] = {"priors": ("capture", "visual")}
+
     cloud_voxel_m: float = 0.04
     """Clouds are voxel-downsampled to this before registration (the finest ICP scale)."""
     normal_radius_m: float = 0.12
@@ -133,6 +140,13 @@ class ReconConfig:
             v = getattr(self, name)
             if v is not None and not v > 0:
                 raise ConfigError(f"{name} must be positive, got {v!r}")
+
+    def updated(self, changes: dict) -> "ReconConfig":
+        """This config with ``changes``; a finer TSDF voxel without a truncation keeps 3 voxels of it."""
+        changes = dict(changes)
+        if "tsdf_voxel_m" in changes and "tsdf_trunc_m" not in changes:
+            changes["tsdf_trunc_m"] = max(self.tsdf_trunc_m, 3 * changes["tsdf_voxel_m"])
+        return replace(self, **changes)
 
     def to_dict(self) -> dict:
         return asdict(self)

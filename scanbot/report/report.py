@@ -153,7 +153,8 @@ def make_report(out: Path, mesh_path: Path | None, truth_path: Path | None = Non
     if plan_doc is not None:
         m, c = plan_doc["metrics"], plan_doc["params"]
         doc["plan"] = {**m, "target_area_m2": plan_doc.get("region", {}).get("target_area_m2"),
-                       "capture_time_s": c["capture_time_s"], "speed_mps": c["speed_mps"]}
+                       "capture_time_s": c["capture_time_s"], "speed_mps": c["speed_mps"],
+                       "coverage_target": c.get("coverage")}
         png = run / formats.RUN_PLAN / formats.PLAN_PNG
         if png.is_file():
             images["plan"] = base64.b64encode(png.read_bytes()).decode()

@@ -1,6 +1,6 @@
-"""Make the bundled default map, data/office.yaml + office.pgm (our own synthetic office floor).
+"""Make the bundled default map, scanbot/data/office.yaml + office.pgm (our own synthetic office floor).
 
-    python data/make_office_map.py
+    python scanbot/data/make_office_map.py
 """
 
 from pathlib import Path
