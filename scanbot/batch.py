@@ -16,20 +16,23 @@ import socket
 import sys
 import time
 import traceback
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Callable
 
 import yaml
 
 from scanbot import formats
-from scanbot.errors import ScanbotError
+from scanbot.errors import Exit, ScanbotError
 from scanbot.executor import Executor, LocalExecutor
 
 log = logging.getLogger(__name__)
 
 SITES_FORMAT = "scanbot.sites/1"
-SITE_KEYS = {"name", "map", "scene", "world", "model_path", "captures", "preset"}
+SITE_KEYS = {"name", "map", "image", "scene", "world", "model_path", "captures", "preset", "plan", "capture", "recon",
+             "wall_height_m"}
+STAGE_KEYS = ("plan", "capture", "recon")
+"""A site's settings per stage: {field: value} on top of its preset, by the config's field names (scanbot/options.py)."""
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 
@@ -42,6 +45,19 @@ class Site:
     captures: str | None = None
     preset: str = "default"
     model_path: tuple[str, ...] = ()
+    image: str | None = None
+    plan: dict = field(default_factory=dict)
+    capture: dict = field(default_factory=dict)
+    recon: dict = field(default_factory=dict)
+    wall_height_m: float | None = None
+
+    def config(self):
+        """The site's RunConfig: its preset with its own settings on top."""
+        from dataclasses import replace
+
+        from scanbot.pipeline import RUN_PRESETS
+        cfg = RUN_PRESETS[self.preset].updated(plan=self.plan, capture=self.capture, recon=self.recon)
+        return cfg if self.wall_height_m is None else replace(cfg, wall_height_m=float(self.wall_height_m))
 
 
 def read_sites(path: str | Path) -> list[Site]:
@@ -96,20 +112,34 @@ def read_sites(path: str | Path) -> list[Site]:
         if not isinstance(folders, list):
             raise ScanbotError(f"{where} ({name}): model_path must be a folder or a list of folders")
         model_path = tuple(str((path.parent / str(f)).resolve()) for f in folders)
-        sites.append(Site(name, rel("map"), rel("scene"), rel("world"), rel("captures"), preset, model_path))
+        from scanbot.capture.render import CaptureConfig
+        from scanbot.options import coerce
+        from scanbot.plan.config import PlanConfig
+        from scanbot.recon.config import ReconConfig
+        stages = {}
+        for key, cls in zip(STAGE_KEYS, (PlanConfig, CaptureConfig, ReconConfig)):
+            given = entry.get(key) or {}
+            if not isinstance(given, dict):
+                raise ScanbotError(f"{where} ({name}): '{key}:' must be a mapping of settings, e.g. "
+                                   f"{key}: {{{next(iter(f.name for f in fields(cls)))}: ...}}")
+            stages[key] = coerce(cls, given, f"{where} ({name}), {key}")
+        wall = entry.get("wall_height_m")
+        site = Site(name, rel("map"), rel("scene"), rel("world"), rel("captures"), preset, model_path, rel("image"),
+                    wall_height_m=wall, **stages)
+        try:
+            site.config()  # every setting checked now, not when the site's turn comes
+        except ScanbotError as exc:
+            raise ScanbotError(f"{where} ({name}): {exc}") from None
+        sites.append(site)
     return sites
-
-
-def site_done(run: Path) -> bool:
-    return (run / formats.RUN_REPORT / formats.REPORT_JSON).is_file()
 
 
 def run_site(args) -> dict:
     """One site, a job: its plan-and-scan run folder, in this process. Never raises for the site's own
-    failure: returns its status, timings and this worker's peak memory."""
+    failure: returns its status, its exit code, timings and this worker's peak memory."""
     import resource
 
-    from scanbot.pipeline import RUN_PRESETS, plan_and_scan
+    from scanbot.pipeline import exit_code_of, plan_and_scan
 
     site_d, out = args
     site = Site(**site_d)
@@ -118,14 +148,19 @@ def run_site(args) -> dict:
     row = {"name": site.name, "preset": site.preset, "host": socket.gethostname(), "pid": os.getpid()}
     (run / formats.SITE_ERROR_TXT).unlink(missing_ok=True)  # from an earlier failed try
     try:
-        for key in ("map", "scene", "world", "captures"):
+        for key in ("map", "image", "scene", "world", "captures"):
             v = getattr(site, key)
             if v and not Path(v).exists():
                 raise ScanbotError(f"its {key} {v} does not exist")
-        rep = plan_and_scan(Path(site.map), run, RUN_PRESETS[site.preset],
-                            scene=site.scene and Path(site.scene), world=site.world and Path(site.world),
-                            model_path=site.model_path, captures=site.captures and Path(site.captures))
-        row.update(status="ok", summary=summary_of(rep))
+        rep = plan_and_scan(Path(site.map), run, site.config(), scene=site.scene and Path(site.scene),
+                            world=site.world and Path(site.world), model_path=site.model_path,
+                            captures=site.captures and Path(site.captures), image=site.image and Path(site.image),
+                            preset=site.preset)
+        code = exit_code_of(rep)
+        row.update(status="ok", summary=summary_of(rep), exit_code=int(code), outcome=OUTCOMES[code],
+                   stages={st["stage"]: st["status"] for st in rep["stages"]})
+        if all(st["status"] != "made" for st in rep["stages"]):
+            row["resumed"] = "done before"
     except ScanbotError as exc:
         row.update(status="failed", error=str(exc))
     except Exception as exc:  # a bug in one site must not stop the batch; the trace is kept for us
@@ -138,49 +173,47 @@ def run_site(args) -> dict:
     return row
 
 
+OUTCOMES = {Exit.OK: "met its targets", Exit.COVERAGE: "coverage below its target",
+            Exit.REGISTRATION: "registration verdict not clean"}
+
+
 def summary_of(rep: dict) -> dict:
     """The few numbers of a site's report.json that the index shows."""
     p, r, q = rep.get("plan", {}), rep.get("registration", {}), rep.get("mesh_quality") or {}
+    whole = rep.get("mesh_quality_whole_truth") or {}
     v = r.get("verdict", {})
     return {"viewpoints": p.get("n_viewpoints"), "coverage": p.get("coverage"),
+            "coverage_target": p.get("coverage_target"),
             "hop_violations": p.get("hop_violations"), "scans_connected": v.get("n_connected"),
             "scans": v.get("n_scans"), "all_connected": v.get("all_connected"),
             "hop_rule_holds": v.get("hop_rule_holds"),
             "ate_rmse_m": (rep.get("poses") or {}).get("ate_rmse_m"), "f_score": q.get("f_score"),
+            "share_of_whole_truth": whole.get("reconstructed_share_of_truth"),
             "triangles": (rep.get("mesh_statistics") or {}).get("triangles")}
 
 
 def run_batch(sites: list[Site], out: str | Path, executor: Executor | None = None,
               progress: Callable[[int, int], None] | None = None) -> dict:
-    """Run the sites not done yet through ``executor`` (default: one by one in this process) and
-    write batch.json and index.html. Returns the batch document."""
-    import json
-
+    """Run every site through ``executor`` (default: one at a time), each in a worker process of its
+    own, and write batch.json and index.html. A site whose stages are all current is reused stage by
+    stage (plan_and_scan); a site that fails, its worker's death included, fails alone. Returns the
+    batch document."""
     out = Path(out).resolve()  # workers may run in another folder
     out.mkdir(parents=True, exist_ok=True)
     ex = executor or LocalExecutor(1)
     rows: dict[str, dict] = {}
-    todo = []
-    for s in sites:
-        run = out / s.name
-        if site_done(run):
-            rep = json.loads((run / formats.RUN_REPORT / formats.REPORT_JSON).read_text())
-            rows[s.name] = {"name": s.name, "preset": s.preset, "status": "ok", "resumed": "done before",
-                            "summary": summary_of(rep), "seconds": 0.0}
-        else:
-            todo.append(s)
     t0 = time.perf_counter()
-    done = len(rows)
     if progress:
-        progress(done, len(sites))
-    for row in ex.map(run_site, [(asdict(s), str(out)) for s in todo]):
+        progress(0, len(sites))
+    for i, row in ex.map_isolated(run_site, [(asdict(s), str(out)) for s in sites]):
+        if isinstance(row, BaseException):  # the job itself failed: its worker died, or the backend failed it
+            row = {"name": sites[i].name, "preset": sites[i].preset, "status": "failed",
+                   "error": f"{row} ({type(row).__name__})"}
         rows[row["name"]] = row
-        done += 1
         write_index(out, sites, rows, ex.name)  # after every site, so a stopped batch still has its index
         if progress:
-            progress(done, len(sites))
-    doc = write_index(out, sites, rows, ex.name, wall_s=time.perf_counter() - t0)
-    return doc
+            progress(len(rows), len(sites))
+    return write_index(out, sites, rows, ex.name, wall_s=time.perf_counter() - t0)
 
 
 def write_index(out: Path, sites: list[Site], rows: dict[str, dict], backend: str, wall_s: float | None = None) -> dict:
@@ -199,30 +232,32 @@ def _fmt(v, spec: str, scale: float | None = None) -> str:
 
 def index_html(out: Path, sites: list[Site], rows: dict[str, dict], doc: dict) -> str:
     head = ("<tr><th>site</th><th>status</th><th>plan</th><th>viewpoints</th><th>coverage %</th>"
-            "<th>scans connected</th><th>hop rule</th><th>ATE cm</th><th>F-score</th><th>triangles</th>"
+            "<th>scans connected</th><th>hop rule</th><th>ATE cm</th><th>F-score on the surface the scans saw</th>"
+            "<th>% of the whole true surface</th><th>triangles</th>"
             "<th>seconds</th></tr>")
     body = []
     for s in sites:
         r = rows.get(s.name)
         e = html.escape
         if r is None:
-            body.append(f"<tr><td>{e(s.name)}</td><td>not run yet</td>" + "<td></td>" * 9 + "</tr>")
+            body.append(f"<tr><td>{e(s.name)}</td><td>not run yet</td>" + "<td></td>" * 10 + "</tr>")
             continue
         link = f"{e(s.name)}/{formats.RUN_REPORT}/{formats.REPORT_HTML}"
         name = f'<a href="{link}">{e(s.name)}</a>' if r["status"] == "ok" else e(s.name)
         if r["status"] != "ok":
-            body.append(f'<tr class="failed"><td>{name}</td><td colspan="10">failed: {e(r.get("error", ""))}</td></tr>')
+            body.append(f'<tr class="failed"><td>{name}</td><td colspan="11">failed: {e(r.get("error", ""))}</td></tr>')
             continue
         m = r["summary"]
         plan_png = out / s.name / formats.RUN_PLAN / formats.PLAN_PNG
         thumb = (f'<a href="{link}"><img src="{e(s.name)}/{formats.RUN_PLAN}/{formats.PLAN_PNG}" height="90"></a>'
                  if plan_png.is_file() else "")
-        status = "ok" + (" (done before)" if r.get("resumed") else "")
+        status = ("ok" if not r.get("exit_code") else r.get("outcome", "")) + (" (done before)" if r.get("resumed") else "")
         hop = "holds" if m.get("hop_rule_holds") else "broken"
         body.append(
             f"<tr><td>{name}</td><td>{status}</td><td>{thumb}</td><td>{_fmt(m.get('viewpoints'), 'd')}</td>"
             f"<td>{_fmt(m.get('coverage'), '.2f', 100)}</td><td>{m.get('scans_connected')} / {m.get('scans')}</td>"
             f"<td>{hop}</td><td>{_fmt(m.get('ate_rmse_m'), '.2f', 100)}</td><td>{_fmt(m.get('f_score'), '.3f')}</td>"
+            f"<td>{_fmt(m.get('share_of_whole_truth'), '.0f', 100)}</td>"
             f"<td>{_fmt(m.get('triangles'), ',d')}</td><td>{_fmt(r.get('seconds'), '.1f')}</td></tr>")
     wall = "" if doc["wall_s"] is None else f", {doc['wall_s']:.0f} s of wall time this run"
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>scanbot batch</title>

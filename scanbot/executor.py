@@ -38,7 +38,17 @@ class Executor(Protocol):
     def map(self, fn: Callable, jobs: Iterable) -> Iterator[Any]:
         """Results of ``fn(job)`` in the order of ``jobs``, yielded as they become available in that order."""
 
+    def map_isolated(self, fn: Callable, jobs: Iterable) -> Iterator[tuple[int, Any]]:
+        """``(index, result)`` of each job as it finishes, where a job that failed has its exception as
+        its result: one job's failure, of any kind, worker death included (WorkerDied), is that job's
+        alone. Every job runs in a worker process, so that a job that kills its process (out of
+        memory) cannot end the caller."""
+
     def close(self) -> None: ...
+
+
+class WorkerDied(ScanbotError):
+    """The worker process of a job died (killed, out of memory) before the job finished."""
 
 
 @contextmanager
@@ -79,6 +89,40 @@ class LocalExecutor:
             futures = [self._pool.submit(fn, job) for job in jobs]
         for fut in futures:
             yield fut.result()
+
+    def map_isolated(self, fn, jobs):
+        """A pool of ``workers`` processes (one job per process, so that no job inherits another's
+        memory). When a worker dies the pool breaks and every job it was running fails: each of those
+        is tried once more alone, in a pool of its own, and fails as WorkerDied only if it dies again."""
+        from concurrent.futures import as_completed
+        from concurrent.futures.process import BrokenProcessPool
+
+        jobs = list(jobs)
+
+        def run(indices: list[int], workers: int, broken: list[int]):
+            with _worker_threads(workers):
+                pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), max_tasks_per_child=1)
+                futures = {pool.submit(fn, jobs[i]): i for i in indices}
+            try:
+                for fut in as_completed(futures):
+                    i = futures[fut]
+                    try:
+                        yield i, fut.result()
+                    except BrokenProcessPool:
+                        broken.append(i)
+                    except Exception as exc:  # the job's own error, passed on as its result
+                        yield i, exc
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
+
+        broken: list[int] = []
+        yield from run(list(range(len(jobs))), min(self.workers, max(len(jobs), 1)), broken)
+        for i in sorted(broken):
+            log.warning("a worker died while job %d ran (perhaps not by its fault): trying it again alone", i)
+            again: list[int] = []
+            yield from run([i], 1, again)
+            if again:
+                yield i, WorkerDied("its worker process died twice (killed, or out of memory)")
 
     def close(self) -> None:
         if self._pool is not None:
@@ -140,6 +184,30 @@ class DaskExecutor:
         try:
             for fut in futures:
                 yield fut.result()
+        finally:
+            for fut in futures:
+                fut.release()
+
+    def map_isolated(self, fn, jobs):
+        """Each job on the cluster; a job whose worker dies is rescheduled by the scheduler (its
+        ``allowed-failures``) and reported as WorkerDied when it has killed too many workers."""
+        from distributed import as_completed
+
+        jobs = list(jobs)
+        if not jobs:
+            return
+        futures = self.client.map(fn, jobs, pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        try:
+            for fut in as_completed(futures, loop=self.client.loop):  # this client, not a default one
+                i = index[fut.key]
+                try:
+                    yield i, fut.result()
+                except Exception as exc:
+                    if type(exc).__name__ == "KilledWorker":
+                        exc = WorkerDied("its worker process died every time it ran (killed, or out of memory); "
+                                         "the scheduler gave up on it")
+                    yield i, exc
         finally:
             for fut in futures:
                 fut.release()

@@ -81,7 +81,9 @@ def wanted(stage: str, config: dict, inputs: dict[str, Path], old: dict | None =
         path = Path(path)
         if not path.is_file():
             raise ScanbotError(f"its input {path} does not exist")
-        desc[name] = {"path": str(path.resolve()), **describe(path, old_in.get(name))}
+        known = old_in.get(name)
+        full = str(path.resolve())
+        desc[name] = {"path": full, **describe(path, known if known and known.get("path") == full else None)}
     return {"format": MANIFEST_FORMAT, "stage": stage, "scanbot_version": __version__,
             "config": json.loads(json.dumps(config)), "inputs": desc}
 
@@ -121,10 +123,9 @@ def why_stale(folder: Path, want: dict) -> str | None:
         a, b = old_in.get(name), new_in.get(name)
         if a is None or b is None:
             return f"input {name} {'added' if a is None else 'removed'}"
-        if a["path"] != b["path"]:
-            return f"input {name} is now {b['path']} (was {a['path']})"
-        if a["sha256"] != b["sha256"]:
-            return f"input {name} changed ({b['path']})"
+        if a["sha256"] != b["sha256"]:  # the content decides: a run folder may be moved, a map copied
+            return f"input {name} changed" + (f" (now {b['path']}, was {a['path']})" if a["path"] != b["path"]
+                                              else f" ({b['path']})")
     outputs = old.get("outputs", {})
     if not outputs:
         return "its manifest lists no outputs"

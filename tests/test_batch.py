@@ -170,6 +170,47 @@ def test_a_worker_killed_mid_run_costs_nothing(local_batch, sites_file, cluster,
     assert not _leftovers(tmp_path / "out")
 
 
+def test_a_local_worker_that_dies_fails_its_site_alone(local_batch, sites_file, tmp_path, capsys):
+    """The OOM killer's way: SIGKILL to the worker process that runs one site (found by its run
+    folder's lock), every time it runs. That site fails with its reason; the batch finishes, exit code 1."""
+    import shutil
+    out_local, _ = local_batch
+    out = tmp_path / "out"
+    shutil.copytree(out_local, out)
+    shutil.rmtree(out / "hall" / "recon")  # hall has work to do, so its worker lives long enough to be killed
+    stop = threading.Event()
+    kills = []
+
+    def killer():
+        lock = out / "hall" / ".scanbot.lock"
+        while not stop.is_set():
+            try:
+                pid = json.loads(lock.read_text())["pid"]
+            except (OSError, ValueError, KeyError):
+                time.sleep(0.05)
+                continue
+            if pid != os.getpid() and pid not in kills:
+                os.kill(pid, signal.SIGKILL)
+                kills.append(pid)
+            time.sleep(0.05)
+
+    t = threading.Thread(target=killer, daemon=True)
+    t.start()
+    try:
+        code = main(["batch", str(sites_file), "-o", str(out), "--workers", "2", "-q"])
+    finally:
+        stop.set()
+        t.join()
+    text = capsys.readouterr().out
+    doc = json.loads((out / formats.BATCH_JSON).read_text())
+    rows = {r["name"]: r for r in doc["sites"]}
+    assert len(kills) == 2  # once with the others, once alone
+    assert code == 1 and rows["hall"]["status"] == "failed" and "died twice" in rows["hall"]["error"]
+    assert "failed  hall: its worker process died twice" in text
+    assert all(rows[n]["status"] == "ok" for n in ("room", "small"))
+    assert rows["missing"]["status"] == "failed"
+
+
 def test_a_rerun_resumes_and_keeps_finished_sites(local_batch, sites_file, tmp_path):
     import shutil
     out_local, _ = local_batch
@@ -222,8 +263,13 @@ def test_atomic_writes_leave_the_old_file_or_the_new_one(tmp_path):
             raise RuntimeError("the writer fails half way")
     assert target.read_text() == "old" and not _leftovers(tmp_path)
     # a writer killed outright leaves its temporary file; the next run sweeps it, and only it
+    import subprocess
+    import sys
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
     (tmp_path / "rgb").mkdir()
-    (tmp_path / "rgb" / ".scan_003.4242-deadbeef.tmp.png").write_bytes(b"\x89PNG half")
+    host = formats._temp_tag().split("~")[0]
+    (tmp_path / "rgb" / f".scan_003.{host}~{dead.pid}~deadbeef.tmp.png").write_bytes(b"\x89PNG half")
     (tmp_path / "rgb" / "scan_003.png").write_bytes(b"\x89PNG whole")
     assert formats.sweep_temps(tmp_path) == 1
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["poses.json", "rgb", "scan_003.png"]
