@@ -208,7 +208,8 @@ def run_batch(sites: list[Site], out: str | Path, executor: Executor | None = No
     for i, row in ex.map_isolated(run_site, [(asdict(s), str(out)) for s in sites]):
         if isinstance(row, BaseException):  # the job itself failed: its worker died, or the backend failed it
             row = {"name": sites[i].name, "preset": sites[i].preset, "status": "failed",
-                   "error": f"{row} ({type(row).__name__})"}
+                   "error": f"{row} ({type(row).__name__}); its stages made so far are kept: run the same "
+                            "command again to resume it"}
         rows[row["name"]] = row
         write_index(out, sites, rows, ex.name)  # after every site, so a stopped batch still has its index
         if progress:

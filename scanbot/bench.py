@@ -283,10 +283,13 @@ def run_e2e(worlds: list[Path], out: Path, methods=E2E_METHODS, preset: str = "d
     from scanbot.pipeline import RUN_PRESETS, exit_code_of, plan_and_scan
 
     rows = []
-    maps_dir = explore_bench(explore_bench_dir) / "maps" / "paper"
+    import os
+    given = explore_bench_dir or os.environ.get(EXPLORE_BENCH_ENV)
     total = len(worlds) * len(methods)
     for world in worlds:
-        map_path = maps_dir / f"{Path(world).stem}.yaml"
+        # the world's map: in the Explore-Bench folder given, else in the one the world lies in (worlds/..)
+        root = explore_bench(given) if given else Path(world).resolve().parent.parent
+        map_path = root / "maps" / "paper" / f"{Path(world).stem}.yaml"
         if not map_path.is_file():
             raise ScanbotError(f"no map for world {world}: expected {map_path}")
         for method in methods:

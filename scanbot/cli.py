@@ -103,14 +103,15 @@ def _add_plan_options(p: argparse.ArgumentParser, method: bool = True, taken: se
     """Every PlanConfig field as an option (scanbot/options.py), its docstring as its help."""
     from scanbot.options import add_options
     from scanbot.plan.config import PlanConfig
-    add_options(p, PlanConfig, "planner (docs/formats.md, 'Plan settings'; map cleaning: 'Map cleaning')",
+    add_options(p, PlanConfig, "planner (docs/formats.md: 'Planner choices', 'Map cleaning')",
                 prefix=prefix, taken=taken, skip=() if method else ("method",))
 
 
-def _plan_config(args, base=None):
+def _plan_config(args):
+    """The PlanConfig of the options given (the rest at their defaults)."""
     from scanbot.options import given, updated
     from scanbot.plan.config import PlanConfig
-    return updated(base or PlanConfig(), given(args, PlanConfig))
+    return updated(PlanConfig(), given(args, PlanConfig))
 
 
 def coverage_shortfall(plan) -> str | None:
@@ -372,10 +373,11 @@ def cmd_export(args) -> int:
     return 0
 
 
-def _capture_config(args, prefix: str = "", base=None):
+def _capture_config(args):
+    """The preset's CaptureConfig with the options given on top."""
     from scanbot.capture.render import CAPTURE_PRESETS, CaptureConfig
     from scanbot.options import given, updated
-    return updated(base or CAPTURE_PRESETS[args.preset], given(args, CaptureConfig, prefix))
+    return updated(CAPTURE_PRESETS[args.preset], given(args, CaptureConfig))
 
 
 def cmd_capture(args) -> int:
@@ -428,10 +430,11 @@ def cmd_capture_import(args) -> int:
     return 0
 
 
-def _recon_config(args, prefix: str = "", base=None):
+def _recon_config(args):
+    """The preset's ReconConfig with the options given on top."""
     from scanbot.options import given, updated
     from scanbot.recon.config import RECON_PRESETS, ReconConfig
-    return updated(base or RECON_PRESETS[args.preset], given(args, ReconConfig, prefix))
+    return updated(RECON_PRESETS[args.preset], given(args, ReconConfig))
 
 
 def _print_recon_summary(rec) -> None:
@@ -642,7 +645,7 @@ def _add_capture_options(p, taken: set | None = None, prefix: str = "") -> None:
     """Every CaptureConfig field as an option (scanbot/options.py); the defaults are the preset's."""
     from scanbot.capture.render import CaptureConfig
     from scanbot.options import add_options
-    add_options(p, CaptureConfig, "capture: the simulated camera and odometry (docs/formats.md, 'Capture settings')",
+    add_options(p, CaptureConfig, "capture: the simulated camera and odometry (docs/formats.md, 'Sensor model')",
                 prefix=prefix, taken=taken, defaults_from=" in the default preset")
 
 
@@ -650,7 +653,7 @@ def _add_recon_options(p, taken: set | None = None, prefix: str = "") -> None:
     """Every ReconConfig field as an option (scanbot/options.py); the defaults are the preset's."""
     from scanbot.options import add_options
     from scanbot.recon.config import ReconConfig
-    add_options(p, ReconConfig, "recon: registration, verdict and fusion (docs/formats.md, 'Recon settings')",
+    add_options(p, ReconConfig, "recon: registration, verdict and fusion (docs/formats.md, 'Recon folder')",
                 prefix=prefix, taken=taken, defaults_from=" in the default preset")
 
 

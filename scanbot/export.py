@@ -90,7 +90,8 @@ def _connected(run: Path) -> tuple[dict, list[tuple[dict, np.ndarray]]]:
 def _capture_dir(run: Path) -> Path:
     config = run / formats.RUN_CONFIG
     if config.is_file():
-        given = json.loads(config.read_text()).get("captures")
+        doc = json.loads(config.read_text())
+        given = (doc.get("inputs") or doc).get("captures")  # older config.json files: at the top level
         if given:
             return Path(given)
     return run / formats.RUN_CAPTURES
