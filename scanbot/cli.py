@@ -34,6 +34,8 @@ def _xy(text: str) -> tuple[float, float]:
 
 
 def _setup_logging(verbose: int) -> None:
+    import warnings
+    warnings.filterwarnings("ignore", message="The TBB threading layer")  # numba's note on an old TBB: not ours
     level = logging.WARNING if verbose == 0 else logging.INFO if verbose == 1 else logging.DEBUG
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
@@ -497,7 +499,21 @@ def _print_run_summary(run: Path, rep: dict) -> None:
                      + (f"; {100 * whole['reconstructed_share_of_truth']:.0f} % of the whole true surface reconstructed"
                         if whole else "")
                      + f"; {rep['mesh_statistics']['triangles']:,} triangles")
-    lines.append(f"  report       {run / formats.RUN_REPORT / formats.REPORT_HTML}")
+    for r in rep.get("rounds", []):
+        b, a = r["before"], r.get("after") or {}
+        lines.append(f"  round {r['round']:<6} {b['connected']} of {b['scans']} connected, "
+                     f"{100 * b['target_cells_reconstructed']:.1f} % of target cells reconstructed -> "
+                     + (f"+{r['scans_added']} scans ({r['link_viewpoints']} link, {r['cover_viewpoints']} cover) -> "
+                        f"{a.get('connected')} of {a.get('scans')} connected, "
+                        f"{100 * (a.get('target_cells_reconstructed') or 0):.1f} %" if r.get("scans_added")
+                        else r.get("stopped", "")))
+    g = rep.get("gaps")
+    if g is not None:
+        lines.append(f"  gaps         {'none' if g['clean'] else 'left'}: {len(g['unconnected'])} scan(s) not connected, "
+                     f"{100 * g['target_cells_reconstructed']:.1f} % of target cells reconstructed, "
+                     f"{g['unreconstructed_regions']} region(s) and {g['wall_holes']} wall hole(s) left")
+    final = Path(rep.get("final", run))
+    lines.append(f"  report       {final / formats.RUN_REPORT / formats.REPORT_HTML}")
     print("\n".join(lines))
 
 
@@ -515,7 +531,8 @@ def _run_pipeline(inputs, run: Path, cfg, preset: str | None, args, overwrite: b
         with _executor(args) as ex:
             rep = plan_and_scan(Path(inputs.map), run, cfg, scene=inputs.scene, world=inputs.world,
                                 model_path=inputs.model_path, captures=inputs.captures, image=inputs.image,
-                                overwrite=overwrite, progress=progress, executor=ex, preset=preset)
+                                overwrite=overwrite, progress=progress, executor=ex, preset=preset,
+                                close_loop=getattr(args, "close_loop", False), max_rounds=getattr(args, "max_rounds", 2))
     finally:
         bars.close()
     if not args.quiet:
@@ -567,6 +584,50 @@ def _run_settings(args, preset_default: str = "default"):
 def cmd_plan_and_scan(args) -> int:
     inputs, cfg, preset = _run_settings(args)
     return _run_pipeline(inputs, Path(args.output), cfg, preset, args, args.overwrite)
+
+
+def cmd_replan(args) -> int:
+    """The gaps of a run's last reconstruction and the round plan that fixes them."""
+    import time as _time
+
+    from scanbot import formats
+    from scanbot.gaps import gaps_of_run
+    from scanbot.pipeline import ROUNDS_DIR, latest_round
+    from scanbot.plan.replan import planned_xy, replan, write_round
+
+    run = Path(args.run)
+    if not run.is_dir():
+        raise ScanbotError(f"run folder {run} does not exist")
+    cur, k = latest_round(run)
+    t0 = _time.perf_counter()
+    gaps = gaps_of_run(cur)
+    g = gaps.to_json()
+    area = sum(r["area_m2"] for r in g["coverage"]["regions"])
+    print(f"scanbot replan: {cur}: {len(gaps.unconnected)} scan(s) not connected ({len(gaps.components) - 1} "
+          f"component(s) apart), {len(gaps.failed_hop_pairs)} hop pair(s) failed, {area:.2f} m2 of target floor "
+          f"unreconstructed in {len(gaps.regions)} region(s) worth a scan, {len(gaps.wall_holes)} wall hole(s)")
+    if gaps.clean:
+        print("  no gaps: nothing to add")
+        return int(Exit.OK)
+    plan_doc = formats.read_plan(cur / formats.RUN_PLAN)
+    ids = [s["id"] for s in formats.read_capture(cur / formats.RUN_CAPTURES)["scans"]]
+    rp = replan(plan_doc, gaps, ids)
+    seconds = _time.perf_counter() - t0
+    if not rp.link and not rp.cover:
+        print("  no new viewpoint can fix them: " + "; ".join(rp.unfixable))
+        return int(Exit.COVERAGE if gaps.regions else Exit.REGISTRATION)
+    out = run / ROUNDS_DIR / str(k + 1) / formats.RUN_PLAN
+    if out.exists() and any(out.iterdir()) and not args.overwrite:
+        raise ScanbotError(f"{out} already exists; pass --overwrite to plan that round again")
+    main = [ids.index(i) for i in gaps.components[0]] if gaps.components else []
+    written = write_round(rp, gaps, planned_xy(plan_doc)[main], out)
+    print(f"  proposes {len(rp.link) + len(rp.cover)} new viewpoint(s): {len(rp.link)} linking the components, "
+          f"{len(rp.cover)} seeing the gaps; from the robot's last scan, hop rule kept with the registered scans "
+          f"({rp.plan.metrics['hop_violations']} violations); in {seconds:.2f} s (gaps and plan)")
+    for why in rp.unfixable:
+        print(f"  left: {why}")
+    print("  wrote        " + ", ".join(str(p) for p in written))
+    return int(Exit.OK)
 
 
 def cmd_batch(args) -> int:
@@ -856,12 +917,29 @@ def build_parser() -> argparse.ArgumentParser:
     _add_backend(ps, "processes for rendering, clouds, pairs and fusion tiles (default 1)")
     ps.add_argument("--overwrite", action="store_true", help="make every stage again")
     ps.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
+    ps.add_argument("--close-loop", action="store_true",
+                    help="after the report, find the gaps (scans not connected, floor and walls the mesh does not "
+                         "reach), plan the scans that fix them, take them and reconstruct again, round by round "
+                         "(RUN/rounds/<k>/; docs/formats.md, 'Rounds')")
+    ps.add_argument("--max-rounds", type=int, default=2, metavar="N", help="most close-loop rounds (default 2)")
     taken = {"output", "config", "image", "scene", "world", "model-path", "captures", "preset", "wall-height",
-             "workers", "scheduler", "overwrite", "quiet", "verbose", "help", "version"}
+             "workers", "scheduler", "overwrite", "quiet", "verbose", "help", "version", "close-loop", "max-rounds"}
     _add_plan_options(ps, taken=taken, prefix="plan.")
     _add_capture_options(ps, taken=taken, prefix="capture.")
     _add_recon_options(ps, taken=taken, prefix="recon.")
     ps.set_defaults(func=cmd_plan_and_scan)
+
+    rpl = sub.add_parser("replan", help="find a run's gaps and plan the scans that fix them",
+                         description="Find the gaps of a run's last reconstruction (scans not connected to scan 0, "
+                                     "hop pairs that failed, target floor the mesh does not reach, holes in walls) "
+                                     "and propose the fewest extra viewpoints that link the components and see the "
+                                     "gaps, in a tour from the robot's last scan that keeps the hop rule with the "
+                                     "registered scans: RUN/rounds/<k>/plan/ (plan.json of every viewpoint, "
+                                     "waypoints.yaml of the new ones, plan.png). plan-and-scan --close-loop also "
+                                     "takes and merges them.")
+    rpl.add_argument("run", metavar="RUN", help="a run folder of plan-and-scan")
+    rpl.add_argument("--overwrite", action="store_true", help="plan the next round again if it exists")
+    rpl.set_defaults(func=cmd_replan)
 
     bt = sub.add_parser("batch", help="plan-and-scan many sites from a SITES.yaml, with an index page",
                         description="Run plan-and-scan for every site of SITES.yaml (docs/formats.md, 'Sites file') into "

@@ -329,4 +329,6 @@ REPORT_JSON = "report.json"
 REPORT_HTML = "report.html"
 REPORT_FORMAT = "scanbot.report/1"
 STAGE_LOG = "stages.json"
-MANIFEST_JSON = "manifest.json"  # in each stage's folder (runfolder.py)
+MANIFEST_JSON = "manifest.json"
+GAPS_JSON = "gaps.json"  # in report/: what the reconstruction did not deliver (scanbot/gaps.py)
+GAPS_PNG = "gaps.png"  # in each stage's folder (runfolder.py)

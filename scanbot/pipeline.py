@@ -125,8 +125,12 @@ def default_map() -> Path:
 
 
 STAGES = ("plan", "scene", "capture", "recon", "report")
+ROUNDS_DIR = "rounds"
+ROUNDS_JSON = "rounds.json"
+ROUNDS_FORMAT = "scanbot.rounds/1"
+REPORT_TAU_M = 0.05
 OURS = {formats.RUN_PLAN, formats.RUN_SCENE, formats.RUN_CAPTURES, formats.RUN_RECON, formats.RUN_REPORT,
-        formats.RUN_CONFIG, formats.STAGE_LOG, formats.SITE_ERROR_TXT, runfolder.LOCK_NAME}
+        formats.RUN_CONFIG, formats.STAGE_LOG, formats.SITE_ERROR_TXT, runfolder.LOCK_NAME, ROUNDS_DIR, ROUNDS_JSON}
 """What a run folder holds; a folder with anything else and no config.json is not one."""
 
 
@@ -171,9 +175,11 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
                   world: Path | None = None, captures: Path | None = None, overwrite: bool = False,
                   image: Path | None = None, model_path: tuple[str | Path, ...] = (),
                   progress: Callable[[str, int, int], None] | None = None, executor: Executor | None = None,
-                  preset: str | None = None) -> dict:
+                  preset: str | None = None, close_loop: bool = False, max_rounds: int = 2) -> dict:
     """Make every stage that is not done for these inputs and this config. Returns the final report
-    document (report.json) with ``stages``: per stage, whether it was made or reused, and why.
+    document (report.json) with ``stages``: per stage, whether it was made or reused, and why. With
+    ``close_loop``, rounds follow (``_close_loop``) until the gaps are closed or ``max_rounds``; the
+    report is then the last round's, ``rounds`` says what each did and ``final`` names its folder.
     Rendering, cloud preparation, registration and fusion tiles run through ``executor`` (default: this
     process)."""
     inputs = RunInputs(str(map_path), image and str(image), scene and str(scene), world and str(world),
@@ -183,13 +189,24 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
     with runfolder.locked(run):
         formats.sweep_temps(run)  # half-written files of a run that was killed
         formats.write_json(run / formats.RUN_CONFIG, run_config_doc(inputs, config, preset))
-        outcomes = _run_stages(inputs, run, config, overwrite, progress or (lambda *a: None), executor)
-        rep = json.loads((run / formats.RUN_REPORT / formats.REPORT_JSON).read_text())
+        tick = progress or (lambda *a: None)
+        outcomes, made = _run_stages(inputs, run, config, overwrite, tick, executor)
+        final, rounds = run, []
+        if close_loop:
+            final, rounds, more = _close_loop(run, config, max_rounds, overwrite, tick, executor, made)
+            outcomes += more
+        else:
+            shutil.rmtree(run / ROUNDS_DIR, ignore_errors=True)  # rounds of an earlier --close-loop
+            (run / ROUNDS_JSON).unlink(missing_ok=True)
+        rep = json.loads((final / formats.RUN_REPORT / formats.REPORT_JSON).read_text())
     rep["stages"] = [asdict(o) for o in outcomes]
+    rep["rounds"] = rounds
+    rep["final"] = str(final)
     return rep
 
 
-def _run_stages(inputs: RunInputs, run: Path, config: RunConfig, overwrite: bool, tick, executor) -> list[StageOutcome]:
+def _run_stages(inputs: RunInputs, run: Path, config: RunConfig, overwrite: bool, tick,
+                executor) -> tuple[list[StageOutcome], str | None]:
     from scanbot.capture.capture import capture as capture_stage
     from scanbot.capture.scene import load_scene, save_scene, scene_from_map
     from scanbot.capture.sdf import scene_from_world
@@ -263,17 +280,26 @@ def _run_stages(inputs: RunInputs, run: Path, config: RunConfig, overwrite: bool
          lambda: {**plan_json(), **runfolder.outputs_of(d_scene)}, do_capture),
         ("recon", d_rec, True, config.recon.to_dict(),
          lambda: {**plan_json(), **{f"captures/{k}": v for k, v in _capture_files(cap_dir).items()}}, do_recon),
-        ("report", d_rep, True, {"tau_m": 0.05},
+        ("report", d_rep, True, {"tau_m": REPORT_TAU_M},
          lambda: {**plan_json(), **runfolder.outputs_of(d_rec),
                   **(runfolder.outputs_of(d_scene) if scene_ply.is_file() else {})}, do_report),
     ]
     given = {Path(p) for p in (inputs.scene, inputs.world, inputs.captures, inputs.map, inputs.image) if p}
+    outcomes, made_before = _run_stage_list(stages, run, overwrite, tick, given)
+    _write_stage_log(run, stages)
+    return outcomes, made_before
+
+
+def _run_stage_list(stages: list[tuple], run: Path, overwrite: bool, tick, given: set[Path],
+                    made_before: str | None = None, label: str = "") -> tuple[list[StageOutcome], str | None]:
+    """Reuse or make each stage of ``stages`` [(name, folder, needed, config, inputs(), make())] in turn
+    (the module docstring); ``made_before``: a stage made before these, so that they are all made."""
     outcomes: list[StageOutcome] = []
-    made_before = None
     for k, (name, folder, needed, cfg, stage_inputs, make) in enumerate(stages):
+        name = f"{label}{name}"
         if not needed:
             outcomes.append(StageOutcome(name, "not needed", "the scans come from --captures"))
-            tick(f"{name} (not needed)", k + 1, len(STAGES))
+            tick(f"{name} (not needed)", k + 1, len(stages))
             continue
         try:
             want = runfolder.wanted(name, cfg, stage_inputs(), runfolder.read_manifest(folder))
@@ -285,13 +311,13 @@ def _run_stages(inputs: RunInputs, run: Path, config: RunConfig, overwrite: bool
         if why is None:
             outcomes.append(StageOutcome(name, "reused", "made before from the same inputs and config"))
             log.info("stage %s: reused", name)
-            tick(f"{name} (reused)", k + 1, len(STAGES))
+            tick(f"{name} (reused)", k + 1, len(stages))
             continue
         inside = [p for p in given if folder.resolve() in p.resolve().parents]
         if inside:
             raise ScanbotError(f"{inside[0]} lies inside {folder}, which the {name} stage makes anew; move it out")
         log.info("stage %s: made, because %s", name, why)
-        tick(name, k, len(STAGES))
+        tick(name, k, len(stages))
         shutil.rmtree(folder, ignore_errors=True)  # its old outputs (the run folder is ours: _check_run_folder)
         folder.mkdir(parents=True)
         t0 = time.perf_counter()
@@ -304,11 +330,8 @@ def _run_stages(inputs: RunInputs, run: Path, config: RunConfig, overwrite: bool
         runfolder.write_manifest(folder, want, seconds)
         made_before = made_before or name
         outcomes.append(StageOutcome(name, "made", why, round(seconds, 2)))
-        if name != "report":
-            _write_stage_log(run, stages)
-        tick(name, k + 1, len(STAGES))
-    _write_stage_log(run, stages)
-    return outcomes
+        tick(name, k + 1, len(stages))
+    return outcomes, made_before
 
 
 def _failed(stage: str, exc: Exception, run: Path) -> ScanbotError:
@@ -326,6 +349,126 @@ def exit_code_of(rep: dict) -> Exit:
     if p.get("coverage_target") is not None and p.get("coverage", 0.0) < p["coverage_target"] - 1e-12:
         return Exit.COVERAGE
     return Exit.OK
+
+
+def _close_loop(run: Path, config: RunConfig, max_rounds: int, overwrite: bool, tick, executor,
+                made_before: str | None) -> tuple[Path, list[dict], list[StageOutcome]]:
+    """Rounds after the run (docs/formats.md, "Rounds"): the gaps of the last reconstruction, a round
+    plan that fixes them (plan/replan.py), the new scans captured from the robot's last position, the
+    reconstruction made again reusing every registered scan's cloud and pairs, and its report: each in
+    ``RUN/rounds/<k>/`` (plan/, captures/, recon/, report/: a run folder of its own, with manifests),
+    until the gaps are closed, no new viewpoint can fix them, or ``max_rounds``. Returns the last
+    round's folder, the rounds' records (also RUN/rounds.json) and the stage outcomes."""
+    from scanbot.capture.capture import capture_round
+    from scanbot.gaps import gaps_of_run
+    from scanbot.plan.replan import planned_xy, replan, write_round
+    from scanbot.recon.reconstruct import reconstruct
+    from scanbot.report.report import make_report
+
+    scene_ply = run / formats.RUN_SCENE / formats.SCENE_PLY
+    if not scene_ply.is_file():
+        raise ScanbotError("--close-loop takes the new scans in the scene it renders; with --captures (real scans) "
+                           "use scanbot replan RUN/ and capture the round's waypoints.yaml on site")
+    cur = run
+    records: list[dict] = []
+    outcomes: list[StageOutcome] = []
+    for k in range(1, max_rounds + 2):
+        gaps = gaps_of_run(cur)
+        state = _round_state(gaps, json.loads((cur / formats.RUN_REPORT / formats.REPORT_JSON).read_text()))
+        if records:
+            records[-1]["after"] = state
+        if gaps.clean or k > max_rounds:
+            break
+        rdir = run / ROUNDS_DIR / str(k)
+        d_plan, d_cap, d_rec, d_rep = (rdir / formats.RUN_PLAN, rdir / formats.RUN_CAPTURES, rdir / formats.RUN_RECON,
+                                       rdir / formats.RUN_REPORT)
+        prev_plan, prev_cap, prev_rec = cur / formats.RUN_PLAN, cur / formats.RUN_CAPTURES, cur / formats.RUN_RECON
+
+        def do_plan(gaps=gaps, prev_plan=prev_plan, prev_cap=prev_cap, d_plan=d_plan):
+            plan_doc = formats.read_plan(prev_plan)
+            ids = [s["id"] for s in formats.read_capture(prev_cap)["scans"]]
+            rp = replan(plan_doc, gaps, ids)
+            main = [ids.index(i) for i in gaps.components[0]] if gaps.components else []
+            write_round(rp, gaps, planned_xy(plan_doc)[main], d_plan)
+
+        def do_capture(k=k, d_plan=d_plan, d_cap=d_cap, prev_cap=prev_cap):
+            plan_doc = formats.read_plan(d_plan)
+            capture_round(plan_doc, plan_doc["stats"]["round"]["first_new"], scene_ply, config.capture, d_cap,
+                          prev_cap, k, progress=lambda a, n: tick(f"round {k} capture {a}/{n}", 1, 4),
+                          executor=executor)
+
+        def do_recon(k=k, d_plan=d_plan, d_cap=d_cap, d_rec=d_rec, prev_rec=prev_rec):
+            reconstruct(d_cap, config.recon, d_rec, formats.read_plan(d_plan), executor=executor, previous=prev_rec,
+                        progress=lambda stage, a, n: tick(f"round {k} recon: {stage} {a}/{n}", 2, 4))
+
+        def do_report(rdir=rdir, d_rec=d_rec, d_rep=d_rep):
+            make_report(d_rep, d_rec / formats.MESH_PLY, scene_ply, rdir, REPORT_TAU_M, rounds=records)
+
+        plan_json = {"plan/plan.json": d_plan / formats.PLAN_JSON}
+        stages = [
+            ("plan", d_plan, True, {"round": k},
+             lambda prev_plan=prev_plan, prev_rec=prev_rec, prev_cap=prev_cap: {
+                 "previous plan.json": prev_plan / formats.PLAN_JSON,
+                 "previous capture.json": prev_cap / formats.CAPTURE_JSON,
+                 **{f"previous {n}": p for n, p in runfolder.outputs_of(prev_rec).items()}}, do_plan),
+            ("capture", d_cap, True, {**config.capture.to_dict(), "round": k},
+             lambda prev_cap=prev_cap, plan_json=plan_json: {
+                 **plan_json, **runfolder.outputs_of(run / formats.RUN_SCENE),
+                 "previous capture.json": prev_cap / formats.CAPTURE_JSON}, do_capture),
+            ("recon", d_rec, True, config.recon.to_dict(),
+             lambda d_cap=d_cap, plan_json=plan_json: {
+                 **plan_json, **{f"captures/{n}": p for n, p in _capture_files(d_cap).items()}}, do_recon),
+            ("report", d_rep, True, {"tau_m": REPORT_TAU_M, "round": k},
+             lambda d_rec=d_rec, plan_json=plan_json: {**plan_json, **runfolder.outputs_of(d_rec)}, do_report),
+        ]
+        record = {"round": k, "before": state}
+        records.append(record)
+        more, made_before = _run_stage_list(stages[:1], rdir, overwrite, tick, set(), made_before, f"round {k} ")
+        outcomes += more
+        round_plan = formats.read_plan(d_plan)
+        info = round_plan["stats"]["round"]
+        first = info["first_new"]
+        record.update(scans_added=len(round_plan["viewpoints"]) - first, link_viewpoints=info["link_viewpoints"],
+                      cover_viewpoints=info["cover_viewpoints"], unfixable=info["unfixable"],
+                      replan_s=round_plan["metrics"]["planning_time_s"],
+                      extra_scan_time_s=round((len(round_plan["viewpoints"]) - first) * round_plan["params"]["capture_time_s"]
+                                              + sum(leg["length_m"] for leg in round_plan["legs"][first - 1:])
+                                              / round_plan["params"]["speed_mps"], 1))
+        formats.write_json(run / ROUNDS_JSON, {"format": ROUNDS_FORMAT, "rounds": records})
+        if record["scans_added"] == 0:
+            record["stopped"] = "no new viewpoint can fix the gaps: " + "; ".join(info["unfixable"])
+            record["after"] = state
+            shutil.rmtree(rdir, ignore_errors=True)
+            break
+        more, made_before = _run_stage_list(stages[1:], rdir, overwrite, tick, set(), made_before, f"round {k} ")
+        outcomes += more
+        cur = rdir
+    n_made = sum(1 for r in records if r.get("scans_added"))
+    for old in sorted((run / ROUNDS_DIR).glob("*")) if (run / ROUNDS_DIR).is_dir() else []:
+        if not old.name.isdigit() or int(old.name) > n_made:
+            shutil.rmtree(old, ignore_errors=True)  # rounds of an earlier run that this one did not need
+    formats.write_json(run / ROUNDS_JSON, {"format": ROUNDS_FORMAT, "rounds": records, "final": str(cur)})
+    return cur, records, outcomes
+
+
+def latest_round(run: Path) -> tuple[Path, int]:
+    """The folder of a run's last reconstruction and its round number (0: the run itself)."""
+    k = 0
+    while (run / ROUNDS_DIR / str(k + 1) / formats.RUN_RECON / formats.POSES_JSON).is_file():
+        k += 1
+    return (run / ROUNDS_DIR / str(k) if k else run), k
+
+
+def _round_state(gaps, rep: dict) -> dict:
+    """What a reconstruction delivered, for the rounds table."""
+    v = (rep.get("registration") or {}).get("verdict") or {}
+    whole = rep.get("mesh_quality_whole_truth") or {}
+    return {"scans": v.get("n_scans"), "connected": v.get("n_connected"), "all_connected": v.get("all_connected"),
+            "hop_pairs_rejected": len(v.get("hop_pairs_rejected", [])), "components": len(gaps.components),
+            "target_cells_reconstructed": round(gaps.coverage, 5),
+            "unreconstructed_regions": len(gaps.regions), "wall_holes": len(gaps.wall_holes),
+            "ate_rmse_m": (rep.get("poses") or {}).get("ate_rmse_m"),
+            "share_of_whole_truth": whole.get("reconstructed_share_of_truth"), "clean": gaps.clean}
 
 
 def _write_stage_log(run: Path, stages) -> None:

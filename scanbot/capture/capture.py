@@ -115,3 +115,52 @@ def capture(plan_doc: dict, scene: Scene | str | Path, config: CaptureConfig, ou
             progress(n + 1, len(jobs))
     doc["scans"] = entries
     return formats.write_capture(out, doc)
+
+
+def capture_round(plan_doc: dict, first: int, scene: str | Path, config: CaptureConfig, out: Path,
+                  previous: Path, round_no: int, progress: Callable[[int, int], None] | None = None,
+                  executor: Executor | None = None) -> Path:
+    """A close-loop round's capture (docs/formats.md, "Rounds"): render viewpoints ``first:`` of a plan of
+    every viewpoint so far; the earlier scans are the ``previous`` capture folder's, listed in this
+    capture.json by their path from ``out``. The robot drives on from its last scan, so the new priors
+    continue its odometry: the last scan's prior error, then the random walk over the new legs."""
+    import os
+
+    prev = formats.read_capture(previous)
+    old = prev["scans"]
+    if len(old) != first:
+        raise ScanbotError(f"the round plan's first new viewpoint is {first}, but {previous} holds {len(old)} scans")
+    vps = plan_doc["viewpoints"]
+    if len(vps) <= first:
+        raise ScanbotError("the round plan adds no viewpoint")
+    out = Path(out).resolve()
+    (out / formats.RGB_DIR).mkdir(parents=True, exist_ok=True)
+    (out / formats.DEPTH_DIR).mkdir(parents=True, exist_ok=True)
+    heights = tripod_heights(len(vps), config)
+    true_all = scan_poses(plan_doc, heights)
+    last_true = np.asarray(old[-1].get("world_from_cam_true", old[-1]["world_from_cam_prior"]), dtype=float)
+    last_prior = np.asarray(old[-1]["world_from_cam_prior"], dtype=float)
+    walk = odometry_priors([last_true] + true_all[first:], config, np.random.default_rng([config.seed, 7919, round_no]),
+                           driven_lengths(plan_doc)[first - 1:])
+    error = last_prior @ np.linalg.inv(last_true)  # the drift the robot has when it starts the round
+    entries = []
+    for s in old:
+        e = dict(s)
+        for key in ("rgb", "depth"):
+            if e.get(key):
+                e[key] = os.path.relpath((Path(previous).resolve() / s[key]), out)
+        entries.append(e)
+    jobs = []
+    for k in range(first, len(vps)):
+        e = formats.scan_entry(f"scan_{k:03d}", error @ walk[k - first + 1], true_all[k], kind=vps[k].get("kind", "cover"))
+        e["round"] = round_no
+        entries.append(e)
+        jobs.append((str(Path(scene).resolve()), k, true_all[k], config, str(out / e["rgb"]), str(out / e["depth"])))
+    ex = executor or LocalExecutor(1)
+    for n, _ in enumerate(ex.map(_render_job, jobs)):
+        if progress is not None:
+            progress(n + 1, len(jobs))
+    doc = {k: v for k, v in prev.items() if k != "scans"}
+    doc["source"] = {**prev.get("source", {}), "round": round_no, "previous": str(Path(previous).resolve())}
+    doc["scans"] = entries
+    return formats.write_capture(out, doc)

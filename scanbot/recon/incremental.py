@@ -157,15 +157,24 @@ class Registration:
 
 def register_all(ids: list[str], priors: list[np.ndarray], driven_m: list[float], drift: Drift,
                  config: ReconConfig, run_pairs: Callable[[list[tuple]], list[PairRecord]],
-                 line_of_sight: Callable, max_hop_m: float, radius_m: float, trust_priors: bool = True
-                 ) -> Registration:
+                 line_of_sight: Callable, max_hop_m: float, radius_m: float, trust_priors: bool = True,
+                 known: list[PairRecord] = ()) -> Registration:
     """Chain, compose, loop-closure rounds. ``run_pairs(jobs)`` registers a list of
-    (record, start, gate, fallback) in parallel and returns the filled records in order."""
+    (record, start, gate, fallback) in parallel and returns the filled records in order. ``known``:
+    pairs registered before (an earlier round's, between the same clouds): kept as they are, never
+    registered again."""
     reg = Registration(ids, priors, driven_m, drift, config)
     n = len(ids)
+    for r in known:
+        reg.records[(r.source_idx, r.target_idx)] = r
+    if known:
+        reg.poses = reg._chained()
+        reg.compose()
     var_m, var_deg = reg.uncertainty()
     jobs = []
     for k in range(1, n):
+        if (k, k - 1) in reg.records:
+            continue
         start = invert(priors[k - 1]) @ priors[k]
         rec = PairRecord(k, k - 1, ids[k], ids[k - 1], consecutive=True,
                          prior_distance_m=float(np.linalg.norm(start[:3, 3])),
@@ -189,6 +198,8 @@ def register_all(ids: list[str], priors: list[np.ndarray], driven_m: list[float]
                 start = invert(reg.poses[t]) @ reg.poses[s]
                 gate = reg.gate(s, t, var_m, var_deg, reg.poses)
                 if old is not None:
+                    if key not in reg.starts:
+                        continue  # registered in an earlier round, between the same clouds
                     moved = invert(reg.starts[key]) @ start
                     if old.pruned or np.linalg.norm(moved[:3, 3]) < 0.5 * gate[0]:
                         continue  # nothing new to start it from

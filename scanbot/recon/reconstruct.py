@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -152,10 +153,68 @@ def verdict_of(records: list[PairRecord], ids: list[str], max_hop_m: float, conn
     }
 
 
+@dataclass
+class Previous:
+    """What an earlier recon of some of the same scans left to reuse: their prepared clouds (cache
+    files) and every pair registered among them (docs/formats.md, "Rounds")."""
+    folder: Path
+    ids: set[str]
+    records: list[PairRecord]
+    n_points: dict
+    noise: dict
+
+
+def previous_recon(folder: str | Path | None, scans: list[dict], capture_dir: Path, config: ReconConfig) -> Previous | None:
+    """The reusable part of the recon in ``folder``: the scans of it whose images are the same files as
+    this capture's, made with the same settings; None when nothing can be reused."""
+    if folder is None:
+        return None
+    folder = Path(folder)
+    try:
+        reg = json.loads((folder / formats.REGISTRATION_JSON).read_text())
+        old_cfg = json.loads((folder / formats.RECON_CONFIG).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if ReconConfig.from_dict(old_cfg) != config:
+        log.info("recon %s was made with other settings: nothing reused", folder)
+        return None
+    old_cap = reg.get("capture_images", {})
+    same = {s["id"] for s in scans
+            if s["id"] in old_cap and old_cap[s["id"]] == [str((capture_dir / s[k]).resolve()) for k in ("rgb", "depth")]
+            and (folder / formats.RECON_CACHE / f"{s['id']}.npz").is_file()}
+    if not same:
+        return None
+    fields = set(PairRecord.__dataclass_fields__)
+    records = [PairRecord(**{k: v for k, v in p.items() if k in fields}) for p in reg.get("pairs", [])
+               if p["source_id"] in same and p["target_id"] in same]
+    return Previous(folder, same, records, reg.get("points_per_scan", {}), reg.get("noise_m_per_scan", {}))
+
+
+def _reuse_cache(prev: Previous, scan_id: str, cache: Path) -> None:
+    """Hard-link (or copy) a scan's prepared files from the earlier recon's cache."""
+    import os
+    import shutil
+    src = prev.folder / formats.RECON_CACHE
+    for f in src.glob(f"{scan_id}[._]*"):
+        if formats.is_temp(f):
+            continue
+        dst = cache / f.name
+        dst.unlink(missing_ok=True)
+        try:
+            os.link(f, dst)
+        except OSError:
+            shutil.copy2(f, dst)
+
+
 def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, plan_doc: dict | None = None,
-                progress: Progress | None = None, executor: Executor | None = None) -> Reconstruction:
+                progress: Progress | None = None, executor: Executor | None = None,
+                previous: str | Path | None = None) -> Reconstruction:
     """Reconstruct a capture folder into ``out``. Cloud preparation, pairwise registration and fusion
-    tiles run through ``executor`` (default: this process); poses.json is written last."""
+    tiles run through ``executor`` (default: this process); poses.json is written last.
+
+    ``previous``: an earlier recon folder of some of the same scans (a close-loop round's): their clouds
+    and the pairs among them are reused; only the new scans are prepared and only pairs with a new scan
+    are registered; the pose graph and fusion are made again over all."""
     from scanbot.recon.incremental import Drift, driven_lengths, register_all
 
     capture_dir, out = Path(capture_dir).resolve(), Path(out).resolve()  # jobs may run in another folder
@@ -189,11 +248,16 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
 
     t0 = time.perf_counter()
     store = CloudStore(out / formats.RECON_CACHE, config.cache_clouds)
-    prep = [(str(capture_dir), s, config, str(store.dir), step_m) for s in scans]
+    prev = previous_recon(previous, scans, capture_dir, config) if config.priors == "capture" else None
+    reused = sorted(prev.ids) if prev is not None else []
     n_points, noise = {}, {}
+    for scan_id in reused:
+        _reuse_cache(prev, scan_id, store.dir)
+        n_points[scan_id], noise[scan_id] = prev.n_points.get(scan_id), prev.noise.get(scan_id)
+    prep = [(str(capture_dir), s, config, str(store.dir), step_m) for s in scans if s["id"] not in set(reused)]
     for k, (scan_id, n, sigma) in enumerate(ex.map(_prepare_job, prep)):
         n_points[scan_id], noise[scan_id] = n, round(sigma, 5)
-        tick("clouds", k + 1, len(scans))
+        tick("clouds", k + 1, len(prep))
     timings["clouds_s"] = time.perf_counter() - t0
 
     trust, unplaced = True, []
@@ -224,8 +288,14 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
             tick("registration", done[0], done[0] + len(args) - len(out_records))
         return out_records
 
+    known = []
+    if prev is not None:  # the pairs among reused scans, at this capture's indices, for the graph to judge again
+        index = {i: k for k, i in enumerate(ids)}
+        for r in prev.records:
+            known.append(replace(r, source_idx=index[r.source_id], target_idx=index[r.target_id], pruned=False,
+                                 residual_m=None, residual_deg=None))
     reg = register_all(ids, priors, driven, Drift.of_capture(cap, config), config, run_pairs,
-                       lambda a, b: line_of_sight(rule, a, b), max_hop, radius, trust_priors=trust)
+                       lambda a, b: line_of_sight(rule, a, b), max_hop, radius, trust_priors=trust, known=known)
     timings["registration_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -240,9 +310,13 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
     mesh_path = fuse_scans(scans, poses, store, config, out, ex, lambda d, n: tick("fusion", d, n))
     timings["fusion_s"] = time.perf_counter() - t0
 
+    images = {sc["id"]: [str((capture_dir / sc[k]).resolve()) for k in ("rgb", "depth")] for sc in scans}
     write_outputs(out, scans, poses, records, verdict, timings, config, {"points_per_scan": n_points,
                                                                          "noise_m_per_scan": noise,
-                                                                         "unplaced_by_features": unplaced}, reg.poses)
+                                                                         "unplaced_by_features": unplaced,
+                                                                         "reused_scans": reused,
+                                                                         "reused_pairs": len(known),
+                                                                         "capture_images": images}, reg.poses)
     return Reconstruction(out, poses, records, verdict, timings, mesh_path)
 
 

@@ -180,9 +180,14 @@ def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, gate
     reg = o3d.t.pipelines.registration
     criteria = [reg.ICPConvergenceCriteria(relative_fitness=1e-4, relative_rmse=1e-4, max_iteration=n)
                 for n in config.icp_iterations]
-    res = reg.multi_scale_icp(src_off, tgt_off, o3d.utility.DoubleVector(list(config.icp_voxels_m)), criteria,
-                              o3d.utility.DoubleVector(list(gates.icp_max_distances_m)),
-                              o3d.core.Tensor(init), reg.TransformationEstimationPointToPlane())
+    try:
+        res = reg.multi_scale_icp(src_off, tgt_off, o3d.utility.DoubleVector(list(config.icp_voxels_m)), criteria,
+                                  o3d.utility.DoubleVector(list(gates.icp_max_distances_m)),
+                                  o3d.core.Tensor(init), reg.TransformationEstimationPointToPlane())
+    except RuntimeError as exc:  # "Singular 6x6 linear system": too few correspondences from this start
+        if stats is not None:
+            stats["icp_failed"] = str(exc).splitlines()[0][-120:]
+        return init
     t = res.transformation.numpy()
     if source is not None:
         t, axes = keep_constrained(t, init, source, target, gates.icp_max_distances_m[-1], config.degenerate_ratio,

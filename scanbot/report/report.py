@@ -133,8 +133,10 @@ def visible_from(truth: Scene, centres: np.ndarray, max_range_m: float):
 
 
 def make_report(out: Path, mesh_path: Path | None, truth_path: Path | None = None, run: Path | None = None,
-                tau_m: float = 0.05) -> dict:
-    """Write report.json and report.html into ``out``; return the report document."""
+                tau_m: float = 0.05, rounds: list[dict] | None = None) -> dict:
+    """Write report.json and report.html into ``out`` (and, for a run, gaps.json and gaps.png: the
+    gaps the reconstruction left, scanbot/gaps.py); return the report document. ``rounds``: the
+    close-loop rounds so far (their table)."""
     out.mkdir(parents=True, exist_ok=True)
     doc: dict = {"format": formats.REPORT_FORMAT, "tau_m": tau_m}
     images: dict[str, str] = {}
@@ -202,6 +204,27 @@ def make_report(out: Path, mesh_path: Path | None, truth_path: Path | None = Non
                 doc["mesh_quality"]["truth_restricted_to"] = "surface visible from a scan within 6 m"
             else:
                 doc["mesh_quality"] = q
+    if run is not None and plan_doc is not None and reg is not None and poses_doc is not None and plan_doc.get("map"):
+        from scanbot.gaps import gaps_png, find_gaps
+        try:
+            verts = mesh.vertices if mesh_path is not None and mesh_path.is_file() else np.zeros((0, 3))
+            gaps = find_gaps(plan_doc, reg, poses_doc, verts)
+        except ScanbotError as exc:
+            log.warning("gaps not measured: %s", exc)
+        else:
+            gdoc = gaps.to_json()
+            formats.write_json(out / formats.GAPS_JSON, gdoc)
+            gaps_png(gaps, poses_doc, out / formats.GAPS_PNG, "gaps: what the reconstruction did not deliver")
+            images["gaps"] = base64.b64encode((out / formats.GAPS_PNG).read_bytes()).decode()
+            doc["gaps"] = {"clean": gdoc["clean"], "unconnected": gdoc["registration"]["unconnected"],
+                           "components": [len(c["scans"]) for c in gdoc["registration"]["components"]],
+                           "failed_hop_pairs": len(gdoc["registration"]["failed_hop_pairs"]),
+                           "target_cells_reconstructed": gdoc["coverage"]["reconstructed_share"],
+                           "unreconstructed_regions": len(gdoc["coverage"]["regions"]),
+                           "unreconstructed_area_m2": round(sum(r["area_m2"] for r in gdoc["coverage"]["regions"]), 3),
+                           "wall_holes": len(gdoc["walls"]["holes"])}
+    if rounds:
+        doc["rounds"] = rounds
     formats.write_text(out / formats.REPORT_HTML, to_html(doc, images))
     formats.write_json(out / formats.REPORT_JSON, doc)  # last: a run's report is done when this exists
     return doc
@@ -298,6 +321,28 @@ def to_html(doc: dict, images: dict[str, str]) -> str:
         parts.append(_table([(k.replace("_", " "), v) for k, v in ms.items()]))
         parts.append(img("top", "mesh from above", "90%"))
         parts.append("".join(img(k, "inside view") for k in sorted(images) if k.startswith("inside")))
+    g = doc.get("gaps")
+    if g is not None:
+        parts.append("<h2>Gaps</h2>")
+        parts.append(f"<p class='{'ok' if g['clean'] else 'bad'}'><b>{'No gaps' if g['clean'] else 'Gaps left'}</b>: "
+                     f"{len(g['unconnected'])} scan(s) not connected, {g['failed_hop_pairs']} pair(s) within the hop "
+                     f"limit failed, {100 * g['target_cells_reconstructed']:.1f} % of the target cells reconstructed "
+                     f"({g['unreconstructed_regions']} region(s), {g['unreconstructed_area_m2']:.2f} m2, worth a scan "
+                     f"each), {g['wall_holes']} hole(s) in walls (gaps.json; scanbot replan plans the scans that fix "
+                     "them)</p>")
+        parts.append(img("gaps", "gaps", "80%"))
+    if doc.get("rounds"):
+        parts.append("<h2>Close-the-loop rounds</h2><table><tr><th>round</th><th>scans before</th>"
+                     "<th>connected</th><th>hop pairs rejected</th><th>target cells reconstructed</th>"
+                     "<th>scans added (link / cover)</th><th>connected after</th><th>reconstructed after</th></tr>")
+        for rd in doc["rounds"]:
+            b, a = rd["before"], rd.get("after") or {}
+            pct = lambda v: "–" if v is None else f"{100 * v:.1f} %"  # noqa: E731
+            parts.append(f"<tr><td>{rd['round']}</td><td>{b['scans']}</td><td>{b['connected']}</td>"
+                         f"<td>{b['hop_pairs_rejected']}</td><td>{pct(b['target_cells_reconstructed'])}</td>"
+                         f"<td>{rd.get('scans_added', '–')} ({rd.get('link_viewpoints', 0)} / {rd.get('cover_viewpoints', 0)})</td>"
+                         f"<td>{a.get('connected', '–')}</td><td>{pct(a.get('target_cells_reconstructed'))}</td></tr>")
+        parts.append("</table>")
     timings = {**doc.get("stages_s", {})}
     if r:
         timings.update({f"recon: {k[:-2]}": t for k, t in r["timings_s"].items()})

@@ -1,0 +1,232 @@
+"""The gaps a run really left (docs/formats.md, "Gaps"): what the reconstruction did not deliver of what
+the plan promised.
+
+* **Registration gaps**, from the recon's final graph: scans not connected to scan 0, the components of
+  scans connected among themselves but not to scan 0, and the pairs within the hop limit that failed.
+* **Coverage gaps**, from the fused mesh against the map the plan was made on: a target cell is
+  *reconstructed* when the mesh has surface over it (a vertex between the floor and ``FURNITURE_TOP_M``
+  above it: the floor, or the furniture standing there); the unreconstructed target cells form regions,
+  and a region smaller than the plan's minimum gain is not worth a scan. A *wall hole* is a run of wall
+  cells (occupied cells beside target cells) with no mesh surface at wall height beside them, longer
+  than ``WALL_HOLE_MIN_M``.
+
+``find_gaps`` works on what the run wrote (plan.json, registration.json, poses.json, mesh.ply), so that
+``scanbot replan`` and the report see the same gaps.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+from scanbot import formats
+from scanbot.errors import ScanbotError
+
+log = logging.getLogger(__name__)
+
+GAPS_FORMAT = "scanbot.gaps/1"
+FURNITURE_TOP_M = 1.6
+"""Mesh surface up to this height above the floor reconstructs the cell under it (floor or furniture);
+higher surface (the ceiling, above every cell) does not."""
+WALL_BAND_M = (0.3, 1.6)
+"""Heights at which a wall the map draws must have surface."""
+WALL_HOLE_MIN_M = 0.5
+"""A run of wall cells without surface shorter than this is not a hole (doors are free cells, not walls)."""
+
+
+@dataclass
+class Gaps:
+    grid: object                     # the working map (GridMap) the plan was made on
+    targets: np.ndarray              # (H, W) bool, the plan's region target cells
+    reconstructed: np.ndarray        # (H, W) bool, target cells with mesh surface over them
+    regions: list[dict] = field(default_factory=list)      # unreconstructed target regions worth a scan
+    uncovered: np.ndarray | None = None  # (H, W) bool, the cells of those regions
+    wall_cells: np.ndarray | None = None
+    wall_holes: list[dict] = field(default_factory=list)
+    hole_cells: np.ndarray | None = None
+    components: list[list[str]] = field(default_factory=list)   # [main, others...] by scan id
+    unconnected: list[str] = field(default_factory=list)
+    failed_hop_pairs: list[dict] = field(default_factory=list)
+    floor_z_m: float = 0.0
+    min_area_m2: float = 0.0
+
+    @property
+    def clean(self) -> bool:
+        return not (self.regions or self.wall_holes or self.unconnected or self.failed_hop_pairs)
+
+    @property
+    def coverage(self) -> float:
+        return float((self.reconstructed & self.targets).sum() / max(int(self.targets.sum()), 1))
+
+    def to_json(self) -> dict:
+        a = self.grid.resolution_m ** 2
+        return {"format": GAPS_FORMAT, "clean": self.clean,
+                "registration": {"components": [{"scans": c, "main": k == 0} for k, c in enumerate(self.components)],
+                                 "unconnected": self.unconnected, "failed_hop_pairs": self.failed_hop_pairs},
+                "coverage": {"target_cells": int(self.targets.sum()),
+                             "reconstructed_cells": int((self.reconstructed & self.targets).sum()),
+                             "reconstructed_share": round(self.coverage, 5),
+                             "unreconstructed_area_m2": round(float((self.targets & ~self.reconstructed).sum()) * a, 3),
+                             "min_area_m2": self.min_area_m2, "regions": self.regions},
+                "walls": {"wall_cells": int(self.wall_cells.sum()) if self.wall_cells is not None else 0,
+                          "min_length_m": WALL_HOLE_MIN_M, "holes": self.wall_holes},
+                "floor_z_m": round(self.floor_z_m, 4)}
+
+
+def _components(ids: list[str], pairs: list[dict]) -> list[list[str]]:
+    """Scans joined by kept pairs: the component of scan 0 first, then the others by size."""
+    parent = list(range(len(ids)))
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+    index = {s: k for k, s in enumerate(ids)}
+    for p in pairs:
+        if p["accepted"] and not p.get("pruned") and p["source_id"] in index and p["target_id"] in index:
+            parent[find(index[p["source_id"]])] = find(index[p["target_id"]])
+    groups: dict[int, list[str]] = {}
+    for k, s in enumerate(ids):
+        groups.setdefault(find(k), []).append(s)
+    main = groups.pop(find(0)) if ids else []
+    return [main] + sorted(groups.values(), key=lambda g: (-len(g), g))
+
+
+def _regions(grid, mask: np.ndarray, min_cells: int) -> list[tuple[dict, np.ndarray]]:
+    lab, n = ndimage.label(mask, structure=np.ones((3, 3), bool))
+    out = []
+    for k in range(1, n + 1):
+        cells = lab == k
+        m = int(cells.sum())
+        if m < min_cells:
+            continue
+        iy, ix = np.nonzero(cells)
+        x, y = grid.cell_to_world(ix, iy)
+        out.append(({"cells": m, "area_m2": round(m * grid.resolution_m ** 2, 3),
+                     "centre_xy_m": [round(float(x.mean()), 3), round(float(y.mean()), 3)],
+                     "bbox_xy_m": [round(float(x.min()), 3), round(float(y.min()), 3),
+                                   round(float(x.max()), 3), round(float(y.max()), 3)]}, cells))
+    return out
+
+
+def find_gaps(plan_doc: dict, registration: dict, poses_doc: dict, mesh_vertices: np.ndarray) -> Gaps:
+    """The gaps of a run (module docstring). ``mesh_vertices`` (N, 3) in the map frame."""
+    from scanbot.gridmap import load_map
+    from scanbot.plan.config import PlanConfig
+    from scanbot.plan.planner import working_map
+    from scanbot.plan.region import find_region
+
+    if not plan_doc.get("map"):
+        raise ScanbotError("the plan names no map: gaps are measured against the map the plan was made on")
+    config = PlanConfig.from_dict(plan_doc["params"])
+    grid, _ = working_map(load_map(plan_doc["map"]), config)
+    region = find_region(grid, config.robot_radius_m, config.start_xy_m)
+    targets = region.region_targets
+    h, w = grid.shape
+    res = grid.resolution_m
+    v = np.asarray(mesh_vertices, dtype=float).reshape(-1, 3)
+    ids = [s["id"] for s in poses_doc["scans"]]
+    cam_z = [s["world_from_cam"][2][3] for s in poses_doc["scans"] if s.get("connected")]
+    floor_z = _floor_height(v, float(np.median(cam_z)) if cam_z else 1.5)
+    ix, iy = grid.world_to_cell(v[:, 0], v[:, 1]) if len(v) else (np.zeros(0, int), np.zeros(0, int))
+    inside = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
+    z = v[:, 2] - floor_z
+    low = inside & (z > -0.1) & (z < FURNITURE_TOP_M)
+    surface = np.zeros((h, w), dtype=bool)
+    surface[iy[low], ix[low]] = True
+    # one cell of slack: a mesh vertex every 2.5 cm leaves single 5 cm cells empty at random
+    reconstructed = ndimage.binary_closing(surface, structure=np.ones((3, 3), bool)) | surface
+    min_cells = max(1, int(np.ceil(config.min_gain_m2 / res ** 2)))
+    found = _regions(grid, targets & ~reconstructed, min_cells)
+    uncovered = np.zeros((h, w), dtype=bool)
+    for _, cells in found:
+        uncovered |= cells
+    # walls: occupied cells beside target cells need surface at wall height next to them
+    walls = grid.occupied & ndimage.binary_dilation(targets, structure=np.ones((3, 3), bool))
+    band = inside & (z > WALL_BAND_M[0]) & (z < WALL_BAND_M[1])
+    wall_surface = np.zeros((h, w), dtype=bool)
+    wall_surface[iy[band], ix[band]] = True
+    wall_surface = ndimage.binary_dilation(wall_surface, structure=np.ones((3, 3), bool), iterations=2)
+    holes = _regions(grid, walls & ~wall_surface, max(1, int(np.ceil(WALL_HOLE_MIN_M / res))))
+    hole_cells = np.zeros((h, w), dtype=bool)
+    for _, cells in holes:
+        hole_cells |= cells
+    verdict = registration.get("verdict", {})
+    comps = _components(ids, registration.get("pairs", []))
+    return Gaps(grid=grid, targets=targets, reconstructed=reconstructed & targets,
+                regions=[r for r, _ in found], uncovered=uncovered, wall_cells=walls,
+                wall_holes=[{"cells": r["cells"], "length_m": round(r["cells"] * res, 3), "centre_xy_m": r["centre_xy_m"],
+                             "bbox_xy_m": r["bbox_xy_m"]} for r, _ in holes], hole_cells=hole_cells,
+                components=comps, unconnected=list(verdict.get("not_connected", [])),
+                failed_hop_pairs=list(verdict.get("hop_pairs_rejected", [])), floor_z_m=floor_z,
+                min_area_m2=config.min_gain_m2)
+
+
+def _floor_height(v: np.ndarray, camera_z: float) -> float:
+    """The floor: the most common height of the mesh below the cameras (0 when there is none)."""
+    below = v[v[:, 2] < camera_z - 0.5, 2] if len(v) else np.zeros(0)
+    if len(below) < 100:
+        return 0.0
+    hist, edges = np.histogram(below, bins=np.arange(below.min(), below.max() + 0.02, 0.02))
+    k = int(np.argmax(hist))
+    return float(0.5 * (edges[k] + edges[k + 1]))
+
+
+def gaps_of_run(run: Path) -> Gaps:
+    """The gaps of a run folder's last reconstruction (plan, registration, poses, mesh)."""
+    import open3d as o3d
+
+    rec, plan_dir = run / formats.RUN_RECON, run / formats.RUN_PLAN
+    for p in (plan_dir / formats.PLAN_JSON, rec / formats.REGISTRATION_JSON, rec / formats.POSES_JSON):
+        if not p.is_file():
+            raise ScanbotError(f"{run} has no {p.relative_to(run)}: run plan-and-scan first")
+    import json
+    mesh = rec / formats.MESH_PLY
+    verts = np.asarray(o3d.io.read_triangle_mesh(str(mesh)).vertices) if mesh.is_file() else np.zeros((0, 3))
+    return find_gaps(formats.read_plan(plan_dir), json.loads((rec / formats.REGISTRATION_JSON).read_text()),
+                     formats.read_poses(rec / formats.POSES_JSON), verts)
+
+
+def gaps_png(gaps: Gaps, poses_doc: dict | None, path: Path, title: str = "gaps") -> Path:
+    """The gaps over the map: reconstructed target cells green, unreconstructed regions red, wall holes
+    magenta, scans black (connected) or hollow red (not), failed hop pairs dashed red."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from scanbot.plan.figure import draw_map, map_rgb
+    img = map_rgb(gaps.grid)
+    img[gaps.reconstructed] = (0.72, 0.90, 0.72)
+    img[gaps.targets & ~gaps.reconstructed] = (1.0, 0.85, 0.85)
+    if gaps.uncovered is not None:
+        img[gaps.uncovered] = (0.9, 0.2, 0.2)
+    if gaps.hole_cells is not None:
+        img[gaps.hole_cells] = (0.85, 0.1, 0.85)
+    fig, ax = plt.subplots(figsize=(8, 6), dpi=120)
+    draw_map(ax, gaps.grid, img)
+    if poses_doc is not None:
+        xy = {s["id"]: np.asarray(s["world_from_cam"])[:2, 3] for s in poses_doc["scans"]}
+        for p in gaps.failed_hop_pairs:
+            if p["source"] in xy and p["target"] in xy:
+                a, b = xy[p["source"]], xy[p["target"]]
+                ax.plot([a[0], b[0]], [a[1], b[1]], "--", color="red", lw=1.2)
+        ok = np.array([xy[s] for s in xy if s not in gaps.unconnected]).reshape(-1, 2)
+        bad = np.array([xy[s] for s in gaps.unconnected if s in xy]).reshape(-1, 2)
+        ax.scatter(ok[:, 0], ok[:, 1], s=12, c="k", zorder=3, label="scan (connected)")
+        if len(bad):
+            ax.scatter(bad[:, 0], bad[:, 1], s=40, facecolors="none", edgecolors="red", lw=1.5, zorder=4,
+                       label="scan not connected")
+    ax.plot([], [], "s", color=(0.9, 0.2, 0.2), label="target cells the mesh does not reach")
+    if gaps.wall_holes:
+        ax.plot([], [], "s", color=(0.85, 0.1, 0.85), label="hole in a wall")
+    ax.legend(loc="upper right", fontsize=6, framealpha=0.8)
+    ax.set_title(title, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -1,0 +1,272 @@
+"""Plan the scans that fix a run's gaps (``scanbot replan RUN/``; docs/formats.md, "Rounds").
+
+Given the gaps of the last reconstruction (scanbot/gaps.py), propose the fewest extra viewpoints that
+
+1. **link** every component of scans that is not connected to scan 0: a chain of new viewpoints from
+   the registered part to the component, each hop at most half the hop limit where it can be (the
+   pairs that failed were within the limit: the new pairs are closer, so they share more surface),
+   else at most the hop limit; a component joins the registered part once linked;
+2. **see** the target cells the mesh does not reach: a greedy set cover over the drivable lattice of the
+   unreconstructed regions (minus what the linked scans will add), every new viewpoint linked by the
+   hop rule to a registered scan or an earlier new one (relays where none is), at least the plan's
+   minimum gain each.
+
+The new viewpoints follow the tour from the robot's last position, in the order that keeps the hop rule
+with respect to the scans already registered. The result is a plan of every viewpoint so far (the old
+ones first, marked by round), so that a round is a run folder of its own.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.csgraph import dijkstra
+
+from scanbot import formats
+from scanbot.errors import ScanbotError
+from scanbot.plan.hop import HopRule
+from scanbot.plan.hop import within as hop_within
+from scanbot.plan.visibility import VisibilityKernel
+
+log = logging.getLogger(__name__)
+
+LINK_SPACING_M = 0.2
+"""Lattice of the candidates for new viewpoints."""
+
+
+@dataclass
+class RoundPlan:
+    plan: object                 # planner.Plan of every viewpoint, old ones first
+    n_old: int
+    link: list[int]              # indices (into plan.viewpoints) of the new link viewpoints
+    cover: list[int]             # ... and of the new cover viewpoints
+    expected_cells: int          # unreconstructed target cells the new and the linked scans will see
+    gap_cells: int
+    unfixable: list[str]         # what no new viewpoint can fix, in words
+    seconds: float
+
+
+def planned_xy(plan_doc: dict) -> np.ndarray:
+    return np.array([[v["x"], v["y"]] for v in plan_doc["viewpoints"]], dtype=float).reshape(-1, 2)
+
+
+def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
+    """The round plan for ``gaps`` of a run whose plan (every viewpoint so far, in scan order) is
+    ``plan_doc``; ``scan_ids[k]`` is the scan taken at viewpoint k."""
+    from scanbot.plan.config import PlanConfig
+    from scanbot.plan.planner import Viewpoint, finish_plan
+    from scanbot.plan.region import find_region
+
+    t0 = time.perf_counter()
+    config = PlanConfig.from_dict(plan_doc["params"])
+    grid = gaps.grid
+    res = grid.resolution_m
+    xy_old = planned_xy(plan_doc)
+    n_old = len(xy_old)
+    if len(scan_ids) != n_old:
+        raise ScanbotError(f"the plan has {n_old} viewpoints but the capture {len(scan_ids)} scans: replan needs "
+                           "the capture of that plan")
+    ix, iy = grid.world_to_cell(xy_old[:, 0], xy_old[:, 1])
+    old_cells = np.stack([ix, iy], axis=1)
+    region = find_region(grid, config.robot_radius_m, tuple(xy_old[-1]))
+    rule = HopRule.of_grid(grid, config.max_hop_m)
+    s = max(1, int(round(LINK_SPACING_M / res)))
+    lat = np.zeros_like(region.drivable)
+    lat[::s, ::s] = region.drivable[::s, ::s]
+    ciy, cix = np.nonzero(lat)
+    cand = np.stack([cix, ciy], axis=1).astype(np.int64)
+    index = {sid: k for k, sid in enumerate(scan_ids)}
+    comps = [[index[i] for i in c if i in index] for c in gaps.components]
+    anchors = list(comps[0]) if comps else [0]
+    new: list[np.ndarray] = []
+    link: list[int] = []
+    unfixable = []
+
+    # 1. links: the shortest chain of candidates from the registered part to each other component
+    for comp in comps[1:]:
+        chain = _link_chain(rule, cand, old_cells, anchors, comp, new, config.max_hop_m)
+        if chain is None:
+            unfixable.append(f"no chain of drivable positions links {scan_ids[comp[0]]} "
+                             f"({len(comp)} scan(s)) to the registered scans")
+            continue
+        for c in chain:
+            link.append(len(new))
+            new.append(c)
+        anchors += comp
+
+    # 2. cover what the mesh does not reach and the linked scans will not see
+    targets = gaps.uncovered.copy()
+    kernel = VisibilityKernel(grid.free, gaps.targets, config.scan_range_m / res)
+    joined = [k for comp in comps[1:] for k in comp if k in anchors]
+    seen_later = np.zeros(targets.size, dtype=bool)
+    for cells in ([old_cells[joined]] if joined else []) + ([np.array(new)] if new else []):
+        seen_later[kernel.seen(cells[:, 0], cells[:, 1])] = True
+    targets &= ~seen_later.reshape(targets.shape)
+    gap_cells = int(gaps.uncovered.sum())
+    cover = _cover(rule, grid, config, cand, targets, np.vstack([old_cells[anchors]] + ([np.array(new)] if new else [])))
+    first_cover = len(new)
+    for c in cover:
+        new.append(c)
+    expected = int(gap_cells - (targets.sum() - _seen_by(kernel, targets, cover)))
+    if targets.sum() - _seen_by(kernel, targets, cover) > 0:
+        left = (targets.sum() - _seen_by(kernel, targets, cover)) * res * res
+        unfixable.append(f"{left:.2f} m2 of the unreconstructed floor no drivable position linked to the "
+                         f"registered scans sees in pieces of {config.min_gain_m2:g} m2 or more")
+    cells = np.vstack([old_cells] + ([np.array(new, dtype=np.int64)] if new else []))
+    kinds = [v.get("kind", "cover") for v in plan_doc["viewpoints"]] + \
+        ["link" if k < first_cover else "cover" for k in range(len(new))]
+    plan = finish_plan(grid, replace(region, start_cell=None), config, plan_doc.get("method", "scanbot"), cells, kinds, t0,
+                       stats={**(plan_doc.get("stats") or {}),
+                              "round": {"first_new": n_old, "link_viewpoints": len(link),
+                                        "cover_viewpoints": len(cover), "gap_cells": gap_cells,
+                                        "expected_cells": expected, "unfixable": unfixable}})
+    plan.map_source = plan_doc.get("map", plan.map_source)
+    plan.viewpoints = [Viewpoint(v.x_m, v.y_m, v.kind) for v in plan.viewpoints]
+    return RoundPlan(plan, n_old, [n_old + k for k in link], [n_old + first_cover + k for k in range(len(cover))],
+                     expected, gap_cells, unfixable, time.perf_counter() - t0)
+
+
+def _seen_by(kernel, targets: np.ndarray, cells: list) -> int:
+    if not len(cells):
+        return 0
+    c = np.array(cells)
+    seen = np.zeros(targets.size, dtype=bool)
+    seen[kernel.seen(c[:, 0], c[:, 1])] = True
+    return int((seen.reshape(targets.shape) & targets).sum())
+
+
+def _link_chain(rule: HopRule, cand, old_cells, anchors, comp, new, max_hop_m) -> list[np.ndarray] | None:
+    """The fewest candidates that chain the registered scans (and new viewpoints) to ``comp``: hops
+    of at most half the hop limit if such a chain exists, else of the hop limit."""
+    src = np.vstack([old_cells[anchors]] + ([np.array(new)] if new else []))
+    dst = old_cells[comp]
+    nodes = np.vstack([src, dst, cand])
+    n_src, n_dst = len(src), len(dst)
+    for limit in (0.5 * max_hop_m, max_hop_m):
+        r = HopRule(rule.free, rule.resolution_m, limit)
+        i, j, d = r.pairs(nodes)
+        # hops only through candidates: no edge between two given scans
+        keep = ~((i < n_src + n_dst) & (j < n_src + n_dst))
+        i, j = i[keep], j[keep]
+        n = len(nodes)
+        g = sparse.coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n)).tocsr()
+        dist, pred, _ = dijkstra(g, directed=False, indices=np.arange(n_src), return_predecessors=True,
+                              min_only=True)
+        reach = dist[n_src:n_src + n_dst]
+        if not np.isfinite(reach).any():
+            continue
+        k = n_src + int(np.argmin(reach))
+        chain = []
+        p = int(pred[k])
+        while p >= n_src + n_dst:
+            chain.append(nodes[p])
+            p = int(pred[p])
+        return chain[::-1]
+    return None
+
+
+def _cover(rule: HopRule, grid, config, cand: np.ndarray, targets: np.ndarray, anchors: np.ndarray) -> list[np.ndarray]:
+    """Greedy: the candidate linked to an anchor that newly sees the most targets (at least the minimum
+    gain), again and again; when only candidates out of reach see enough, the linked candidate nearest
+    to the best of them is added as a relay (while the relays get nearer to it)."""
+    from scanbot.plan.visibility import add_counts, transpose_sets
+
+    res = grid.resolution_m
+    if not targets.any() or not len(cand):
+        return []
+    S = VisibilityKernel(grid.free, targets, config.scan_range_m / res).sets(cand[:, 0], cand[:, 1])
+    seers = transpose_sets(S)
+    gain = np.diff(S.indptr).astype(np.int64)
+    covered = np.zeros(targets.size, dtype=bool)
+    min_gain = max(1, int(math.ceil(config.min_gain_m2 / (res * res) - 1e-9)))
+    linked = np.zeros(len(cand), dtype=bool)
+    used = np.zeros(len(cand), dtype=bool)
+    given_up = np.zeros(len(cand), dtype=bool)
+
+    def link_to(cells: np.ndarray) -> None:
+        for c in np.asarray(cells, dtype=np.int64).reshape(-1, 2):
+            near = np.flatnonzero(~linked & hop_within(rule.distance_m(cand, c[None]), rule.max_hop_m))
+            if len(near):
+                linked[near[rule.linked(cand[near], np.repeat(c[None], len(near), axis=0))]] = True
+
+    link_to(anchors)
+    chosen: list[np.ndarray] = []
+    goal, goal_d = -1, np.inf
+    while True:
+        worth = (gain >= min_gain) & ~used
+        ok = linked & worth
+        if ok.any():
+            k = int(np.argmax(np.where(ok, gain, -1)))
+            goal = -1
+        else:
+            far = worth & ~given_up
+            if not far.any():
+                break
+            if goal < 0 or given_up[goal]:
+                goal, goal_d = int(np.argmax(np.where(far, gain, -1))), np.inf
+            d = np.where(linked & ~used, np.hypot(*(cand - cand[goal]).T), np.inf)
+            k = int(np.argmin(d))
+            if not d[k] < goal_d:  # no nearer: the hop rule cannot reach it
+                given_up[goal] = True
+                goal = -1
+                continue
+            goal_d = d[k]
+        used[k] = True
+        chosen.append(cand[k])
+        cells = S.indices[S.indptr[k]:S.indptr[k + 1]]
+        fresh = cells[~covered[cells]]
+        covered[fresh] = True
+        if len(fresh):
+            add_counts(gain, seers.indptr, seers.indices, fresh, -1)
+        link_to(cand[k])
+    return chosen
+
+
+def save_round_figure(gaps, rp: RoundPlan, registered_xy: np.ndarray, path: Path) -> Path:
+    """The round over the gaps: registered scans black, the new viewpoints numbered (link blue, cover
+    red), the path from the robot's last position."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from scanbot.plan.figure import draw_map, map_rgb
+    img = map_rgb(gaps.grid)
+    img[gaps.reconstructed] = (0.72, 0.90, 0.72)
+    img[gaps.uncovered] = (0.9, 0.3, 0.3)
+    fig, ax = plt.subplots(figsize=(8, 6), dpi=120)
+    draw_map(ax, gaps.grid, img)
+    p = rp.plan
+    for leg in p.legs[rp.n_old - 1:]:
+        ax.plot(leg[:, 0], leg[:, 1], "-", color="#1f5fbf", lw=1.0)
+    reg = np.asarray(registered_xy).reshape(-1, 2)
+    ax.scatter(reg[:, 0], reg[:, 1], s=12, c="k", zorder=3, label="registered scan")
+    xy = p.xy_m
+    for kind, colour, label in (("link", "#1f77b4", "new: links a component"), ("cover", "#d62728", "new: sees a gap")):
+        ks = [k for k in range(rp.n_old, len(xy)) if p.viewpoints[k].kind == kind]
+        if ks:
+            ax.scatter(xy[ks, 0], xy[ks, 1], s=30, c=colour, zorder=4, label=label)
+    for k in range(rp.n_old, len(xy)):
+        ax.annotate(str(k), xy[k], xytext=(2, 2), textcoords="offset points", fontsize=6, color="#7a0000")
+    ax.legend(loc="upper right", fontsize=6, framealpha=0.8)
+    ax.set_title(f"round plan: {len(xy) - rp.n_old} new viewpoints ({len(rp.link)} link, {len(rp.cover)} cover)",
+                 fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def write_round(rp: RoundPlan, gaps, registered_xy: np.ndarray, out: Path) -> list[Path]:
+    """plan.json (every viewpoint), waypoints.yaml (the new ones, from the robot's last position) and plan.png."""
+    from scanbot.plan.planner import Plan
+    out.mkdir(parents=True, exist_ok=True)
+    p = rp.plan
+    news = Plan(method=p.method, config=p.config, viewpoints=p.viewpoints[rp.n_old - 1:], legs=p.legs[rp.n_old - 1:])
+    return [formats.write_plan(p, out), formats.write_waypoints(news, out),
+            save_round_figure(gaps, rp, registered_xy, out / formats.PLAN_PNG)]
