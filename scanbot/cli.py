@@ -623,7 +623,7 @@ def cmd_replan(args) -> int:
     written = write_round(rp, gaps, planned_xy(plan_doc)[main], out)
     print(f"  proposes {len(rp.link) + len(rp.cover)} new viewpoint(s): {len(rp.link)} linking the components, "
           f"{len(rp.cover)} seeing the gaps; from the robot's last scan, hop rule kept with the registered scans "
-          f"({rp.plan.metrics['hop_violations']} violations); in {seconds:.2f} s (gaps and plan)")
+          f"({rp.plan.stats['round']['hop_violations']} violations); in {seconds:.2f} s (gaps and plan)")
     for why in rp.unfixable:
         print(f"  left: {why}")
     print("  wrote        " + ", ".join(str(p) for p in written))

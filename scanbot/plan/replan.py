@@ -126,6 +126,11 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
                               "round": {"first_new": n_old, "link_viewpoints": len(link),
                                         "cover_viewpoints": len(cover), "gap_cells": gap_cells,
                                         "expected_cells": expected, "unfixable": unfixable}})
+    # the hop rule of the round: every new viewpoint linked to a registered scan or an earlier new one
+    registered = old_cells[comps[0]] if comps else old_cells[:1]
+    bad = [n_old + k for k in range(len(new))
+           if not rule.linked_to_any(new[k], np.vstack([registered] + ([np.array(new[:k])] if k else [])))]
+    plan.stats["round"]["hop_violations"] = len(bad)
     plan.map_source = plan_doc.get("map", plan.map_source)
     plan.viewpoints = [Viewpoint(v.x_m, v.y_m, v.kind) for v in plan.viewpoints]
     return RoundPlan(plan, n_old, [n_old + k for k in link], [n_old + first_cover + k for k in range(len(cover))],

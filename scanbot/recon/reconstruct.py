@@ -104,11 +104,13 @@ def plan_hop_pairs(plan_doc: dict | None, n: int, rule) -> dict[tuple[int, int],
 
 
 def verdict_of(records: list[PairRecord], ids: list[str], max_hop_m: float, connected: list[int],
-               poses: dict[int, np.ndarray], plan_pairs: dict[tuple[int, int], float] | None = None) -> dict:
+               poses: dict[int, np.ndarray], plan_pairs: dict[tuple[int, int], float] | None = None,
+               rounds: bool = False) -> dict:
     """The overlap check on the final graph: every pair within the hop limit (in the final poses; the
     start's distance for scans left out; and every hop pair of the plan, tried or not) and in sight
     must be kept, every scan must keep a pair with an earlier one, and every scan must be connected to
-    scan 0 by kept pairs."""
+    scan 0 by kept pairs. With ``rounds`` (a close-loop round's capture: scans taken later to link the
+    earlier ones) a scan may hang on a later scan: connected to scan 0 is what counts."""
     n = len(ids)
     kept = [r for r in records if r.accepted and not r.pruned]
 
@@ -138,7 +140,7 @@ def verdict_of(records: list[PairRecord], ids: list[str], max_hop_m: float, conn
             alone.append({"scan": ids[k], "why": why})
     seen = set(connected)
     return {
-        "all_connected": len(connected) == n and not alone,
+        "all_connected": len(connected) == n and (rounds or not alone),
         "hop_rule_holds": not failed,
         "n_scans": n, "n_connected": len(connected),
         "not_connected": [ids[k] for k in range(n) if k not in seen],
@@ -301,7 +303,8 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
     t0 = time.perf_counter()
     poses, connected = reg.final()
     records = sorted(reg.records.values(), key=lambda r: (r.source_idx, r.target_idx))
-    verdict = verdict_of(records, ids, max_hop, connected, poses, plan_hop_pairs(plan_doc, len(ids), rule))
+    verdict = verdict_of(records, ids, max_hop, connected, poses, plan_hop_pairs(plan_doc, len(ids), rule),
+                         rounds=any(s.get("round") for s in scans))
     if colour_only:  # scans recon could not use are scans the model lacks
         verdict.update(colour_only=colour_only, all_connected=False)
     timings["pose_graph_s"] = time.perf_counter() - t0

@@ -1,0 +1,128 @@
+"""Close the loop: the gaps a run left, the scans that fix them, and the round that takes them."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from scanbot import formats
+from scanbot.capture.capture import capture
+from scanbot.capture.scene import save_scene, scene_from_map
+from scanbot.cli import main
+from scanbot.gaps import gaps_of_run
+from scanbot.gridmap import FREE, OCCUPIED, GridMap, save_map
+from scanbot.pipeline import RUN_PRESETS, _close_loop, plan_and_scan
+from scanbot.plan.hop import HopRule
+from scanbot.plan.planner import plan
+from scanbot.plan.replan import replan
+from scanbot.recon.reconstruct import reconstruct
+from scanbot.report.report import make_report
+from scanbot.synthetic import box_room
+
+CFG = RUN_PRESETS["perfect"]
+
+
+def _l_corridor(res=0.05) -> GridMap:
+    """An L of corridors 1.4 m wide, 7 m along x then 6 m up y: the scan at the corner is the only one
+    that sees into both arms."""
+    occ = np.full((int(8 / res), int(9 / res)), OCCUPIED, dtype=np.int8)
+    c = lambda m: int(round(m / res))  # noqa: E731
+    occ[c(0.5):c(1.9), c(0.5):c(7.9)] = FREE   # the x arm, y 0.5..1.9
+    occ[c(0.5):c(7.5), c(6.5):c(7.9)] = FREE   # the y arm, x 6.5..7.9
+    return GridMap(occ, res)
+
+
+def _two_rooms(res=0.05) -> GridMap:
+    """Room A (3 m x 3 m) and room B above it, joined by a corridor that leaves A to the right, runs up
+    and enters B from the right: nothing in A sees into B."""
+    occ = np.full((int(8.2 / res), int(5.2 / res)), OCCUPIED, dtype=np.int8)
+    c = lambda m: int(round(m / res))  # noqa: E731
+    occ[c(0.5):c(3.5), c(0.5):c(3.5)] = FREE   # room A, y 0.5..3.5
+    occ[c(4.6):c(7.6), c(0.5):c(3.5)] = FREE   # room B, y 4.6..7.6
+    occ[c(0.6):c(7.4), c(3.6):c(4.8)] = FREE   # the corridor, x 3.6..4.8
+    occ[c(0.6):c(1.6), c(3.5):c(3.6)] = FREE   # A's door to it (low)
+    occ[c(6.4):c(7.4), c(3.5):c(3.6)] = FREE   # B's door to it (high)
+    return GridMap(occ, res)
+
+
+def _run_without(tmp, grid: GridMap, drop) -> tuple:
+    """A run folder whose plan is the planner's minus the viewpoints ``drop(xy) -> bool`` (as if they
+    were never taken): plan/, scene/, captures/, recon/, report/."""
+    yaml_path = save_map(grid, tmp / "map" / "map.yaml")
+    from scanbot.gridmap import load_map
+    grid = load_map(yaml_path)
+    p = plan(grid, CFG.plan)
+    keep = [k for k, (x, y) in enumerate(p.xy_m) if not drop(x, y)]
+    assert 0 < len(keep) < len(p.viewpoints)
+    p.viewpoints = [p.viewpoints[k] for k in keep]
+    from scanbot.plan.paths import PathFinder
+    from scanbot.plan.planner import working_map
+    from scanbot.plan.region import find_region
+    region = find_region(working_map(grid, CFG.plan)[0], CFG.plan.robot_radius_m, None)
+    finder = PathFinder(region.drivable)
+    cells = np.stack(grid.world_to_cell(p.xy_m[:, 0], p.xy_m[:, 1]), axis=1)
+    p.legs = [np.stack(grid.cell_to_world(*np.asarray(finder.path(tuple(a), tuple(b))).T), axis=1)
+              for a, b in zip(cells[:-1], cells[1:])]
+    run = tmp / "run"
+    for d in ("plan", "scene", "captures", "recon", "report"):
+        (run / d).mkdir(parents=True)
+    formats.write_plan(p, run / "plan")
+    save_scene(scene_from_map(grid, CFG.wall_height_m), run / "scene" / formats.SCENE_PLY)
+    capture(formats.read_plan(run / "plan"), run / "scene" / formats.SCENE_PLY, CFG.capture, run / "captures")
+    reconstruct(run / "captures", CFG.recon, run / "recon", formats.read_plan(run / "plan"))
+    make_report(run / "report", run / "recon" / formats.MESH_PLY, run / "scene" / formats.SCENE_PLY, run)
+    return run, grid, p
+
+
+def test_a_scan_missing_at_a_corner_is_replaced_and_the_next_round_connects(tmp_path):
+    run, grid, p = _run_without(tmp_path, _l_corridor(), lambda x, y: x > 5.6 and y < 2.8)
+    gaps = gaps_of_run(run)
+    assert len(gaps.components) == 2 and gaps.unconnected and not gaps.clean
+    doc = json.loads((run / "report" / formats.GAPS_JSON).read_text())
+    assert doc["registration"]["unconnected"] == gaps.unconnected and not doc["clean"]
+    ids = [s["id"] for s in formats.read_capture(run / "captures")["scans"]]
+    rp = replan(formats.read_plan(run / "plan"), gaps, ids)
+    assert rp.link and rp.n_old == len(ids)
+    rule = HopRule.of_grid(gaps.grid, CFG.plan.max_hop_m)
+    xy = rp.plan.xy_m
+    cells = np.stack(gaps.grid.world_to_cell(xy[:, 0], xy[:, 1]), axis=1)
+    index = {s: k for k, s in enumerate(ids)}
+    for part in gaps.components:  # the new scans reach both sides within the hop limit
+        assert any(rule.linked(cells[rp.link], cells[[index[s]]].repeat(len(rp.link), 0)).any() for s in part)
+    assert rp.plan.stats["round"]["hop_violations"] == 0
+    # the round: capture the new scan from the robot's last position, reconstruct reusing the old ones
+    final, rounds, outcomes = _close_loop(run, CFG, 1, False, lambda *a: None, None, None)
+    assert final == run / "rounds" / "1" and rounds[0]["scans_added"] == len(rp.link) + len(rp.cover)
+    reg = json.loads((final / "recon" / formats.REGISTRATION_JSON).read_text())
+    assert reg["verdict"]["all_connected"], reg["verdict"]
+    assert len(reg["reused_scans"]) == len(ids) and reg["reused_pairs"] > 0  # only pairs with a new scan were registered
+    assert rounds[0]["after"]["connected"] == len(ids) + rounds[0]["scans_added"]
+    assert (run / "rounds.json").is_file() and (final / "report" / "report.html").read_text().count("Close-the-loop") == 1
+
+
+def test_a_room_no_scan_saw_gets_a_viewpoint_that_sees_it(tmp_path):
+    run, grid, p = _run_without(tmp_path, _two_rooms(), lambda x, y: x > 3.4 or y > 3.5)  # only room A's scans
+    gaps = gaps_of_run(run)
+    room_b = gaps.targets.copy()
+    room_b[: int(round(4.6 / grid.resolution_m)), :] = False
+    room_b[:, int(round(3.5 / grid.resolution_m)):] = False
+    assert room_b.sum() > 3000 and (gaps.uncovered & room_b).sum() > 0.95 * room_b.sum()
+    ids = [s["id"] for s in formats.read_capture(run / "captures")["scans"]]
+    rp = replan(formats.read_plan(run / "plan"), gaps, ids)
+    assert rp.cover and not rp.link
+    from scanbot.plan.metrics import seen_cells
+    new = rp.plan.xy_m[rp.n_old:]
+    cells = np.stack(gaps.grid.world_to_cell(new[:, 0], new[:, 1]), axis=1)
+    seen = seen_cells(gaps.grid, room_b, cells, CFG.plan.scan_range_m)
+    assert seen.sum() > 0.95 * room_b.sum()
+    assert rp.plan.stats["round"]["hop_violations"] == 0  # each new one in sight and reach of an earlier scan
+
+
+def test_a_clean_run_has_no_gaps_and_no_round(tmp_path, capsys):
+    yaml_path = save_map(box_room(4.0, 3.0, resolution_m=0.05), tmp_path / "box.yaml")
+    rep = plan_and_scan(yaml_path, tmp_path / "run", CFG, close_loop=True)
+    assert rep["rounds"] == [] and rep["gaps"]["clean"], rep["gaps"]
+    assert not (tmp_path / "run" / "rounds").exists()
+    assert main(["replan", str(tmp_path / "run")]) == 0
+    assert "no gaps: nothing to add" in capsys.readouterr().out
