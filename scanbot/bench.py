@@ -331,3 +331,133 @@ def run_e2e(worlds: list[Path], out: Path, methods=E2E_METHODS, preset: str = "d
                      f"{1000 * r['completeness_median_m']:.1f} |")
     (out / "e2e.md").write_text("\n".join(lines) + "\n")
     return rows
+
+
+# --------------------------------------------------------------------------- close the loop
+
+CLOSE_LOOP_SCENES = ("plain-corridor", "cabinets", "short-reach")
+"""The scenes of ``scanbot bench --close-loop``, each made so that the first plan must fail:
+
+* ``plain-corridor``: an L of corridors 1.6 m wide (14 m and 8 m) with rooms off it, extruded with flat
+  colours: blank walls leave a corridor's axis to geometry alone;
+* ``cabinets``: the bundled office map, but the scene holds eight cabinets 1.9 m tall the map does not
+  show (map and 3D disagree: views blocked, a scan planned where a cabinet stands);
+* ``short-reach``: the bundled office map, but the scanner's range reaches 2.2 m (the floor only
+  1.6 m out from a 1.5 m camera) while the plan counts on 2 m of floor."""
+
+
+def _corridor_map(res: float = 0.05):
+    from scanbot.gridmap import FREE, OCCUPIED, GridMap
+    occ = np.full((int(11 / res), int(16 / res)), OCCUPIED, dtype=np.int8)
+    c = lambda m: int(round(m / res))  # noqa: E731
+    occ[c(0.5):c(2.1), c(0.5):c(15.0)] = FREE            # the long arm, y 0.5..2.1
+    occ[c(0.5):c(10.5), c(13.4):c(15.0)] = FREE          # the short arm, x 13.4..15
+    for x0 in (2.0, 7.0):                                 # two rooms above the long arm, doors 1 m
+        occ[c(2.2):c(6.2), c(x0):c(x0 + 4.0)] = FREE
+        occ[c(2.1):c(2.2), c(x0 + 1.5):c(x0 + 2.5)] = FREE
+    return GridMap(occ, res)
+
+
+def _cabinets(grid, n: int = 8, seed: int = 5):
+    """Scene of ``n`` cabinets 1.2 m x 0.5 m x 1.9 m on open floor of the map, at least 2.5 m apart."""
+    from scanbot.capture.scene import Scene, merge_scenes
+    from scanbot.plan.region import find_region
+    from scanbot.synthetic_worlds import box_mesh
+    region = find_region(grid, 0.3, None)
+    iy, ix = np.nonzero(region.drivable & (region.clearance_m >= 0.9))
+    rng = np.random.default_rng(seed)
+    chosen = []
+    for k in rng.permutation(len(ix)):
+        x, y = grid.cell_to_world(ix[k], iy[k])
+        if all(np.hypot(x - a, y - b) >= 2.5 for a, b in chosen):
+            chosen.append((float(x), float(y)))
+        if len(chosen) == n:
+            break
+    parts = []
+    for j, (x, y) in enumerate(chosen):
+        w, d = (1.2, 0.5) if j % 2 == 0 else (0.5, 1.2)
+        v, f, _ = box_mesh((x - w / 2, y - d / 2, 0.0), (x + w / 2, y + d / 2, 1.9), per_side=4)
+        shade = rng.integers(60, 200, size=(len(v), 3)).astype(np.uint8)  # speckled paint: some texture
+        parts.append(Scene(v, f, vertex_colors=shade, source="cabinet"))
+    return merge_scenes(parts, "cabinets")
+
+
+def _close_loop_scene(name: str, folder: Path):
+    """(map yaml, scene or None, capture changes) of a close-loop bench scene."""
+    from scanbot.capture.scene import merge_scenes, save_scene, scene_from_map
+    from scanbot.gridmap import load_map, save_map
+    from scanbot.pipeline import default_map
+    folder.mkdir(parents=True, exist_ok=True)
+    if name == "plain-corridor":
+        yaml_path = save_map(_corridor_map(), folder / "corridor.yaml")
+        scene = save_scene(scene_from_map(load_map(yaml_path), 2.6, plain=True), folder / "plain_corridor.ply")
+        return yaml_path, scene, {}
+    if name == "cabinets":
+        grid = load_map(default_map())
+        scene = merge_scenes([scene_from_map(grid, 2.6), _cabinets(grid)], "office with cabinets")
+        return default_map(), save_scene(scene, folder / "office_cabinets.ply"), {}
+    if name == "short-reach":
+        return default_map(), None, {"max_range_m": 2.2}
+    raise ScanbotError(f"unknown close-loop scene {name!r} (known: {', '.join(CLOSE_LOOP_SCENES)})")
+
+
+def run_close_loop(out: Path, scenes=CLOSE_LOOP_SCENES, preset: str = "demo", max_rounds: int = 3, executor=None,
+                   progress=None) -> list[dict]:
+    """plan-and-scan --close-loop on each scene (CLOSE_LOOP_SCENES); closeloop.md and closeloop.json
+    in ``out``: round 0 against the final round."""
+    from scanbot.pipeline import RUN_PRESETS, exit_code_of, plan_and_scan
+
+    rows = []
+    for k, name in enumerate(scenes):
+        if progress is not None:
+            progress(name, k, len(scenes))
+        map_path, scene, capture = _close_loop_scene(name, out / "scenes" / name)
+        cfg = RUN_PRESETS[preset].updated(capture=capture)
+        t0 = time.perf_counter()
+        try:
+            rep = plan_and_scan(Path(map_path), out / name, cfg, scene=scene, close_loop=True,
+                                max_rounds=max_rounds, executor=executor, preset=preset)
+        except ScanbotError as exc:
+            rows.append({"scene": name, "status": "failed", "reason": str(exc)})
+            continue
+        rounds = rep["rounds"]
+        v = rep["registration"]["verdict"]
+        final = {"scans": v["n_scans"], "connected": v["n_connected"], "all_connected": v["all_connected"],
+                 "hop_pairs_rejected": len(v["hop_pairs_rejected"]),
+                 "target_cells_reconstructed": rep.get("gaps", {}).get("target_cells_reconstructed"),
+                 "share_of_whole_truth": (rep.get("mesh_quality_whole_truth") or {}).get("reconstructed_share_of_truth"),
+                 "ate_rmse_m": (rep.get("poses") or {}).get("ate_rmse_m")}
+        first = rounds[0]["before"] if rounds else final
+        extra = final["scans"] - first["scans"]
+        rows.append({"scene": name, "status": "ok", "round0": first, "final": final, "rounds": len(
+            [r for r in rounds if r.get("scans_added")]), "extra_scans": extra,
+            "extra_share": extra / max(first["scans"], 1),
+            "extra_scan_time_s": sum(r.get("extra_scan_time_s", 0.0) for r in rounds),
+            "stopped": [r["stopped"] for r in rounds if r.get("stopped")],
+            "exit_code": int(exit_code_of(rep)), "wall_s": time.perf_counter() - t0,
+            "report": str(Path(rep["final"]) / "report" / "report.html")})
+    if progress is not None:
+        progress("done", len(scenes), len(scenes))
+    (out / "closeloop.json").write_text(json.dumps(rows, indent=1))
+    pct = lambda v: "–" if v is None else f"{100 * v:.1f}"  # noqa: E731
+    cm = lambda v: "–" if v is None else f"{100 * v:.2f}"  # noqa: E731
+    lines = ["| scene | rounds | scans 0 → final | connected 0 → final | hop pairs rejected 0 → final "
+             "| target cells reconstructed % 0 → final | whole true surface % 0 → final | ATE cm 0 → final "
+             "| extra scans | extra scan time | targets met |", "|" + "---|" * 11]
+    for r in rows:
+        if r["status"] != "ok":
+            lines.append(f"| {r['scene']} | – ({r['reason']}) |" + " |" * 9)
+            continue
+        a, b = r["round0"], r["final"]
+        met = (b["all_connected"] and (b["target_cells_reconstructed"] or 0) >= 0.99 and r["extra_share"] <= 0.2)
+        lines.append(f"| {r['scene']} | {r['rounds']} | {a['scans']} → {b['scans']} | {a['connected']} → {b['connected']} "
+                     f"| {a['hop_pairs_rejected']} → {b['hop_pairs_rejected']} "
+                     f"| {pct(a['target_cells_reconstructed'])} → {pct(b['target_cells_reconstructed'])} "
+                     f"| {pct(a['share_of_whole_truth'])} → {pct(b['share_of_whole_truth'])} "
+                     f"| {cm(a['ate_rmse_m'])} → {cm(b['ate_rmse_m'])} | {r['extra_scans']} ({100 * r['extra_share']:.0f} %) "
+                     f"| {r['extra_scan_time_s'] / 60:.1f} min | {'yes' if met else 'no'} |")
+    lines.append("")
+    lines.append("Targets: the final round all connected, >= 99 % of the target cells reconstructed in the mesh, "
+                 "at most 20 % more scans than round 0.")
+    (out / "closeloop.md").write_text("\n".join(lines) + "\n")
+    return rows

@@ -208,6 +208,20 @@ def cmd_bench(args) -> int:
     from scanbot.bench import RESULTS_JSON, RESULTS_MD, default_maps, explore_bench, run_bench, run_e2e
     from scanbot.plan.config import METHOD_NAMES
 
+    if args.close_loop:
+        from scanbot.bench import run_close_loop
+        out = Path(args.output)
+        out.mkdir(parents=True, exist_ok=True)
+        bars = _Bars(enabled=not args.quiet)
+        try:
+            with _executor(args) as ex:
+                rows = run_close_loop(out, max_rounds=args.max_rounds, executor=ex,
+                                      progress=lambda label, d, t: bars("close-loop", d, t))
+        finally:
+            bars.close()
+        print((out / "closeloop.md").read_text())
+        return int(worst(Exit.FAILED if r["status"] != "ok" else r["exit_code"] for r in rows))
+
     if args.e2e:
         worlds = [Path(w) for w in args.maps] or [explore_bench(args.explore_bench) / "worlds" / "loop.world"]
         for w in worlds:
@@ -759,6 +773,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--e2e", action="store_true",
                    help="plan-and-scan scanbot, gkvm and a 3 m grid on Explore-Bench worlds (default: loop) and "
                         "compare registration verdicts and mesh quality")
+    b.add_argument("--close-loop", action="store_true",
+                   help="plan-and-scan --close-loop (demo preset) on scenes where the first plan must fail (blank "
+                        "walls, furniture the map does not show, a scanner that reaches less far than planned) "
+                        "and compare round 0 with the final round")
+    b.add_argument("--max-rounds", type=int, default=3, metavar="N", help="--close-loop: most rounds (default 3)")
+    _add_backend(b, "--e2e, --close-loop: processes for rendering, clouds, pairs and fusion tiles (default 1)")
     b.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no tables")
     _add_plan_options(b, method=False)
     b.set_defaults(func=cmd_bench)

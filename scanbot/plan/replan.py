@@ -100,16 +100,19 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
             new.append(c)
         anchors += comp
 
-    # 2. cover what the mesh does not reach and the linked scans will not see
+    # 2. cover what the mesh does not reach and the linked scans will not see, with the reach the scans
+    #    really had (a scanner may see less far than the plan assumed)
+    reach = effective_reach(gaps, old_cells[comps[0]] if comps else old_cells[:1], config.scan_range_m)
+    seeing = replace(config, scan_range_m=reach)
     targets = gaps.uncovered.copy()
-    kernel = VisibilityKernel(grid.free, gaps.targets, config.scan_range_m / res)
+    kernel = VisibilityKernel(grid.free, gaps.targets, seeing.scan_range_m / res)
     joined = [k for comp in comps[1:] for k in comp if k in anchors]
     seen_later = np.zeros(targets.size, dtype=bool)
     for cells in ([old_cells[joined]] if joined else []) + ([np.array(new)] if new else []):
         seen_later[kernel.seen(cells[:, 0], cells[:, 1])] = True
     targets &= ~seen_later.reshape(targets.shape)
     gap_cells = int(gaps.uncovered.sum())
-    cover = _cover(rule, grid, config, cand, targets, np.vstack([old_cells[anchors]] + ([np.array(new)] if new else [])))
+    cover = _cover(rule, grid, seeing, cand, targets, np.vstack([old_cells[anchors]] + ([np.array(new)] if new else [])))
     first_cover = len(new)
     for c in cover:
         new.append(c)
@@ -123,7 +126,7 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
         ["link" if k < first_cover else "cover" for k in range(len(new))]
     plan = finish_plan(grid, replace(region, start_cell=None), config, plan_doc.get("method", "scanbot"), cells, kinds, t0,
                        stats={**(plan_doc.get("stats") or {}),
-                              "round": {"first_new": n_old, "link_viewpoints": len(link),
+                              "round": {"first_new": n_old, "link_viewpoints": len(link), "reach_m": reach,
                                         "cover_viewpoints": len(cover), "gap_cells": gap_cells,
                                         "expected_cells": expected, "unfixable": unfixable}})
     # the hop rule of the round: every new viewpoint linked to a registered scan or an earlier new one
@@ -135,6 +138,38 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
     plan.viewpoints = [Viewpoint(v.x_m, v.y_m, v.kind) for v in plan.viewpoints]
     return RoundPlan(plan, n_old, [n_old + k for k in link], [n_old + first_cover + k for k in range(len(cover))],
                      expected, gap_cells, unfixable, time.perf_counter() - t0)
+
+
+def effective_reach(gaps, scan_cells: np.ndarray, planned_m: float, share: float = 0.8) -> float:
+    """How far the registered scans really reconstructed the floor: the largest distance d (in 0.1 m
+    steps, at most the planned range) such that, of the target cells a scan sees at d (the nearest
+    registered scan d away, in sight), at least ``share`` are reconstructed. The planned range when the
+    data cannot tell (too few cells)."""
+    grid = gaps.grid
+    res = grid.resolution_m
+    cells = np.asarray(scan_cells, dtype=np.int64).reshape(-1, 2)
+    if not len(cells):
+        return planned_m
+    iy, ix = np.nonzero(gaps.targets)
+    from scipy.spatial import cKDTree
+    d, k = cKDTree(cells.astype(float)).query(np.stack([ix, iy], axis=1).astype(float))
+    d = d * res
+    near = d <= planned_m + 1e-9
+    ok = np.zeros(len(ix), dtype=bool)
+    rule = HopRule(grid.free, res, planned_m)
+    idx = np.flatnonzero(near)
+    ok[idx] = rule.linked(np.stack([ix[idx], iy[idx]], axis=1), cells[k[idx]])
+    rec = gaps.reconstructed[iy, ix]
+    reach = 0.0
+    for r in np.arange(0.1, planned_m + 1e-9, 0.1):
+        ring = ok & (d > r - 0.1) & (d <= r + 1e-9)
+        if ring.sum() < 50:
+            continue
+        if rec[ring].mean() >= share:
+            reach = float(r)
+        else:
+            break
+    return planned_m if reach == 0.0 else min(planned_m, reach)
 
 
 def _seen_by(kernel, targets: np.ndarray, cells: list) -> int:
