@@ -30,7 +30,7 @@ log = logging.getLogger(__name__)
 
 SITES_FORMAT = "scanbot.sites/1"
 SITE_KEYS = {"name", "map", "image", "scene", "world", "model_path", "captures", "preset", "plan", "capture", "recon",
-             "wall_height_m"}
+             "wall_height_m", "config"}
 STAGE_KEYS = ("plan", "capture", "recon")
 """A site's settings per stage: {field: value} on top of its preset, by the config's field names (scanbot/options.py)."""
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -95,6 +95,17 @@ def read_sites(path: str | Path) -> list[Site]:
         if name in names:
             raise ScanbotError(f"{where}: the name {name!r} is used twice")
         names.add(name)
+        if entry.get("config"):  # a run's config.json: its inputs and every setting, replayed
+            from dataclasses import asdict as _asdict
+
+            from scanbot.pipeline import read_run_config
+            base, cfg, base_preset = read_run_config(path.parent / str(entry["config"]))
+            entry = {"map": base.map, "image": base.image, "scene": base.scene, "world": base.world,
+                     "captures": base.captures, "model_path": list(base.model_path), "preset": base_preset or "default",
+                     "plan": _asdict(cfg.plan), "capture": _asdict(cfg.capture), "recon": _asdict(cfg.recon),
+                     "wall_height_m": cfg.wall_height_m, **{k: v for k, v in entry.items() if k != "config"}}
+            if isinstance(entry["plan"].get("start_xy_m"), tuple):
+                entry["plan"]["start_xy_m"] = list(entry["plan"]["start_xy_m"])
         if not entry.get("map"):
             raise ScanbotError(f"{where} ({name}): 'map:' is required")
         sources = [key for key in ("scene", "world", "captures") if entry.get(key)]

@@ -203,3 +203,13 @@ def test_the_bench_finds_the_paper_maps_only_where_it_is_told(tmp_path, capsys, 
     assert main(["bench", "-o", str(tmp_path / "b"), "-q"]) == 2
     err = capsys.readouterr().err
     assert "--explore-bench" in err and "SCANBOT_EXPLORE_BENCH" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_site_replays_a_runs_config(first_run, tmp_path):
+    from scanbot.batch import read_sites
+    from scanbot.pipeline import read_run_config
+    _, run0 = first_run
+    (tmp_path / "sites.yaml").write_text(f"sites:\n  - {{name: again, config: {run0 / 'config.json'}}}\n")
+    site, = read_sites(tmp_path / "sites.yaml")
+    inputs, cfg, preset = read_run_config(run0 / "config.json")
+    assert site.config() == cfg and site.map == inputs.map and site.preset == preset
