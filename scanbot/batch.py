@@ -30,7 +30,7 @@ log = logging.getLogger(__name__)
 
 SITES_FORMAT = "scanbot.sites/1"
 SITE_KEYS = {"name", "map", "image", "scene", "world", "model_path", "captures", "preset", "plan", "capture", "recon",
-             "wall_height_m", "config"}
+             "wall_height_m", "close_loop", "max_rounds", "config"}
 STAGE_KEYS = ("plan", "capture", "recon")
 """A site's settings per stage: {field: value} on top of its preset, by the config's field names (scanbot/options.py)."""
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -50,6 +50,8 @@ class Site:
     capture: dict = field(default_factory=dict)
     recon: dict = field(default_factory=dict)
     wall_height_m: float | None = None
+    close_loop: bool = False
+    max_rounds: int | None = None
 
     def config(self):
         """The site's RunConfig: its preset with its own settings on top."""
@@ -57,7 +59,13 @@ class Site:
 
         from scanbot.pipeline import RUN_PRESETS
         cfg = RUN_PRESETS[self.preset].updated(plan=self.plan, capture=self.capture, recon=self.recon)
-        return cfg if self.wall_height_m is None else replace(cfg, wall_height_m=float(self.wall_height_m))
+        if self.wall_height_m is not None:
+            cfg = replace(cfg, wall_height_m=float(self.wall_height_m))
+        if self.close_loop:
+            cfg = replace(cfg, close_loop=True)
+        if self.max_rounds is not None:
+            cfg = replace(cfg, max_rounds=int(self.max_rounds))
+        return cfg
 
 
 def read_sites(path: str | Path) -> list[Site]:
@@ -103,7 +111,8 @@ def read_sites(path: str | Path) -> list[Site]:
             entry = {"map": base.map, "image": base.image, "scene": base.scene, "world": base.world,
                      "captures": base.captures, "model_path": list(base.model_path), "preset": base_preset or "default",
                      "plan": _asdict(cfg.plan), "capture": _asdict(cfg.capture), "recon": _asdict(cfg.recon),
-                     "wall_height_m": cfg.wall_height_m, **{k: v for k, v in entry.items() if k != "config"}}
+                     "wall_height_m": cfg.wall_height_m, "close_loop": cfg.close_loop, "max_rounds": cfg.max_rounds,
+                     **{k: v for k, v in entry.items() if k != "config"}}
             if isinstance(entry["plan"].get("start_xy_m"), tuple):
                 entry["plan"]["start_xy_m"] = list(entry["plan"]["start_xy_m"])
         if not entry.get("map"):
@@ -135,8 +144,11 @@ def read_sites(path: str | Path) -> list[Site]:
                                    f"{key}: {{{next(iter(f.name for f in fields(cls)))}: ...}}")
             stages[key] = coerce(cls, given, f"{where} ({name}), {key}")
         wall = entry.get("wall_height_m")
+        if not isinstance(entry.get("close_loop", False), bool):
+            raise ScanbotError(f"{where} ({name}): close_loop must be true or false")
         site = Site(name, rel("map"), rel("scene"), rel("world"), rel("captures"), preset, model_path, rel("image"),
-                    wall_height_m=wall, **stages)
+                    wall_height_m=wall, close_loop=bool(entry.get("close_loop", False)),
+                    max_rounds=entry.get("max_rounds"), **stages)
         try:
             site.config()  # every setting checked now, not when the site's turn comes
         except ScanbotError as exc:

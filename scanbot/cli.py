@@ -545,8 +545,7 @@ def _run_pipeline(inputs, run: Path, cfg, preset: str | None, args, overwrite: b
         with _executor(args) as ex:
             rep = plan_and_scan(Path(inputs.map), run, cfg, scene=inputs.scene, world=inputs.world,
                                 model_path=inputs.model_path, captures=inputs.captures, image=inputs.image,
-                                overwrite=overwrite, progress=progress, executor=ex, preset=preset,
-                                close_loop=getattr(args, "close_loop", False), max_rounds=getattr(args, "max_rounds", 2))
+                                overwrite=overwrite, progress=progress, executor=ex, preset=preset)
     finally:
         bars.close()
     if not args.quiet:
@@ -592,6 +591,10 @@ def _run_settings(args, preset_default: str = "default"):
                       recon=given(args, ReconConfig, "recon."))
     if getattr(args, "wall_height", None) is not None:
         cfg = replace(cfg, wall_height_m=args.wall_height)
+    if getattr(args, "close_loop", False):
+        cfg = replace(cfg, close_loop=True)
+    if getattr(args, "max_rounds", None) is not None:
+        cfg = replace(cfg, max_rounds=args.max_rounds)
     return inputs, cfg, preset
 
 
@@ -941,7 +944,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="after the report, find the gaps (scans not connected, floor and walls the mesh does not "
                          "reach), plan the scans that fix them, take them and reconstruct again, round by round "
                          "(RUN/rounds/<k>/; docs/formats.md, 'Rounds')")
-    ps.add_argument("--max-rounds", type=int, default=2, metavar="N", help="most close-loop rounds (default 2)")
+    ps.add_argument("--max-rounds", type=int, default=None, metavar="N", help="most close-loop rounds (default 2)")
     taken = {"output", "config", "image", "scene", "world", "model-path", "captures", "preset", "wall-height",
              "workers", "scheduler", "overwrite", "quiet", "verbose", "help", "version", "close-loop", "max-rounds"}
     _add_plan_options(ps, taken=taken, prefix="plan.")

@@ -41,15 +41,19 @@ class RunConfig:
     capture: CaptureConfig
     recon: ReconConfig
     wall_height_m: float = 2.6
+    close_loop: bool = False
+    """After the report, rounds that take the scans fixing the gaps (``_close_loop``)."""
+    max_rounds: int = 2
 
     def to_dict(self) -> dict:
         return {"plan": self.plan.to_dict(), "capture": self.capture.to_dict(), "recon": self.recon.to_dict(),
-                "wall_height_m": self.wall_height_m}
+                "wall_height_m": self.wall_height_m, "close_loop": self.close_loop, "max_rounds": self.max_rounds}
 
     @classmethod
     def from_dict(cls, d: dict) -> "RunConfig":
         return cls(PlanConfig.from_dict(d.get("plan") or {}), CaptureConfig.from_dict(d.get("capture") or {}),
-                   ReconConfig.from_dict(d.get("recon") or {}), float(d.get("wall_height_m", 2.6)))
+                   ReconConfig.from_dict(d.get("recon") or {}), float(d.get("wall_height_m", 2.6)),
+                   bool(d.get("close_loop", False)), int(d.get("max_rounds", 2)))
 
     def updated(self, plan: dict | None = None, capture: dict | None = None, recon: dict | None = None) -> "RunConfig":
         """This config with the given field changes per stage (options.updated)."""
@@ -175,7 +179,7 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
                   world: Path | None = None, captures: Path | None = None, overwrite: bool = False,
                   image: Path | None = None, model_path: tuple[str | Path, ...] = (),
                   progress: Callable[[str, int, int], None] | None = None, executor: Executor | None = None,
-                  preset: str | None = None, close_loop: bool = False, max_rounds: int = 2) -> dict:
+                  preset: str | None = None, close_loop: bool | None = None, max_rounds: int | None = None) -> dict:
     """Make every stage that is not done for these inputs and this config. Returns the final report
     document (report.json) with ``stages``: per stage, whether it was made or reused, and why. With
     ``close_loop``, rounds follow (``_close_loop``) until the gaps are closed or ``max_rounds``; the
@@ -184,6 +188,10 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
     process)."""
     inputs = RunInputs(str(map_path), image and str(image), scene and str(scene), world and str(world),
                        captures and str(captures), tuple(str(m) for m in model_path)).resolved()
+    config = replace(config, **{k: v for k, v in (("close_loop", close_loop), ("max_rounds", max_rounds))
+                                if v is not None})
+    if config.max_rounds < 1:
+        raise ScanbotError(f"max_rounds must be at least 1, got {config.max_rounds}")
     run = Path(run)
     _check_run_folder(run)
     with runfolder.locked(run):
@@ -192,8 +200,8 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
         tick = progress or (lambda *a: None)
         outcomes, made = _run_stages(inputs, run, config, overwrite, tick, executor)
         final, rounds = run, []
-        if close_loop:
-            final, rounds, more = _close_loop(run, config, max_rounds, overwrite, tick, executor, made)
+        if config.close_loop:
+            final, rounds, more = _close_loop(run, config, config.max_rounds, overwrite, tick, executor, made)
             outcomes += more
         else:
             shutil.rmtree(run / ROUNDS_DIR, ignore_errors=True)  # rounds of an earlier --close-loop
