@@ -7,7 +7,7 @@ scenes       `scanbot bench --close-loop --workers N` (demo preset, at most 3 ro
              round (scans, connected, hop pairs rejected, target cells reconstructed, share of the whole true
              surface, ATE, extra scans and scan time). Targets: all connected, >= 99 % of the target cells
              reconstructed, <= 20 % more scans.
-replan       `gaps` + `replan` on the bundled (demo) map: on the round 0 of the `plain` scene (scenes part,
+replan       `gaps` + `replan` on the bundled (demo) map: on the round 0 of the `cabinets` scene (scenes part,
              or --from DIR), in this process, three times. Target: < 2 s.
 incremental  a demo run (`scanbot demo`, made in OUT/demo if absent) and 3 added scans (the midpoints of
              three of its hop pairs): the round's capture and recon reusing the run's clouds and pairs,
@@ -58,7 +58,7 @@ def part_replan(run: Path) -> None:
         rp = replan(formats.read_plan(run / "plan"), gaps, ids)
         t2 = time.perf_counter()
         rows.append((t1 - t0, t2 - t1, len(rp.link), len(rp.cover)))
-    print("| replan on the demo map (plain office, round 0) | gaps (mesh read + gaps) s | replan s | total s | new viewpoints |")
+    print("| replan on the demo map (office with cabinets, round 0) | gaps (mesh read + gaps) s | replan s | total s | new viewpoints |")
     print("|---|---|---|---|---|")
     for g, r, nl, nc in rows:
         print(f"| run | {g:.2f} | {r:.2f} | {g + r:.2f} | {nl} link + {nc} cover |")
@@ -143,7 +143,7 @@ def main() -> None:
         part_scenes(args.out, args.workers)
         print((args.out / "scenes" / "closeloop.md").read_text())
     if args.part in ("replan", "all"):
-        part_replan((args.source or args.out / "scenes") / "plain")
+        part_replan((args.source or args.out / "scenes") / "cabinets")
     if args.part in ("incremental", "all"):
         part_incremental(args.out, args.workers)
 

@@ -29,9 +29,15 @@ from scanbot.errors import ScanbotError
 log = logging.getLogger(__name__)
 
 GAPS_FORMAT = "scanbot.gaps/1"
-FURNITURE_TOP_M = 1.6
-"""Mesh surface up to this height above the floor reconstructs the cell under it (floor or furniture);
-higher surface (the ceiling, above every cell) does not."""
+CEILING_MARGIN_M = 0.2
+"""Mesh surface from the floor up to this far under the ceiling reconstructs the cell under it (the
+floor, or furniture standing there); the ceiling itself, above every cell, does not."""
+OBSTACLE_SPAN_M = 0.5
+"""A cell whose mesh surface between 0.3 m and 1.6 m above the floor spans at least this much height
+holds an obstacle (furniture the map may not show): sight does not pass it, the robot does not drive there."""
+BLIND_SHARE = 0.25
+"""A scan whose cloud holds less than this share of the median scan's points saw almost nothing (it
+stood inside or against something): linking it again cannot help."""
 WALL_BAND_M = (0.3, 1.6)
 """Heights at which a wall the map draws must have surface."""
 WALL_HOLE_MIN_M = 0.5
@@ -53,6 +59,9 @@ class Gaps:
     failed_hop_pairs: list[dict] = field(default_factory=list)
     floor_z_m: float = 0.0
     min_area_m2: float = 0.0
+    ceiling_z_m: float | None = None
+    obstacles: np.ndarray | None = None  # (H, W) bool, target cells the mesh shows an obstacle on
+    blind: list[str] = field(default_factory=list)
 
     @property
     def clean(self) -> bool:
@@ -66,15 +75,18 @@ class Gaps:
         a = self.grid.resolution_m ** 2
         return {"format": GAPS_FORMAT, "clean": self.clean,
                 "registration": {"components": [{"scans": c, "main": k == 0} for k, c in enumerate(self.components)],
-                                 "unconnected": self.unconnected, "failed_hop_pairs": self.failed_hop_pairs},
+                                 "unconnected": self.unconnected, "failed_hop_pairs": self.failed_hop_pairs,
+                                 "blind_scans": self.blind},
                 "coverage": {"target_cells": int(self.targets.sum()),
                              "reconstructed_cells": int((self.reconstructed & self.targets).sum()),
                              "reconstructed_share": round(self.coverage, 5),
                              "unreconstructed_area_m2": round(float((self.targets & ~self.reconstructed).sum()) * a, 3),
-                             "min_area_m2": self.min_area_m2, "regions": self.regions},
+                             "min_area_m2": self.min_area_m2, "regions": self.regions,
+                             "obstacle_cells": int(self.obstacles.sum()) if self.obstacles is not None else 0},
                 "walls": {"wall_cells": int(self.wall_cells.sum()) if self.wall_cells is not None else 0,
                           "min_length_m": WALL_HOLE_MIN_M, "holes": self.wall_holes},
-                "floor_z_m": round(self.floor_z_m, 4)}
+                "floor_z_m": round(self.floor_z_m, 4),
+                "ceiling_z_m": None if self.ceiling_z_m is None else round(self.ceiling_z_m, 4)}
 
 
 def _components(ids: list[str], pairs: list[dict]) -> list[list[str]]:
@@ -132,13 +144,24 @@ def find_gaps(plan_doc: dict, registration: dict, poses_doc: dict, mesh_vertices
     v = np.asarray(mesh_vertices, dtype=float).reshape(-1, 3)
     ids = [s["id"] for s in poses_doc["scans"]]
     cam_z = [s["world_from_cam"][2][3] for s in poses_doc["scans"] if s.get("connected")]
-    floor_z = _floor_height(v, float(np.median(cam_z)) if cam_z else 1.5)
+    camera = float(np.median(cam_z)) if cam_z else 1.5
+    floor_z = _floor_height(v, camera)
+    ceiling = _ceiling_height(v, camera)
     ix, iy = grid.world_to_cell(v[:, 0], v[:, 1]) if len(v) else (np.zeros(0, int), np.zeros(0, int))
     inside = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
     z = v[:, 2] - floor_z
-    low = inside & (z > -0.1) & (z < FURNITURE_TOP_M)
+    top = np.inf if ceiling is None else ceiling - floor_z - CEILING_MARGIN_M
+    low = inside & (z > -0.1) & (z < top)
     surface = np.zeros((h, w), dtype=bool)
     surface[iy[low], ix[low]] = True
+    # obstacles: surface spanning OBSTACLE_SPAN_M of height in the furniture band, on target cells
+    band_o = inside & (z > 0.3) & (z < 1.6)
+    zmin = np.full(h * w, np.inf)
+    zmax = np.full(h * w, -np.inf)
+    flat = iy[band_o] * w + ix[band_o]
+    np.minimum.at(zmin, flat, z[band_o])
+    np.maximum.at(zmax, flat, z[band_o])
+    obstacles = ((zmax - zmin) >= OBSTACLE_SPAN_M).reshape(h, w) & targets
     # one cell of slack: a mesh vertex every 2.5 cm leaves single 5 cm cells empty at random
     reconstructed = ndimage.binary_closing(surface, structure=np.ones((3, 3), bool)) | surface
     min_cells = max(1, int(np.ceil(config.min_gain_m2 / res ** 2)))
@@ -158,13 +181,16 @@ def find_gaps(plan_doc: dict, registration: dict, poses_doc: dict, mesh_vertices
         hole_cells |= cells
     verdict = registration.get("verdict", {})
     comps = _components(ids, registration.get("pairs", []))
+    pts = {k: n for k, n in (registration.get("points_per_scan") or {}).items() if n is not None}
+    med = float(np.median(list(pts.values()))) if pts else 0.0
+    blind = [i for i in ids if i in pts and pts[i] < BLIND_SHARE * med]
     return Gaps(grid=grid, targets=targets, reconstructed=reconstructed & targets,
                 regions=[r for r, _ in found], uncovered=uncovered, wall_cells=walls,
                 wall_holes=[{"cells": r["cells"], "length_m": round(r["cells"] * res, 3), "centre_xy_m": r["centre_xy_m"],
                              "bbox_xy_m": r["bbox_xy_m"]} for r, _ in holes], hole_cells=hole_cells,
                 components=comps, unconnected=list(verdict.get("not_connected", [])),
                 failed_hop_pairs=list(verdict.get("hop_pairs_rejected", [])), floor_z_m=floor_z,
-                min_area_m2=config.min_gain_m2)
+                min_area_m2=config.min_gain_m2, ceiling_z_m=ceiling, obstacles=obstacles, blind=blind)
 
 
 def _floor_height(v: np.ndarray, camera_z: float) -> float:
@@ -173,6 +199,16 @@ def _floor_height(v: np.ndarray, camera_z: float) -> float:
     if len(below) < 100:
         return 0.0
     hist, edges = np.histogram(below, bins=np.arange(below.min(), below.max() + 0.02, 0.02))
+    k = int(np.argmax(hist))
+    return float(0.5 * (edges[k] + edges[k + 1]))
+
+
+def _ceiling_height(v: np.ndarray, camera_z: float) -> float | None:
+    """The ceiling: the most common height of the mesh 0.3 m or more above the cameras (None: open)."""
+    above = v[v[:, 2] > camera_z + 0.3, 2] if len(v) else np.zeros(0)
+    if len(above) < 1000:
+        return None
+    hist, edges = np.histogram(above, bins=np.arange(above.min(), above.max() + 0.02, 0.02))
     k = int(np.argmax(hist))
     return float(0.5 * (edges[k] + edges[k + 1]))
 

@@ -60,12 +60,17 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
     """The round plan for ``gaps`` of a run whose plan (every viewpoint so far, in scan order) is
     ``plan_doc``; ``scan_ids[k]`` is the scan taken at viewpoint k."""
     from scanbot.plan.config import PlanConfig
-    from scanbot.plan.planner import Viewpoint, finish_plan
     from scanbot.plan.region import find_region
 
     t0 = time.perf_counter()
     config = PlanConfig.from_dict(plan_doc["params"])
     grid = gaps.grid
+    if gaps.obstacles is not None and gaps.obstacles.any():
+        # the map as the reconstruction found it: furniture the map does not show blocks sight and driving
+        from scanbot.gridmap import OCCUPIED
+        occ = grid.occupancy.copy()
+        occ[gaps.obstacles] = OCCUPIED
+        grid = replace(grid, occupancy=occ)
     res = grid.resolution_m
     xy_old = planned_xy(plan_doc)
     n_old = len(xy_old)
@@ -74,7 +79,7 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
                            "the capture of that plan")
     ix, iy = grid.world_to_cell(xy_old[:, 0], xy_old[:, 1])
     old_cells = np.stack([ix, iy], axis=1)
-    region = find_region(grid, config.robot_radius_m, tuple(xy_old[-1]))
+    region = find_region(grid, config.robot_radius_m, None)
     rule = HopRule.of_grid(grid, config.max_hop_m)
     s = max(1, int(round(LINK_SPACING_M / res)))
     lat = np.zeros_like(region.drivable)
@@ -88,7 +93,15 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
     link: list[int] = []
     unfixable = []
 
-    # 1. links: the shortest chain of candidates from the registered part to each other component
+    # 1. links: the shortest chain of candidates from the registered part to each other component (not
+    #    to a scan that saw almost nothing: it stood inside or against something, a link cannot help)
+    blind = set(index[i] for i in gaps.blind if i in index)
+    for i in sorted(blind):
+        if not comps or i not in comps[0]:
+            unfixable.append(f"{scan_ids[i]} saw almost nothing (blocked where it stood): not linked; its view "
+                             "is covered by the others")
+    comps = comps[:1] + [[k for k in c if k not in blind] for c in comps[1:]]
+    comps = comps[:1] + [c for c in comps[1:] if c]
     for comp in comps[1:]:
         chain = _link_chain(rule, cand, old_cells, anchors, comp, new, config.max_hop_m)
         if chain is None:
@@ -121,23 +134,53 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
         left = (targets.sum() - _seen_by(kernel, targets, cover)) * res * res
         unfixable.append(f"{left:.2f} m2 of the unreconstructed floor no drivable position linked to the "
                          f"registered scans sees in pieces of {config.min_gain_m2:g} m2 or more")
-    cells = np.vstack([old_cells] + ([np.array(new, dtype=np.int64)] if new else []))
     kinds = [v.get("kind", "cover") for v in plan_doc["viewpoints"]] + \
         ["link" if k < first_cover else "cover" for k in range(len(new))]
-    plan = finish_plan(grid, replace(region, start_cell=None), config, plan_doc.get("method", "scanbot"), cells, kinds, t0,
-                       stats={**(plan_doc.get("stats") or {}),
-                              "round": {"first_new": n_old, "link_viewpoints": len(link), "reach_m": reach,
-                                        "cover_viewpoints": len(cover), "gap_cells": gap_cells,
-                                        "expected_cells": expected, "unfixable": unfixable}})
+    plan = _round_plan(grid, region, config, plan_doc, new, kinds, t0,
+                       {**(plan_doc.get("stats") or {}),
+                        "round": {"first_new": n_old, "link_viewpoints": len(link), "reach_m": reach,
+                                  "cover_viewpoints": len(cover), "gap_cells": gap_cells,
+                                  "expected_cells": expected, "unfixable": unfixable}})
     # the hop rule of the round: every new viewpoint linked to a registered scan or an earlier new one
     registered = old_cells[comps[0]] if comps else old_cells[:1]
     bad = [n_old + k for k in range(len(new))
            if not rule.linked_to_any(new[k], np.vstack([registered] + ([np.array(new[:k])] if k else [])))]
     plan.stats["round"]["hop_violations"] = len(bad)
-    plan.map_source = plan_doc.get("map", plan.map_source)
-    plan.viewpoints = [Viewpoint(v.x_m, v.y_m, v.kind) for v in plan.viewpoints]
     return RoundPlan(plan, n_old, [n_old + k for k in link], [n_old + first_cover + k for k in range(len(cover))],
                      expected, gap_cells, unfixable, time.perf_counter() - t0)
+
+
+def _round_plan(grid, region, config, plan_doc: dict, new: list, kinds: list[str], t0: float, stats: dict):
+    """The Plan of every viewpoint: the old legs as they were driven, then A* legs on the drivable cells
+    (as the reconstruction found them) from the robot's last scan through the new viewpoints."""
+    from scipy.spatial import cKDTree
+
+    from scanbot.plan.metrics import evaluate
+    from scanbot.plan.paths import PathFinder
+    from scanbot.plan.planner import Plan, Viewpoint, region_summary
+
+    to_m = lambda c: np.stack(grid.cell_to_world(c[:, 0], c[:, 1]), axis=1)  # noqa: E731
+    xy_old = planned_xy(plan_doc)
+    legs = [np.asarray(leg["path"], dtype=float).reshape(-1, 2) for leg in plan_doc["legs"]]
+    finder = PathFinder(region.drivable)
+    dy, dx = np.nonzero(region.drivable)
+    tree = cKDTree(np.stack([dx, dy], axis=1).astype(float))
+    here = np.array(grid.world_to_cell(*xy_old[-1]), dtype=np.int64)
+    prev_xy = xy_old[-1]
+    start = tuple(int(v) for v in (np.stack([dx, dy], axis=1)[tree.query(here.astype(float))[1]]))
+    for c in new:
+        path = finder.path(start, (int(c[0]), int(c[1])))
+        pts = to_m(np.asarray(path)) if path is not None else to_m(np.array([start, c]))
+        legs.append(np.vstack([prev_xy[None], pts]) if not np.allclose(pts[0], prev_xy) else pts)
+        start, prev_xy = (int(c[0]), int(c[1])), pts[-1]
+    xy = np.vstack([xy_old] + ([to_m(np.array(new))] if new else []))
+    metrics, seen = evaluate(grid, region, config, xy, legs)
+    metrics.update(planning_time_s=time.perf_counter() - t0, n_steiner=sum(k == "steiner" for k in kinds),
+                   cleaned_cells=0, lower_bound=None, gap=None)
+    return Plan(method=plan_doc.get("method", "scanbot"), config=config,
+                viewpoints=[Viewpoint(float(x), float(y), k) for (x, y), k in zip(xy, kinds)], legs=legs,
+                metrics=metrics, region=region_summary(grid, region), stats=stats,
+                map_source=plan_doc.get("map", grid.source), seen=seen)
 
 
 def effective_reach(gaps, scan_cells: np.ndarray, planned_m: float, share: float = 0.8) -> float:
