@@ -1,8 +1,9 @@
 """The bookkeeping of a run folder: who writes it (a lock), and how each stage was made (its manifest).
 
 **Lock** (``RUN/.scanbot.lock``, JSON: host, pid, started, command). A writer holds it for the whole
-run and touches it every ``HEARTBEAT_S``; a second writer is refused with a one-line error. A lock
-whose holder is gone is taken over: on this host when its process no longer exists, from another
+run and touches it every ``HEARTBEAT_S``; a second writer is refused with a one-line error (at once on
+the same host; after waiting up to ``STALE_S`` for a holder on another host, which may have died). A
+lock whose holder is gone is taken over: on this host when its process no longer exists, from another
 host when it has not been touched for ``STALE_S``.
 
 **Manifest** (``RUN/<stage>/manifest.json``, docs/formats.md "Stage manifests"): the stage's resolved
@@ -182,7 +183,8 @@ def locked(run: Path) -> Iterator[Path]:
     path = run / LOCK_NAME
     me = {"host": _host(), "pid": os.getpid(), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
           "command": " ".join(sys.argv[:6])}
-    for _ in range(3):
+    deadline = None
+    for _ in range(10_000):
         try:
             fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
         except FileExistsError:
@@ -193,6 +195,13 @@ def locked(run: Path) -> Iterator[Path]:
                 time.sleep(0.2)  # being written this instant
                 continue
             if owner_alive(other.get("host", ""), int(other.get("pid", -1)), touched):
+                if other.get("host") != _host():
+                    # another host's holder may have died (a task rescheduled by Dask): its heartbeat
+                    # stops, and the lock goes stale within STALE_S
+                    deadline = deadline or time.time() + STALE_S + HEARTBEAT_S
+                    if time.time() < deadline:
+                        time.sleep(2.0)
+                        continue
                 raise ScanbotError(
                     f"run folder {run} is in use by another scanbot (pid {other.get('pid')} on {other.get('host')}, "
                     f"since {other.get('started')}); wait for it to finish, or if that process is gone, delete "

@@ -119,6 +119,12 @@ def test_a_second_writer_is_refused_and_a_dead_ones_lock_is_taken_over(first_run
                                                         "started": "earlier"}))
     assert main(["plan-and-scan", str(yaml_path), "-o", str(run0), "--preset", "perfect", "-q"]) == 0
     assert not (run0 / runfolder.LOCK_NAME).exists()
+    # another host's lock whose heartbeat stopped long ago: its holder is gone
+    lock = run0 / runfolder.LOCK_NAME
+    lock.write_text(json.dumps({"host": "another-host", "pid": 1, "started": "earlier"}))
+    os.utime(lock, (0, 0))
+    with runfolder.locked(run0):
+        assert json.loads(lock.read_text())["host"] == runfolder._host()
 
 
 def test_the_sweep_leaves_a_live_writers_temporary_files(tmp_path):
