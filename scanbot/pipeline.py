@@ -192,6 +192,9 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
                                 if v is not None})
     if config.max_rounds < 1:
         raise ScanbotError(f"max_rounds must be at least 1, got {config.max_rounds}")
+    if config.close_loop and inputs.captures:
+        raise ScanbotError("--close-loop renders the new scans in the run's scene; with --captures (real scans) run "
+                           "scanbot replan RUN/ and capture the round's waypoints.yaml on site")
     run = Path(run)
     _check_run_folder(run)
     with runfolder.locked(run):
