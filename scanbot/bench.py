@@ -338,8 +338,9 @@ def run_e2e(worlds: list[Path], out: Path, methods=E2E_METHODS, preset: str = "d
 CLOSE_LOOP_SCENES = ("plain-corridor", "cabinets", "short-reach")
 """The scenes of ``scanbot bench --close-loop``, each made so that the first plan must fail:
 
-* ``plain-corridor``: an L of corridors 1.6 m wide (14 m and 8 m) with rooms off it, extruded with flat
-  colours: blank walls leave a corridor's axis to geometry alone;
+* ``plain-corridor``: a straight corridor 23 m x 1.6 m without doors, extruded with flat colours: blank
+  walls leave its axis to nothing (an L of corridors with rooms off it registers: doorways and corners
+  pin the axis);
 * ``cabinets``: the bundled office map, but the scene holds eight cabinets 1.9 m tall the map does not
   show (map and 3D disagree: views blocked, a scan planned where a cabinet stands);
 * ``short-reach``: the bundled office map, but the scanner's range reaches 2.2 m (the floor only
@@ -347,14 +348,12 @@ CLOSE_LOOP_SCENES = ("plain-corridor", "cabinets", "short-reach")
 
 
 def _corridor_map(res: float = 0.05):
+    """A straight corridor 23 m long and 1.6 m wide, no door, no turn: along it, only its far ends
+    give geometry a hold."""
     from scanbot.gridmap import FREE, OCCUPIED, GridMap
-    occ = np.full((int(11 / res), int(16 / res)), OCCUPIED, dtype=np.int8)
+    occ = np.full((int(3 / res), int(24 / res)), OCCUPIED, dtype=np.int8)
     c = lambda m: int(round(m / res))  # noqa: E731
-    occ[c(0.5):c(2.1), c(0.5):c(15.0)] = FREE            # the long arm, y 0.5..2.1
-    occ[c(0.5):c(10.5), c(13.4):c(15.0)] = FREE          # the short arm, x 13.4..15
-    for x0 in (2.0, 7.0):                                 # two rooms above the long arm, doors 1 m
-        occ[c(2.2):c(6.2), c(x0):c(x0 + 4.0)] = FREE
-        occ[c(2.1):c(2.2), c(x0 + 1.5):c(x0 + 2.5)] = FREE
+    occ[c(0.7):c(2.3), c(0.5):c(23.5)] = FREE
     return GridMap(occ, res)
 
 

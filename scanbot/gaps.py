@@ -184,12 +184,18 @@ def find_gaps(plan_doc: dict, registration: dict, poses_doc: dict, mesh_vertices
     pts = {k: n for k, n in (registration.get("points_per_scan") or {}).items() if n is not None}
     med = float(np.median(list(pts.values()))) if pts else 0.0
     blind = [i for i in ids if i in pts and pts[i] < BLIND_SHARE * med]
+    # a failed pair that geometry could not pin down (and features or texture did not): closer scans of
+    # the same blank surfaces would be degenerate too
+    degenerate = {(p["source_id"], p["target_id"]) for p in registration.get("pairs", [])
+                  if not p["accepted"] and p.get("degenerate_directions", 0) > 0}
+    failed = [{**f, "degenerate": (f["source"], f["target"]) in degenerate}
+              for f in verdict.get("hop_pairs_rejected", [])]
     return Gaps(grid=grid, targets=targets, reconstructed=reconstructed & targets,
                 regions=[r for r, _ in found], uncovered=uncovered, wall_cells=walls,
                 wall_holes=[{"cells": r["cells"], "length_m": round(r["cells"] * res, 3), "centre_xy_m": r["centre_xy_m"],
                              "bbox_xy_m": r["bbox_xy_m"]} for r, _ in holes], hole_cells=hole_cells,
                 components=comps, unconnected=list(verdict.get("not_connected", [])),
-                failed_hop_pairs=list(verdict.get("hop_pairs_rejected", [])), floor_z_m=floor_z,
+                failed_hop_pairs=failed, floor_z_m=floor_z,
                 min_area_m2=config.min_gain_m2, ceiling_z_m=ceiling, obstacles=obstacles, blind=blind)
 
 

@@ -102,7 +102,13 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
                              "is covered by the others")
     comps = comps[:1] + [[k for k in c if k not in blind] for c in comps[1:]]
     comps = comps[:1] + [c for c in comps[1:] if c]
+    degenerate = _degenerate_components(gaps, comps, scan_ids)
     for comp in comps[1:]:
+        if tuple(comp) in degenerate:
+            unfixable.append(f"{scan_ids[comp[0]]} ({len(comp)} scan(s)): its pairs within the hop limit failed "
+                             "because geometry could not pin a direction down on blank surfaces (a corridor's axis); "
+                             "closer scans would see the same: give the walls texture or targets")
+            continue
         chain = _link_chain(rule, cand, old_cells, anchors, comp, new, config.max_hop_m)
         if chain is None:
             unfixable.append(f"no chain of drivable positions links {scan_ids[comp[0]]} "
@@ -124,6 +130,15 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
     for cells in ([old_cells[joined]] if joined else []) + ([np.array(new)] if new else []):
         seen_later[kernel.seen(cells[:, 0], cells[:, 1])] = True
     targets &= ~seen_later.reshape(targets.shape)
+    stuck = [k for comp in degenerate for k in comp]
+    if stuck:  # what only the scans of blank surfaces see: new scans there would be degenerate as well
+        blank = np.zeros(targets.size, dtype=bool)
+        blank[kernel.seen(old_cells[stuck, 0], old_cells[stuck, 1])] = True
+        blank = blank.reshape(targets.shape) & targets
+        if blank.any():
+            unfixable.append(f"{blank.sum() * res * res:.2f} m2 of floor lies where only scans of blank surfaces "
+                             "see; more scans there would not register either")
+        targets &= ~blank
     gap_cells = int(gaps.uncovered.sum())
     cover = _cover(rule, grid, seeing, cand, targets, np.vstack([old_cells[anchors]] + ([np.array(new)] if new else [])))
     first_cover = len(new)
@@ -148,6 +163,17 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
     plan.stats["round"]["hop_violations"] = len(bad)
     return RoundPlan(plan, n_old, [n_old + k for k in link], [n_old + first_cover + k for k in range(len(cover))],
                      expected, gap_cells, unfixable, time.perf_counter() - t0)
+
+
+def _degenerate_components(gaps, comps: list[list[int]], scan_ids: list[str]) -> set[tuple[int, ...]]:
+    """The stray components whose every failed hop pair failed as degenerate (gaps.failed_hop_pairs)."""
+    member = {scan_ids[k]: j for j, comp in enumerate(comps) for k in comp}
+    tried: dict[int, list[bool]] = {}
+    for f in gaps.failed_hop_pairs:
+        for a, b in ((f["source"], f["target"]), (f["target"], f["source"])):
+            if a in member and member[a] > 0 and member.get(b) != member[a]:
+                tried.setdefault(member[a], []).append(bool(f.get("degenerate")))
+    return {tuple(comps[j]) for j, flags in tried.items() if flags and all(flags)}
 
 
 def _round_plan(grid, region, config, plan_doc: dict, new: list, kinds: list[str], t0: float, stats: dict):
