@@ -35,6 +35,9 @@ floor, or furniture standing there); the ceiling itself, above every cell, does 
 OBSTACLE_SPAN_M = 0.5
 """A cell whose mesh surface between 0.3 m and 1.6 m above the floor spans at least this much height
 holds an obstacle (furniture the map may not show): sight does not pass it, the robot does not drive there."""
+DEGENERATE_OVERLAP = 0.5
+"""A failed hop pair whose geometry is degenerate although it shares at least this overlap (of the smaller
+cloud) fails for its surfaces, not its distance: closer scans of them cannot help."""
 BLIND_SHARE = 0.25
 """A scan whose cloud holds less than this share of the median scan's points saw almost nothing (it
 stood inside or against something): linking it again cannot help."""
@@ -184,10 +187,12 @@ def find_gaps(plan_doc: dict, registration: dict, poses_doc: dict, mesh_vertices
     pts = {k: n for k, n in (registration.get("points_per_scan") or {}).items() if n is not None}
     med = float(np.median(list(pts.values()))) if pts else 0.0
     blind = [i for i in ids if i in pts and pts[i] < BLIND_SHARE * med]
-    # a failed pair that geometry could not pin down (and features or texture did not): closer scans of
-    # the same blank surfaces would be degenerate too
+    # a failed pair that geometry could not pin down (and features or texture did not) although the two
+    # scans share most of their surface: closer scans of the same blank surfaces would be degenerate too
+    # (a pair that shares little may just need a closer partner)
     degenerate = {(p["source_id"], p["target_id"]) for p in registration.get("pairs", [])
-                  if not p["accepted"] and p.get("degenerate_directions", 0) > 0}
+                  if not p["accepted"] and p.get("degenerate_directions", 0) > 0
+                  and p.get("overlap", 0.0) >= DEGENERATE_OVERLAP}
     failed = [{**f, "degenerate": (f["source"], f["target"]) in degenerate}
               for f in verdict.get("hop_pairs_rejected", [])]
     return Gaps(grid=grid, targets=targets, reconstructed=reconstructed & targets,
