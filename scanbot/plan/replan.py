@@ -149,6 +149,15 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
         left = (targets.sum() - _seen_by(kernel, targets, cover)) * res * res
         unfixable.append(f"{left:.2f} m2 of the unreconstructed floor no drivable position linked to the "
                          f"registered scans sees in pieces of {config.min_gain_m2:g} m2 or more")
+    if not new:  # say what is left that no scan is planned for
+        inside = [f for f in gaps.failed_hop_pairs if f["source"] in gaps.components[0] and f["target"] in gaps.components[0]] \
+            if gaps.components else []
+        if inside:
+            unfixable.append(f"{len(inside)} pair(s) within the hop limit failed between scans that are connected "
+                             "through others (the model holds them; the hop rule is not kept there)")
+        if gaps.wall_holes:
+            unfixable.append(f"{len(gaps.wall_holes)} hole(s) in walls ({sum(h['length_m'] for h in gaps.wall_holes):.1f} m) "
+                             "that no drivable position linked to the registered scans sees better")
     kinds = [v.get("kind", "cover") for v in plan_doc["viewpoints"]] + \
         ["link" if k < first_cover else "cover" for k in range(len(new))]
     plan = _round_plan(grid, region, config, plan_doc, new, kinds, t0,
