@@ -382,7 +382,8 @@ def cmd_export(args) -> int:
         raise ScanbotError(f"{out} already exists; choose another -o or pass --overwrite")
     bars = _Bars(enabled=True)
     try:
-        path = export(args.format, Path(args.run), out, progress=lambda d, t: bars("export", d, t))
+        path = export(args.format, Path(args.run), out, progress=lambda d, t: bars("export", d, t),
+                      binary=args.binary)
     finally:
         bars.close()
     print(f"scanbot export {args.format}: {Path(args.run)} -> {path}")
@@ -813,7 +814,7 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Write a run's result in the formats other tools open: the fused mesh as PLY "
                                     "or OBJ (metres, z up) or GLB (metres, y up as glTF requires), the registered "
                                     "scans as structured, posed E57 scans (CloudCompare and scanner software), a "
-                                    "COLMAP model of their cube faces, or a nerfstudio "
+                                    "COLMAP model of their cube faces as a rig (text, or binary with --binary), or a nerfstudio "
                                     "dataset (transforms.json with equirectangular cameras, the registered "
                                     "panoramas, a starting point cloud) to train a NeRF or Gaussian splats. "
                                     "docs/formats.md, 'Exports', has the conventions.")
@@ -821,6 +822,8 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("run", metavar="RUN", help="a run folder (plan-and-scan's; recon/ and captures/ inside)")
     ex.add_argument("-o", "--output", required=True, metavar="OUT",
                     help="the file (ply, glb, obj, e57) or the folder (colmap, nerfstudio)")
+    ex.add_argument("--binary", action="store_true",
+                    help="colmap: COLMAP's binary model (*.bin) instead of its text one (*.txt)")
     ex.add_argument("--overwrite", action="store_true", help="replace OUT")
     ex.set_defaults(func=cmd_export)
 

@@ -7,11 +7,14 @@
   cartesian points in the scan's own frame, x forward, y left, z up, metres, with their colours) posed by
   its optimised world_from_cam (quaternion w, x, y, z and translation), and its panorama as an
   ``images2D`` spherical JPEG image with the scan's pose (written through pye57's libE57Format nodes).
-* ``colmap``: a COLMAP model in COLMAP's text format (``cameras.txt``, ``images.txt``, ``points3D.txt``, as
-  COLMAP's documentation defines them) and ``images/``: each panorama as its six cube faces (PINHOLE,
-  90 deg, f = c = F / 2, the faces of ``recon/fuse.py``), posed cam_from_world = face_from_cam x
-  cam_from_world; points3D are mesh vertices seen unoccluded by some face, with their tracks (the faces'
-  depth decides what is seen).
+* ``colmap``: a COLMAP model written by pycolmap, in COLMAP's text format (``cameras.txt``, ``images.txt``,
+  ``points3D.txt``, ``rigs.txt``, ``frames.txt``) or with ``binary`` its binary one (``*.bin``), and
+  ``images/``: each panorama as its six cube faces (PINHOLE, 90 deg, f = c = F / 2, the faces of
+  ``recon/fuse.py``). The six faces are one COLMAP rig (reference sensor face 0, the others at fixed
+  rotations face_k_from_face_0) and each panorama one frame of it (rig_from_world = face0_from_cam x
+  cam_from_world); every image also carries its own cam_from_world = face_from_cam x cam_from_world, so
+  readers older than COLMAP's rigs see the same poses. points3D are mesh vertices seen unoccluded by some
+  face, with their tracks (the faces' depth decides what is seen).
 * ``nerfstudio``: ``transforms.json`` with equirectangular cameras (nerfstudio's ``EQUIRECTANGULAR``
   model), the registered panoramas under ``images/``, and ``sparse_pc.ply`` (the mesh's vertices) as the
   starting points of Gaussian splats. ``transform_matrix`` is camera-to-world in nerfstudio's OpenGL
@@ -162,10 +165,10 @@ def export_e57(run: Path, out: Path, progress=None) -> Path:
     return out
 
 
-def export_colmap(run: Path, out: Path, progress=None) -> Path:
-    """A COLMAP text model of the cube faces (see the module's docstring)."""
+def export_colmap(run: Path, out: Path, progress=None, binary: bool = False) -> Path:
+    """A COLMAP model of the cube faces, written by pycolmap (see the module's docstring)."""
+    import pycolmap
     from PIL import Image
-    from scipy.spatial.transform import Rotation
 
     from scanbot.recon.fuse import cam_from_face, face_images, face_size
 
@@ -175,46 +178,65 @@ def export_colmap(run: Path, out: Path, progress=None) -> Path:
     images_dir = out / "images"
     images_dir.mkdir(parents=True, exist_ok=True)
     points, colours = _mesh_points(run)
-    obs: dict[int, list[tuple[int, int]]] = {}    # point id -> [(image id, point2D index)]
-    lines = []
+    model = pycolmap.Reconstruction()
+    rig = pycolmap.Rig(rig_id=1)
+    face0_from_cam = np.linalg.inv(cam_from_face(0))
+    for k in range(6):  # one camera per face: a COLMAP rig's sensors are cameras of their own
+        camera = pycolmap.Camera.create_from_model_name(k + 1, "PINHOLE", f, size, size)
+        camera.params = [f, f, c, c]
+        model.add_camera(camera)
+        sensor = pycolmap.sensor_t(type=pycolmap.SensorType.CAMERA, id=k + 1)
+        if k == 0:
+            rig.add_ref_sensor(sensor)
+        else:  # face_k_from_face_0, a fixed rotation
+            rig.add_sensor(sensor, _rigid3d(np.linalg.inv(cam_from_face(k)) @ cam_from_face(0)))
+    model.add_rig(rig)
+    tracks: dict[int, list[tuple[int, int]]] = {}    # point index -> [(image id, point2D index)]
     image_id = 0
     for n, (scan, world_from_cam) in enumerate(scans):
         folder = _capture_dir(run)
         rgb = formats.read_rgb(folder / scan["rgb"])
         rng = formats.read_depth_png(folder / scan["depth"])
+        frame = pycolmap.Frame(frame_id=n + 1, rig_id=1)
+        frame.rig_from_world = _rigid3d(face0_from_cam @ np.linalg.inv(world_from_cam))
+        faces = []
         for k, colour, z_depth in face_images(rgb, rng, size):
             image_id += 1
             name = f"{scan['id']}_face{k}.png"
             Image.fromarray(colour).save(images_dir / name)
             face_from_world = np.linalg.inv(world_from_cam @ cam_from_face(k))
-            qx, qy, qz, qw = Rotation.from_matrix(face_from_world[:3, :3]).as_quat()
-            tx, ty, tz = face_from_world[:3, 3]
-            lines.append(f"{image_id} " + " ".join(_num(v) for v in (qw, qx, qy, qz, tx, ty, tz)) + f" 1 {name}")
             seen = _seen_in_face(points, face_from_world, z_depth, f, c)
-            lines.append(" ".join(f"{_num(u)} {_num(v)} {pid}" for pid, u, v in seen))
+            keypoints = np.array([(u, v) for _, u, v in seen], float).reshape(-1, 2)
+            faces.append(pycolmap.Image(name=name, keypoints=keypoints, camera_id=k + 1, image_id=image_id))
+            frame.add_data_id(pycolmap.data_t(sensor_id=pycolmap.sensor_t(type=pycolmap.SensorType.CAMERA,
+                                                                          id=k + 1), id=image_id))
             for idx, (pid, _, _) in enumerate(seen):
-                obs.setdefault(pid, []).append((image_id, idx))
+                tracks.setdefault(pid, []).append((image_id, idx))
+        model.add_frame(frame)
+        for image in faces:
+            image.frame_id = n + 1
+            model.add_image(image)
         if progress:
             progress(n + 1, len(scans))
-    (out / "cameras.txt").write_text("# Camera list with one line of data per camera:\n"
-                                     "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
-                                     f"1 PINHOLE {size} {size} {_num(f)} {_num(f)} {_num(c)} {_num(c)}\n")
-    (out / "images.txt").write_text("# Image list with two lines of data per image:\n"
-                                    "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n"
-                                    "#   POINTS2D[] as (X, Y, POINT3D_ID)\n" + "\n".join(lines) + "\n")
-    rows = ["# 3D point list with one line of data per point:",
-            "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)"]
-    for pid in sorted(obs):
-        x, y, z = points[pid]
-        r, g, b = colours[pid]
-        rows.append(f"{pid} {_num(x)} {_num(y)} {_num(z)} {r} {g} {b} 0 " + " ".join(f"{i} {j}" for i, j in obs[pid]))
-    (out / "points3D.txt").write_text("\n".join(rows) + "\n")
+    for pid in sorted(tracks):
+        track = pycolmap.Track()
+        for iid, idx in tracks[pid]:
+            track.add_element(iid, idx)
+        model.add_point3D(points[pid], track, colours[pid])
+    out.mkdir(parents=True, exist_ok=True)
+    if binary:
+        model.write(str(out))
+        return out / "images.bin"
+    model.write_text(str(out))
     return out / "images.txt"
 
 
-def _num(v) -> str:
-    """A number as COLMAP's text files take it, exactly (the shortest repr of the float64)."""
-    return repr(float(v))
+def _rigid3d(target_from_source: np.ndarray):
+    """A 4x4 rigid transform as pycolmap's Rigid3d (the same direction: target_from_source)."""
+    import pycolmap
+
+    return pycolmap.Rigid3d(pycolmap.Rotation3d(target_from_source[:3, :3]),
+                            np.ascontiguousarray(target_from_source[:3, 3], dtype=float))
 
 
 def _mesh_points(run: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -281,7 +303,7 @@ def _spherical_image(e57, name: str, data3d_guid: str, rgb: np.ndarray, quat_wxy
     blob.write(data, 0, len(data))
 
 
-def export(kind: str, run: Path, out: Path, progress=None) -> Path:
+def export(kind: str, run: Path, out: Path, progress=None, binary: bool = False) -> Path:
     run, out = Path(run), Path(out)
     if not run.is_dir():
         raise ScanbotError(f"run folder {run} does not exist")
@@ -294,7 +316,7 @@ def export(kind: str, run: Path, out: Path, progress=None) -> Path:
             raise ScanbotError(f"the E57 file must end in .e57, got {out.name}")
         return export_e57(run, out, progress)
     if kind == "colmap":
-        return export_colmap(run, out, progress)
+        return export_colmap(run, out, progress, binary=binary)
     if kind == "nerfstudio":
         return export_nerfstudio(run, out)
     raise ScanbotError(f"unknown export format {kind!r} (known: {', '.join(FORMATS)})")

@@ -24,7 +24,9 @@ def run(tmp_path):
     (cap / formats.DEPTH_DIR).mkdir()
     doc = formats.capture_header(W, H)
     poses = {"s0": level_pose(1.0, 2.0, 1.5, math.radians(20)), "s1": level_pose(3.0, 2.0, 1.4, math.radians(-75))}
-    poses["s1"][:3, :3] = poses["s1"][:3, :3] @ np.array([[1, 0, 0], [0, 0.99, -0.141067], [0, 0.141067, 0.99]])
+    roll = math.radians(8.1)  # a tilted scan, its rotation orthonormal to the last bit
+    poses["s1"][:3, :3] = poses["s1"][:3, :3] @ np.array([[1, 0, 0], [0, math.cos(roll), -math.sin(roll)],
+                                                          [0, math.sin(roll), math.cos(roll)]])
     for sid, pose in poses.items():
         entry = formats.scan_entry(sid, pose)
         formats.write_rgb(cap / entry["rgb"], np.full((H, W, 3), 100, np.uint8))
@@ -173,6 +175,104 @@ def _quat_to_matrix(q):
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
+def _write_pinhole_image(e57, scan_guid, rgb, world_from_image, f_px, cx, cy, pixel_m=4e-6):
+    """An images2D pinhole entry as ASTM E2807 lays it out (written with libE57Format's nodes directly):
+    a PNG, imageWidth / imageHeight, focalLength and pixelWidth / pixelHeight in metres, the principal point
+    in pixels, and the pose (the file-level frame from the image's)."""
+    import io
+    import uuid
+
+    from PIL import Image
+    from pye57 import libe57
+    from scipy.spatial.transform import Rotation
+
+    imf = e57.image_file
+    buf = io.BytesIO()
+    Image.fromarray(rgb).save(buf, format="PNG")
+    data = np.frombuffer(buf.getvalue(), np.uint8)
+    node = libe57.StructureNode(imf)
+    node.set("guid", libe57.StringNode(imf, "{%s}" % uuid.uuid4()))
+    node.set("associatedData3DGuid", libe57.StringNode(imf, scan_guid))
+    pose, rot, trans = libe57.StructureNode(imf), libe57.StructureNode(imf), libe57.StructureNode(imf)
+    qx, qy, qz, qw = Rotation.from_matrix(world_from_image[:3, :3]).as_quat()
+    for key, val in zip("wxyz", (qw, qx, qy, qz)):
+        rot.set(key, libe57.FloatNode(imf, float(val)))
+    for key, val in zip("xyz", world_from_image[:3, 3]):
+        trans.set(key, libe57.FloatNode(imf, float(val)))
+    pose.set("rotation", rot)
+    pose.set("translation", trans)
+    node.set("pose", pose)
+    rep = libe57.StructureNode(imf)
+    blob = libe57.BlobNode(imf, len(data))
+    rep.set("pngImage", blob)
+    rep.set("imageWidth", libe57.IntegerNode(imf, rgb.shape[1]))
+    rep.set("imageHeight", libe57.IntegerNode(imf, rgb.shape[0]))
+    rep.set("focalLength", libe57.FloatNode(imf, f_px * pixel_m))
+    rep.set("pixelWidth", libe57.FloatNode(imf, pixel_m))
+    rep.set("pixelHeight", libe57.FloatNode(imf, pixel_m))
+    rep.set("principalPointX", libe57.FloatNode(imf, float(cx)))
+    rep.set("principalPointY", libe57.FloatNode(imf, float(cy)))
+    node.set("pinholeRepresentation", rep)
+    e57.root["images2D"].append(node)
+    blob.write(data, 0, len(data))
+
+
+def test_pinhole_images_colour_the_scan_where_the_standard_puts_them(tmp_path):
+    """A scanner whose colour comes from six pinhole images taken 12 cm beside it, turned 20 degrees against
+    the scan, each image in E57's image frame (x right, y up, looking along -z): every point of the panorama
+    must get the colour the images saw at that point (the colour encodes where in the world it is)."""
+    import pye57
+    from scipy.spatial.transform import Rotation
+
+    centre, radius = np.array([2.0, 1.0, 1.3]), 3.0
+
+    def colour_at(world):  # a colour that says where a point of the 3 m sphere is
+        return np.clip(127.5 + 42 * (world - centre), 0, 255).astype(np.uint8)
+
+    rng = np.random.default_rng(1)
+    d = rng.normal(size=(200000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    world_from_scan = level_pose(*centre, math.radians(35))
+    scan_pts = d * radius  # the sphere in the scan's frame (a sphere about its centre, any rotation)
+    path = tmp_path / "site.e57"
+    f = pye57.E57(str(path), mode="w")
+    qx, qy, qz, qw = Rotation.from_matrix(world_from_scan[:3, :3]).as_quat()
+    f.write_scan_raw({"cartesianX": scan_pts[:, 0], "cartesianY": scan_pts[:, 1], "cartesianZ": scan_pts[:, 2]},
+                     name="station", rotation=np.array([qw, qx, qy, qz]), translation=centre)
+    guid = f.data3d[0]["guid"].value()
+    size, f_px = 96, 96 / 2 / math.tan(math.radians(50))  # 100 degrees: the six overlap
+    camera = centre + np.array([0.12, -0.05, 0.02])
+    rig = Rotation.from_euler("z", 55, degrees=True).as_matrix()
+    looks = [Rotation.from_euler("y", a, degrees=True).as_matrix() for a in (0, 90, 180, 270)] + \
+        [Rotation.from_euler("x", a, degrees=True).as_matrix() for a in (90, -90)]
+    col, row = np.meshgrid(np.arange(size) + 0.5, np.arange(size) + 0.5)
+    for look in looks:
+        world_from_image = np.eye(4)
+        world_from_image[:3, :3], world_from_image[:3, 3] = rig @ look, camera
+        # the image frame looks along -z with y up: pixel (col, row) is the direction
+        # ((col - cx) / f, -(row - cy) / f, -1)
+        ray = np.stack([(col - size / 2) / f_px, -(row - size / 2) / f_px, -np.ones_like(col)], -1).reshape(-1, 3)
+        ray = ray @ world_from_image[:3, :3].T
+        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+        oc = camera - centre  # where the ray from the camera meets the sphere
+        b = ray @ oc
+        t = -b + np.sqrt(b * b - (oc @ oc - radius ** 2))
+        image = colour_at(camera + ray * t[:, None]).reshape(size, size, 3)
+        _write_pinhole_image(f, guid, image, world_from_image, f_px, size / 2, size / 2)
+    f.close()
+    assert main(["capture", "import", "e57", str(path), "-o", str(tmp_path / "cap"), "--width", "256"]) == 0
+    cap = formats.read_capture(tmp_path / "cap")
+    scan = cap["scans"][0]
+    rgb = formats.read_rgb(tmp_path / "cap" / scan["rgb"]).reshape(-1, 3).astype(float)
+    rng_m = formats.read_depth_png(tmp_path / "cap" / scan["depth"]).reshape(-1)
+    from scanbot.geometry import pixel_rays
+    ok = rng_m > 0
+    assert ok.mean() > 0.9  # random points: a few pixels near the poles get none
+    world = (pixel_rays(256, 128).reshape(-1, 3)[ok] * rng_m[ok, None]) @ world_from_scan[:3, :3].T + centre
+    err = np.abs(rgb[ok] - colour_at(world)).max(axis=1)
+    assert np.median(err) <= 1 and np.percentile(err, 99) <= 3  # 8-bit rounding and bilinear sampling
+
+
 def test_colmap_model_of_cube_faces_round_trips_and_reprojects(run, tmp_path):
     run_dir, poses, _ = run
     sphere = trimesh.creation.icosphere(subdivisions=3, radius=2.0)  # what scan s0's 2 m range sees
@@ -182,7 +282,8 @@ def test_colmap_model_of_cube_faces_round_trips_and_reprojects(run, tmp_path):
     out = tmp_path / "colmap"
     assert main(["export", "colmap", str(run_dir), "-o", str(out)]) == 0
     cams, images, points = _read_colmap_text(out)
-    (model, w, h, (fx, fy, cx, cy)), = cams.values()
+    assert len(cams) == 6  # one per face: the rig's sensors
+    (model, w, h, (fx, fy, cx, cy)), = set((m, w, h, tuple(p)) for m, w, h, p in cams.values())
     assert model == "PINHOLE" and w == h == W // 4 and fx == fy == cx == cy == w / 2  # 90 degrees
     assert len(images) == 12 and all((out / "images" / im["name"]).is_file() for im in images.values())
     axes = set()
@@ -205,6 +306,32 @@ def test_colmap_model_of_cube_faces_round_trips_and_reprojects(run, tmp_path):
             x, y, point_id = im["points2d"][idx]
             assert point_id == pid and p[2] > 0
             assert np.allclose([fx * p[0] / p[2] + cx, fy * p[1] / p[2] + cy], [x, y], atol=1e-6)
+
+
+def test_colmap_binary_model_reads_back_in_pycolmap_with_the_text_models_poses(run, tmp_path):
+    import pycolmap
+
+    run_dir, poses, _ = run
+    text, binary = tmp_path / "text", tmp_path / "binary"
+    assert main(["export", "colmap", str(run_dir), "-o", str(text)]) == 0
+    assert main(["export", "colmap", str(run_dir), "-o", str(binary), "--binary"]) == 0
+    assert {p.name for p in binary.glob("*.bin")} >= {"cameras.bin", "images.bin", "points3D.bin", "rigs.bin",
+                                                        "frames.bin"}
+    _, images, points = _read_colmap_text(text)
+    model = pycolmap.Reconstruction(str(binary))
+    assert model.num_images() == len(images) == 12 and model.num_frames() == 2 and model.num_rigs() == 1
+    assert model.num_points3D() == len(points)
+    for iid, im in images.items():
+        back = model.image(iid)
+        assert back.name == im["name"]
+        r = _quat_to_matrix(im["q"])
+        face_from_world = back.cam_from_world().matrix()
+        assert np.allclose(face_from_world[:, :3], r, atol=1e-9) and np.allclose(face_from_world[:, 3], im["t"], atol=1e-9)
+        # the face's pose also follows from its frame: sensor_from_rig x rig_from_world
+        sid = im["name"].split("_face")[0]
+        world_from_face = np.eye(4)
+        world_from_face[:3, :] = pycolmap.Rigid3d(pycolmap.Rotation3d(r), im["t"]).inverse().matrix()
+        assert np.allclose(world_from_face[:3, 3], poses[sid][:3, 3], atol=1e-9)
 
 
 def test_e57_export_embeds_each_panorama_as_a_spherical_image(run, tmp_path):

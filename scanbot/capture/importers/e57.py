@@ -5,9 +5,20 @@ file's units are metres, as the standard says), are gridded by angle onto the pa
 pixel <-> ray mapping (the scan's x forward, y left, z up; azimuth from +x towards +y, elevation up), the
 nearest point winning a pixel; colour from the scan's ``images2D`` spherical image where one is associated
 with it (its JPEG or PNG, resized to the panorama; taken to use scanbot's column <-> azimuth mapping),
-else from the points' ``colorRed/Green/Blue``, else their intensity, else grey. A structured scan
-written on that grid comes back pixel for pixel. world_from_cam is the scan's ``pose`` (rotation
-quaternion w, x, y, z and translation), identity when it has none. Pinhole images2D are not used.
+else from its pinhole images (below), else from the points' ``colorRed/Green/Blue``, else their
+intensity, else grey. A structured scan written on that grid comes back pixel for pixel. world_from_cam
+is the scan's ``pose`` (rotation quaternion w, x, y, z and translation), identity when it has none.
+
+Pinhole ``images2D`` (``pinholeRepresentation``: ``imageWidth``, ``imageHeight``, ``focalLength``,
+``pixelWidth``, ``pixelHeight`` in metres, ``principalPointX/Y`` in pixels) associated with a scan colour
+its panorama by projection: the image's ``pose`` is world_from_image (the file-level frame from the
+image's; identity when absent), the image frame has x right, y up and the camera looking along -z (the
+frame CloudCompare gives its camera sensor, which it poses with this pose as it stands, and the one real
+Matterport E57 exports follow), and a point (x, y, z) in it lands at column
+u = f / pixelWidth * x / -z + principalPointX, row v = f / pixelHeight * -y / -z + principalPointY, pixel
+(col, row) covering [col, col + 1) x [row, row + 1). Each panorama pixel takes the colour (bilinear) of the
+image it lands in nearest that image's axis: its measured point where it has a range (so a camera offset
+from the scanner is no parallax), its ray's direction where it has none.
 """
 
 from __future__ import annotations
@@ -18,6 +29,7 @@ import os
 import re
 import sys
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -53,10 +65,6 @@ def grid_points(points: np.ndarray, colours: np.ndarray | None, width: int) -> t
 
 def spherical_images(e57) -> dict[str, np.ndarray]:
     """data3D guid -> the colour image of its images2D spherical representation (JPEG or PNG), if any."""
-    import io
-
-    from PIL import Image
-
     out = {}
     root = e57.root
     if not root.isDefined("images2D"):
@@ -66,15 +74,125 @@ def spherical_images(e57) -> dict[str, np.ndarray]:
         node = images[k]
         if not (node.isDefined("sphericalRepresentation") and node.isDefined("associatedData3DGuid")):
             continue
-        sph = node["sphericalRepresentation"]
-        key = "jpegImage" if sph.isDefined("jpegImage") else ("pngImage" if sph.isDefined("pngImage") else None)
-        if key is None:
-            continue
-        blob = sph[key]
-        data = np.zeros(blob.byteCount(), np.uint8)
-        blob.read(data, 0, len(data))
-        out[str(node["associatedData3DGuid"].value())] = np.asarray(Image.open(io.BytesIO(data.tobytes())).convert("RGB"))
+        rgb = _image_blob(node["sphericalRepresentation"])
+        if rgb is not None:
+            out[str(node["associatedData3DGuid"].value())] = rgb
     return out
+
+
+@dataclass(frozen=True)
+class PinholeImage:
+    """One images2D pinhole image: its colours, intrinsics in pixels and image_from_world (4x4)."""
+    rgb: np.ndarray
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    image_from_world: np.ndarray
+
+
+def _value(node, key: str, default=None):
+    return node[key].value() if node.isDefined(key) else default
+
+
+def _image_blob(rep) -> np.ndarray | None:
+    import io
+
+    from PIL import Image
+
+    key = "jpegImage" if rep.isDefined("jpegImage") else ("pngImage" if rep.isDefined("pngImage") else None)
+    if key is None:
+        return None
+    blob = rep[key]
+    data = np.zeros(blob.byteCount(), np.uint8)
+    blob.read(data, 0, len(data))
+    return np.asarray(Image.open(io.BytesIO(data.tobytes())).convert("RGB"))
+
+
+def _world_from_node_pose(node) -> np.ndarray:
+    """An E57 ``pose`` (rotation quaternion w, x, y, z; translation) as a 4x4; identity without one."""
+    from scipy.spatial.transform import Rotation
+
+    out = np.eye(4)
+    if not node.isDefined("pose"):
+        return out
+    pose = node["pose"]
+    if pose.isDefined("rotation"):
+        rot = pose["rotation"]
+        w, x, y, z = (float(_value(rot, k, 0.0)) for k in "wxyz")
+        out[:3, :3] = Rotation.from_quat([x, y, z, w]).as_matrix()
+    if pose.isDefined("translation"):
+        out[:3, 3] = [float(_value(pose["translation"], k, 0.0)) for k in "xyz"]
+    return out
+
+
+def pinhole_images(e57) -> dict[str, list[PinholeImage]]:
+    """data3D guid -> its images2D pinhole images (see the module's docstring for the frame)."""
+    out: dict[str, list[PinholeImage]] = {}
+    root = e57.root
+    if not root.isDefined("images2D"):
+        return out
+    images = root["images2D"]
+    for k in range(images.childCount()):
+        node = images[k]
+        if not (node.isDefined("pinholeRepresentation") and node.isDefined("associatedData3DGuid")):
+            continue
+        rep = node["pinholeRepresentation"]
+        rgb = _image_blob(rep)
+        if rgb is None:
+            continue
+        focal, pw, ph = (float(_value(rep, key, 0.0)) for key in ("focalLength", "pixelWidth", "pixelHeight"))
+        if focal <= 0 or pw <= 0 or ph <= 0:
+            log.warning("images2D %d: a pinhole image without a positive focalLength, pixelWidth and pixelHeight; "
+                        "not used", k)
+            continue
+        h, w = rgb.shape[:2]
+        out.setdefault(str(node["associatedData3DGuid"].value()), []).append(PinholeImage(
+            rgb, focal / pw, focal / ph, float(_value(rep, "principalPointX", w / 2)),
+            float(_value(rep, "principalPointY", h / 2)), np.linalg.inv(_world_from_node_pose(node))))
+    return out
+
+
+CV_FROM_E57_IMAGE = np.diag([1.0, -1.0, -1.0])
+"""OpenCV camera axes (x right, y down, z forward) from an E57 pinhole image's (x right, y up, looking -z)."""
+
+
+def colour_from_pinholes(range_m: np.ndarray, world_from_cam: np.ndarray, images: list[PinholeImage]) -> np.ndarray | None:
+    """The panorama's colours from its pinhole images (see the module's docstring); a pixel no image sees is
+    black; None when no image sees any pixel."""
+    import cv2
+
+    from scanbot.geometry import pixel_rays
+
+    h, w = range_m.shape
+    rays = pixel_rays(w, h).reshape(-1, 3).astype(np.float64)
+    rng = range_m.reshape(-1).astype(np.float64)
+    has = rng > 0
+    point = np.where(has[:, None], rays * np.where(has, rng, 1.0)[:, None], rays)  # camera frame
+    best = np.full(h * w, -np.inf)
+    rgb = np.zeros((h * w, 3), np.uint8)
+    for im in images:
+        img_from_cam = im.image_from_world @ world_from_cam
+        q = point @ img_from_cam[:3, :3].T + np.where(has[:, None], img_from_cam[:3, 3], 0.0)
+        cv = q @ CV_FROM_E57_IMAGE.T
+        front = cv[:, 2] > 1e-9
+        z = np.where(front, cv[:, 2], 1.0)
+        u = im.fx * cv[:, 0] / z + im.cx
+        v = im.fy * cv[:, 1] / z + im.cy
+        ih, iw = im.rgb.shape[:2]
+        inside = front & (u >= 0) & (u < iw) & (v >= 0) & (v < ih)
+        axis = np.where(inside, cv[:, 2] / np.linalg.norm(cv, axis=1), -np.inf)  # cos of the angle off the axis
+        take = axis > best
+        if not take.any():
+            continue
+        colour = cv2.remap(im.rgb, (u[take] - 0.5).astype(np.float32).reshape(-1, 1),
+                           (v[take] - 0.5).astype(np.float32).reshape(-1, 1), cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE)
+        rgb[take] = colour.reshape(-1, 3)
+        best[take] = axis[take]
+    if not np.isfinite(best).any():
+        return None
+    return rgb.reshape(h, w, 3)
 
 
 @contextlib.contextmanager
@@ -108,10 +226,10 @@ def scan_file(path: Path, width: int = 2048) -> list[RawScan]:
     if count == 0:
         raise ScanbotError(f"{path} holds no data3D scans")
     try:
-        images = spherical_images(e57)
+        images, pinholes = spherical_images(e57), pinhole_images(e57)
     except Exception as exc:  # a broken image is not a broken scan: colour from the points instead
         log.warning("%s: its images2D cannot be read (%s); colour from the points", path, exc)
-        images = {}
+        images, pinholes = {}, {}
     scans = []
     lock = threading.Lock()
     for k in range(count):
@@ -130,7 +248,7 @@ def scan_file(path: Path, width: int = 2048) -> list[RawScan]:
 
         guid = str(node["guid"].value()) if node.isDefined("guid") else ""
 
-        def load(k=k, name=name, image=images.get(guid)):
+        def load(k=k, name=name, image=images.get(guid), pinhole=pinholes.get(guid), world_from_cam=world_from_cam):
             try:
                 with lock:  # libE57Format's file handle is not shared safely between threads
                     data = e57.read_scan_raw(k, ignore_unsupported_fields=True)
@@ -161,6 +279,13 @@ def scan_file(path: Path, width: int = 2048) -> list[RawScan]:
                 import cv2
                 rgb = cv2.resize(image, (width, width // 2), interpolation=cv2.INTER_AREA
                                  if image.shape[1] > width else cv2.INTER_LINEAR)
+            elif pinhole:
+                seen = colour_from_pinholes(range_m, world_from_cam, pinhole)
+                if seen is None:
+                    log.warning("%s: scan %d (%s): no pixel of its panorama lies in its pinhole images; colour "
+                                "from the points", path, k, name)
+                else:
+                    rgb = seen
             return rgb, range_m
 
         scans.append(RawScan(name, path, path, load, world_from_cam))
