@@ -115,6 +115,39 @@ def test_e57_export_reads_back_with_the_same_poses_and_points(run, tmp_path):
         assert np.abs(back - 2.0).max() <= formats.DEPTH_UNIT_M
 
 
+def test_e57_export_reads_in_an_independent_e57_reader(run, tmp_path):
+    """The exported file read by a second implementation of ASTM E2807 (the ``e57`` package, a Rust
+    reader, not libE57Format, which pye57 and CloudCompare share): every point lands in the world where
+    the scan's pose puts it, with its colour."""
+    import e57
+
+    from scipy.spatial import cKDTree
+
+    from scanbot.geometry import pixel_rays
+
+    run_dir, poses, _ = run
+    cap = run_dir / formats.RUN_CAPTURES
+    doc = formats.read_capture(cap)
+    rows, cols = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
+    rng = (1.0 + 2.0 * rows / H + 0.5 * (cols < W // 3)).astype(np.float32)  # no symmetry hides a turn
+    expected = []
+    for scan in doc["scans"]:
+        formats.write_depth_png(cap / scan["depth"], rng)
+        back = formats.read_depth_png(cap / scan["depth"])
+        local = pixel_rays(W, H).reshape(-1, 3) * back.reshape(-1, 1)
+        expected.append(local @ poses[scan["id"]][:3, :3].T + poses[scan["id"]][:3, 3])
+    out = tmp_path / "scans.e57"
+    assert main(["export", "e57", str(run_dir), "-o", str(out)]) == 0
+    read = e57.read_points(str(out))
+    pts, colours = np.asarray(read.points), np.asarray(read.color)
+    assert pts.shape == (2 * W * H, 3) and colours.shape == pts.shape
+    for k, want in enumerate(expected):  # each scan's points where its pose puts them (float32 storage)
+        d, _ = cKDTree(pts[k * W * H:(k + 1) * W * H]).query(want)
+        assert d.max() < 1e-5
+    assert np.allclose(colours * (255 if colours.max() <= 1 else 1), 100, atol=1)
+    assert 'pinholeRepresentation' not in e57.raw_xml(str(out)) and 'sphericalRepresentation' in e57.raw_xml(str(out))
+
+
 def test_an_unstructured_e57_written_elsewhere_is_gridded_by_angle(tmp_path):
     import pye57
 
