@@ -101,7 +101,7 @@ class ReconConfig:
     """A result must explain at least this share of the verified matches (when they have a vote)."""
     feature_tol_m: float = 0.1
     """Lifted matches agree with a motion within this (it grows with depth noise)."""
-    visual_max_features: int = 2000
+    visual_max_features: int = 5000
     visual_width: int = 768
     """Panoramas are resized to this width for the visual check."""
     priors: str = "capture"

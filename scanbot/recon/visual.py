@@ -56,11 +56,15 @@ def match(fa: dict, fb: dict) -> np.ndarray:
     da = fa["desc"] / (np.linalg.norm(fa["desc"], axis=1, keepdims=True) + 1e-9)
     db = fb["desc"] / (np.linalg.norm(fb["desc"], axis=1, keepdims=True) + 1e-9)
     sim = da @ db.T
-    ab, ba = sim.argmax(axis=1), sim.argmax(axis=0)
-    top2 = np.sort(sim, axis=1)[:, -2:]
-    d1 = np.sqrt(np.maximum(2 - 2 * top2[:, 1], 0))
-    d2 = np.sqrt(np.maximum(2 - 2 * top2[:, 0], 0))
-    ok = (ba[ab] == np.arange(len(ab))) & (d1 < RATIO * d2)
+    ab = sim.argmax(axis=1)
+    rows = np.arange(len(ab))
+    first = sim[rows, ab]
+    mutual = first >= sim.max(axis=0)[ab]  # also b's best (a column's max: argmax over axis 0 is slow)
+    sim[rows, ab] = -np.inf  # the second best without sorting every row
+    second = sim.max(axis=1)
+    d1 = np.sqrt(np.maximum(2 - 2 * first, 0))
+    d2 = np.sqrt(np.maximum(2 - 2 * second, 0))
+    ok = mutual & (d1 < RATIO * d2)
     return np.stack([np.flatnonzero(ok), ab[ok]], axis=1).astype(np.uint32)
 
 
