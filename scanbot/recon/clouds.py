@@ -71,6 +71,43 @@ def surface_noise_m(points: np.ndarray, radius_m: float, samples: int = 5000) ->
     return float(np.sqrt(max(np.median(lam), 0.0)))
 
 
+GRAVITY_CLASS_DEG = 10.0
+"""Normals within this of the up direction are floors and ceilings, within this of horizontal walls."""
+PLUMB_DEG = 0.15
+"""How level floors and how plumb walls are built (about 2.5 mm per metre): the least uncertainty of the
+up direction a scan measures from them, however many points it has."""
+NORMAL_SUPPORT = 10
+"""Points whose normals share one neighbourhood (a 12 cm radius at 4 cm voxels): errors of that many
+normals are not independent."""
+
+
+def up_direction(normals: np.ndarray, up0: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """The up direction (unit, camera frame) the scene's own structure shows, and its sigma in degrees:
+    floors and ceilings face along it and walls across it. Starting from ``up0`` (the prior's), the
+    normals within GRAVITY_CLASS_DEG of either class are split into the two, and the direction that
+    is most along the floors' normals and most across the walls' (the smallest eigenvector of
+    sum_walls n n^T - sum_floors n n^T) is taken, three times. Sigma: the normals' robust angular spread
+    over the square root of their independent count, with PLUMB_DEG beside it. None when there are too
+    few such surfaces or they leave the direction open (two parallel walls and no floor)."""
+    n = np.asarray(normals, dtype=np.float64)
+    g = np.asarray(up0, dtype=np.float64) / np.linalg.norm(up0)
+    lo, hi = np.sin(np.radians(GRAVITY_CLASS_DEG)), np.cos(np.radians(GRAVITY_CLASS_DEG))
+    for _ in range(3):
+        c = np.abs(n @ g)
+        flat, wall = n[c > hi], n[c < lo]
+        if len(flat) + len(wall) < 500:
+            return None
+        w, v = np.linalg.eigh(wall.T @ wall - flat.T @ flat)
+        g = v[:, 0] * (1.0 if v[:, 0] @ g >= 0 else -1.0)
+    if w[1] - w[0] < 0.05 * (len(flat) + len(wall)):
+        return None  # a second direction fits almost as well: the structure does not pin up down
+    res = np.degrees(np.concatenate([np.abs(np.arcsin(np.clip(wall @ g, -1, 1))),
+                                     np.arccos(np.clip(np.abs(flat @ g), 0, 1))]))
+    spread = 1.4826 * float(np.median(res))
+    sigma = spread / np.sqrt(max(len(res) / NORMAL_SUPPORT, 1.0))
+    return g, float(np.hypot(sigma, PLUMB_DEG))
+
+
 COARSE_STEP_M = 0.01
 """Range quantised coarser than this is smoothed before it is unprojected (``smooth_steps``)."""
 
@@ -89,8 +126,11 @@ def smooth_steps(depth: np.ndarray, step_m: float) -> np.ndarray:
     return out
 
 
-def cloud_from_images(rgb: np.ndarray, depth: np.ndarray, config: ReconConfig, step_m: float = 0.001) -> dict:
-    """The registration cloud of one panorama; ``step_m`` is the capture's range step (capture.json)."""
+def cloud_from_images(rgb: np.ndarray, depth: np.ndarray, config: ReconConfig, step_m: float = 0.001,
+                      up0: np.ndarray | None = None) -> dict:
+    """The registration cloud of one panorama; ``step_m`` is the capture's range step (capture.json),
+    ``up0`` the prior's up direction in the camera frame (default the camera's z), where the search for
+    the measured one (``up_direction``) starts."""
     import open3d as o3d
 
     depth = smooth_steps(depth, step_m)
@@ -109,12 +149,14 @@ def cloud_from_images(rgb: np.ndarray, depth: np.ndarray, config: ReconConfig, s
     if len(pc.points) < 10:  # (almost) no returns: an empty cloud, which registration rejects by name
         empty = np.zeros((0, 3), dtype=np.float32)
         return {"points": empty, "colors": empty, "normals": empty, "color_gradients": empty, "range_pano": pano,
-                "noise_m": np.float32(0.0)}
+                "noise_m": np.float32(0.0), "up": np.full(4, np.nan, np.float32)}
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=config.normal_radius_m, max_nn=30))
     pc.orient_normals_towards_camera_location(np.zeros(3))
     cloud = {"points": np.asarray(pc.points, dtype=np.float32), "colors": np.asarray(pc.colors, dtype=np.float32),
              "normals": np.asarray(pc.normals, dtype=np.float32), "range_pano": pano,
              "noise_m": np.float32(surface_noise_m(np.asarray(pc.points), 2 * config.normal_radius_m))}
+    up = up_direction(cloud["normals"], np.array([0.0, 0.0, 1.0]) if up0 is None else up0)
+    cloud["up"] = np.full(4, np.nan, np.float32) if up is None else np.append(up[0], up[1]).astype(np.float32)
     # colour ICP needs the colour gradients of its target: compute them once per scan, not once per pair
     tpc = to_tensor_cloud(cloud)
     tpc.estimate_color_gradients(max_nn=30, radius=config.normal_radius_m)

@@ -59,8 +59,10 @@ class Registration:
     """The registered pairs and composed poses of one capture, grown round by round."""
 
     def __init__(self, ids: list[str], priors: list[np.ndarray], driven_m: list[float], drift: Drift,
-                 config: ReconConfig):
+                 config: ReconConfig, gravity: dict | None = None):
         self.ids, self.priors, self.config, self.drift = ids, priors, config, drift
+        self.gravity = gravity or {}  # scan index -> (up in its camera frame, sigma deg): posegraph
+        self.graph_stats: dict = {}  # the last optimisation's information scale and gravity edges
         self.n = len(ids)
         self.leg_var_m = [drift.m_per_m ** 2 * max(d, 0.0) for d in driven_m]
         self.leg_var_deg = [drift.deg_per_m ** 2 * max(d, 0.0) for d in driven_m]
@@ -127,7 +129,7 @@ class Registration:
                 sd = np.sqrt(self.leg_var_deg[k - 1]) + self.config.registered_sigma_deg
                 prior_edges.append((k, k - 1, invert(self.priors[k - 1]) @ self.priors[k], prior_information(sm, sd)))
         self.poses = optimise(chained, list(range(self.n)), list(self.records.values()), prior_edges,
-                              self.config, self.limit_of)
+                              self.config, self.limit_of, self.gravity, self.graph_stats)
         return self.poses
 
     def connected(self) -> list[int]:
@@ -150,7 +152,8 @@ class Registration:
         while True:
             nodes = self.connected()
             n_kept = len(self.kept())
-            poses = optimise(self.poses, nodes, list(self.records.values()), [], self.config, self.limit_of)
+            poses = optimise(self.poses, nodes, list(self.records.values()), [], self.config, self.limit_of,
+                             self.gravity, self.graph_stats)
             if len(self.kept()) == n_kept:
                 return poses, nodes
 
@@ -158,12 +161,12 @@ class Registration:
 def register_all(ids: list[str], priors: list[np.ndarray], driven_m: list[float], drift: Drift,
                  config: ReconConfig, run_pairs: Callable[[list[tuple]], list[PairRecord]],
                  line_of_sight: Callable, max_hop_m: float, radius_m: float, trust_priors: bool = True,
-                 known: list[PairRecord] = ()) -> Registration:
+                 known: list[PairRecord] = (), gravity: dict | None = None) -> Registration:
     """Chain, compose, loop-closure rounds. ``run_pairs(jobs)`` registers a list of
     (record, start, gate, fallback) in parallel and returns the filled records in order. ``known``:
     pairs registered before (an earlier round's, between the same clouds): kept as they are, never
-    registered again."""
-    reg = Registration(ids, priors, driven_m, drift, config)
+    registered again. ``gravity``: scan index -> (measured up in its camera frame, sigma deg)."""
+    reg = Registration(ids, priors, driven_m, drift, config, gravity)
     n = len(ids)
     for r in known:
         reg.records[(r.source_idx, r.target_idx)] = r

@@ -8,6 +8,13 @@ reference. Open3D's line process is not used (every edge is certain): instead, a
 registered pair that disagrees most with the graph (its residual over its own limit) is dropped
 (``record.pruned``, with the residual in its reason) and the graph is optimised again, until every pair
 agrees: a pair whose cycles contradict the rest is rejected by name.
+
+Gravity: a scan whose cloud measured its up direction (``clouds.up_direction``) gets an edge to the
+reference node that holds only its tilt: the measurement is its own pose turned level (the least turn
+that takes its measured up to the world's z), the information 1 / sigma^2 on the two tilt components
+and 0 on yaw and translation. Without it the tilt of a long tour is a random walk of the pairs' small
+rotation errors, and every metre of lever arm turns it into height error. The reference node itself is
+levelled by its own measurement before the graph is optimised.
 """
 
 from __future__ import annotations
@@ -36,13 +43,84 @@ def prior_information(sigma_m: float, sigma_deg: float) -> np.ndarray:
     return np.diag([1 / s_r ** 2] * 3 + [1 / s_t ** 2] * 3)
 
 
+Gravity = dict[int, tuple[np.ndarray, float]]
+"""node -> (its measured up direction in its camera frame, sigma in degrees)."""
+
+
+def level(pose: np.ndarray, up_cam: np.ndarray) -> np.ndarray:
+    """``pose`` (world_from_cam) turned by the least rotation about a horizontal world axis that takes
+    the camera's ``up_cam`` to the world's z."""
+    from scipy.spatial.transform import Rotation
+
+    u = pose[:3, :3] @ (np.asarray(up_cam, dtype=float) / np.linalg.norm(up_cam))
+    axis = np.cross(u, [0.0, 0.0, 1.0])
+    s = float(np.linalg.norm(axis))
+    out = np.array(pose, dtype=float)
+    if s > 1e-12:
+        out[:3, :3] = Rotation.from_rotvec(axis / s * np.arctan2(s, u[2])).as_matrix() @ out[:3, :3]
+    return out
+
+
 def optimise(init: dict[int, np.ndarray], nodes: list[int], records: list, prior_edges: list[PriorEdge],
-             config: ReconConfig, limit_of: Callable) -> dict[int, np.ndarray]:
+             config: ReconConfig, limit_of: Callable, gravity: Gravity | None = None,
+             stats: dict | None = None) -> dict[int, np.ndarray]:
     """Optimised world_from_cam of ``nodes`` from their ``init`` poses, over the accepted, unpruned records
-    between them and the prior edges. ``limit_of(record)`` gives a record's residual limit (m, deg);
-    records beyond it are pruned, the worst first, and the graph optimised again."""
+    between them, the prior edges and the gravity edges. ``limit_of(record)`` gives a record's residual
+    limit (m, deg); records beyond it are pruned, the worst first, and the graph optimised again.
+
+    ICP's information counts every correspondence as an independent measurement, so it states pairs
+    far more certain than they are (on the benchmarks by a factor of hundreds), and beside them the
+    prior and gravity edges weigh nothing. After a first optimisation the pairs' information is scaled
+    by the variance factor their own cycles show (``variance_factor``) and the graph is optimised again;
+    ``stats`` gets the factor as ``information_scale``."""
+    gravity = gravity or {}
+    if nodes and nodes[0] in gravity:  # the reference stays fixed: level it first
+        init = dict(init)
+        init[nodes[0]] = level(init[nodes[0]], gravity[nodes[0]][0])
+    poses = _prune(init, nodes, records, prior_edges, config, limit_of, gravity, 1.0)
+    k = variance_factor(records, poses)
+    if stats is not None:
+        stats["information_scale"] = round(1.0 / k, 8) if k > 1.0 else 1.0
+        stats["gravity_edges"] = sum(1 for n in nodes[1:] if n in gravity)
+    if k > 1.0:
+        poses = _prune(poses, nodes, records, prior_edges, config, limit_of, gravity, k)
+    return poses
+
+
+def variance_factor(records: list, poses: dict[int, np.ndarray]) -> float:
+    """The a-posteriori variance factor of the kept pairs: the sum of their chi^2 (residual in the
+    source's frame, rotation vector then translation, as Open3D's pose graph has it, against their
+    information) over the redundancy 6 (E - V + C) of their graph; 1 when it has fewer than three
+    independent cycles (nothing to measure it by)."""
+    from scipy.spatial.transform import Rotation
+
+    live = [r for r in records if r.accepted and not r.pruned and r.information is not None
+            and r.source_idx in poses and r.target_idx in poses]
+    nodes = {r.source_idx for r in live} | {r.target_idx for r in live}
+    parent = {n: n for n in nodes}
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for r in live:
+        parent[find(r.source_idx)] = find(r.target_idx)
+    cycles = len(live) - len(nodes) + len({find(n) for n in nodes})
+    if cycles < 3:
+        return 1.0
+    chi2 = 0.0
+    for r in live:
+        e = invert(np.asarray(r.target_from_source)) @ invert(poses[r.target_idx]) @ poses[r.source_idx]
+        v = np.concatenate([Rotation.from_matrix(e[:3, :3]).as_rotvec(), e[:3, 3]])
+        chi2 += float(v @ np.asarray(r.information) @ v)
+    return chi2 / (6.0 * cycles)
+
+
+def _prune(init, nodes, records, prior_edges, config, limit_of, gravity: Gravity, scale: float):
     while True:
-        poses = _optimise_once(init, nodes, records, prior_edges, config)
+        poses = _optimise_once(init, nodes, records, prior_edges, config, gravity, scale)
         live = [r for r in records if r.accepted and not r.pruned and r.source_idx in poses and r.target_idx in poses]
         worst, worst_ratio = None, 1.0
         for r in live:
@@ -62,7 +140,7 @@ def optimise(init: dict[int, np.ndarray], nodes: list[int], records: list, prior
                         f"{limit_of(worst)[1]:.2f} deg)")
 
 
-def _optimise_once(init, nodes, records, prior_edges, config):
+def _optimise_once(init, nodes, records, prior_edges, config, gravity: Gravity, scale: float = 1.0):
     import open3d as o3d
 
     reg = o3d.pipelines.registration
@@ -73,12 +151,20 @@ def _optimise_once(init, nodes, records, prior_edges, config):
     for r in records:
         if not r.accepted or r.pruned or r.source_idx not in index or r.target_idx not in index:
             continue
-        info = np.asarray(r.information) if r.information else np.eye(6)
+        info = (np.asarray(r.information) if r.information else np.eye(6)) / scale
         graph.edges.append(reg.PoseGraphEdge(index[r.source_idx], index[r.target_idx],
                                              np.asarray(r.target_from_source), info, uncertain=False))
     for s, t, rel, info in prior_edges:
         if s in index and t in index:
             graph.edges.append(reg.PoseGraphEdge(index[s], index[t], rel, info, uncertain=False))
+    ref = nodes[0] if nodes else None
+    for n in nodes[1:]:
+        if n in gravity:
+            up, sigma_deg = gravity[n]
+            info = np.zeros((6, 6))
+            info[0, 0] = info[1, 1] = 1.0 / np.radians(sigma_deg) ** 2  # tilt only (rotation first)
+            rel = invert(np.asarray(init[ref], dtype=float)) @ level(np.asarray(init[n], dtype=float), up)
+            graph.edges.append(reg.PoseGraphEdge(index[n], 0, rel, info, uncertain=False))
     if len(nodes) > 1 and len(graph.edges):
         option = reg.GlobalOptimizationOption(max_correspondence_distance=config.icp_max_distances_m[-1],
                                               edge_prune_threshold=config.edge_prune_threshold,

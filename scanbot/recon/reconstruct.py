@@ -67,22 +67,25 @@ def line_of_sight(rule, a_xy, b_xy) -> bool | None:
     return None if rule is None else rule.in_sight_xy(a_xy, b_xy)
 
 
-def _prepare_job(args) -> tuple[str, int, float]:
-    """One scan: its cloud, its cube faces for fusion and its lifted SIFT features into the disk cache."""
+def _prepare_job(args) -> tuple[str, int, float, list | None]:
+    """One scan: its cloud, its cube faces for fusion and its lifted SIFT features into the disk cache.
+    Returns its id, point count, surface noise and measured up direction ([x, y, z, sigma deg] or None)."""
     from scanbot.recon.fuse import cube_faces
 
-    capture_dir, scan, config, cache_dir, step_m = args
+    capture_dir, scan, config, cache_dir, step_m, up0 = args
     store = CloudStore(Path(cache_dir), 1)
     rgb = formats.read_rgb(Path(capture_dir) / scan["rgb"])
     depth = formats.read_depth_png(Path(capture_dir) / scan["depth"])
-    cloud = cloud_from_images(rgb, depth, config, step_m)
+    cloud = cloud_from_images(rgb, depth, config, step_m, up0)
     store.put(scan["id"], cloud)
     store.put_faces(scan["id"], *cube_faces(rgb, depth))
     if config.visual_check:
         from scanbot.recon.clouds import smooth_steps
         from scanbot.recon.visual import extract_features
         store.put_features(scan["id"], extract_features(rgb, smooth_steps(depth, step_m), config))
-    return scan["id"], len(cloud["points"]), float(cloud["noise_m"])
+    up = cloud["up"]
+    return (scan["id"], len(cloud["points"]), float(cloud["noise_m"]),
+            [round(float(v), 7) for v in up] if np.isfinite(up).all() else None)
 
 
 def _register_job(args) -> PairRecord:
@@ -164,6 +167,7 @@ class Previous:
     records: list[PairRecord]
     n_points: dict
     noise: dict
+    up: dict
 
 
 def previous_recon(folder: str | Path | None, scans: list[dict], capture_dir: Path, config: ReconConfig) -> Previous | None:
@@ -189,7 +193,8 @@ def previous_recon(folder: str | Path | None, scans: list[dict], capture_dir: Pa
     fields = set(PairRecord.__dataclass_fields__)
     records = [PairRecord(**{k: v for k, v in p.items() if k in fields}) for p in reg.get("pairs", [])
                if p["source_id"] in same and p["target_id"] in same]
-    return Previous(folder, same, records, reg.get("points_per_scan", {}), reg.get("noise_m_per_scan", {}))
+    return Previous(folder, same, records, reg.get("points_per_scan", {}), reg.get("noise_m_per_scan", {}),
+                    reg.get("up_per_scan", {}))
 
 
 def _reuse_cache(prev: Previous, scan_id: str, cache: Path) -> None:
@@ -252,14 +257,20 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
     store = CloudStore(out / formats.RECON_CACHE, config.cache_clouds)
     prev = previous_recon(previous, scans, capture_dir, config) if config.priors == "capture" else None
     reused = sorted(prev.ids) if prev is not None else []
-    n_points, noise = {}, {}
+    n_points, noise, up = {}, {}, {}
     for scan_id in reused:
         _reuse_cache(prev, scan_id, store.dir)
         n_points[scan_id], noise[scan_id] = prev.n_points.get(scan_id), prev.noise.get(scan_id)
-    prep = [(str(capture_dir), s, config, str(store.dir), step_m) for s in scans if s["id"] not in set(reused)]
-    for k, (scan_id, n, sigma) in enumerate(ex.map(_prepare_job, prep)):
-        n_points[scan_id], noise[scan_id] = n, round(sigma, 5)
+        up[scan_id] = prev.up.get(scan_id)
+    # the search for each scan's up direction starts from its prior's (the camera's z without priors)
+    up0 = {s["id"]: (np.asarray(s["world_from_cam_prior"], float)[:3, :3].T @ [0.0, 0.0, 1.0]
+                     if config.priors == "capture" else np.array([0.0, 0.0, 1.0])) for s in scans}
+    prep = [(str(capture_dir), s, config, str(store.dir), step_m, up0[s["id"]]) for s in scans
+            if s["id"] not in set(reused)]
+    for k, (scan_id, n, sigma, u) in enumerate(ex.map(_prepare_job, prep)):
+        n_points[scan_id], noise[scan_id], up[scan_id] = n, round(sigma, 5), u
         tick("clouds", k + 1, len(prep))
+    gravity = {k: (np.asarray(up[i][:3]), float(up[i][3])) for k, i in enumerate(ids) if up.get(i)}
     timings["clouds_s"] = time.perf_counter() - t0
 
     trust, unplaced = True, []
@@ -297,7 +308,8 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
             known.append(replace(r, source_idx=index[r.source_id], target_idx=index[r.target_id], pruned=False,
                                  residual_m=None, residual_deg=None))
     reg = register_all(ids, priors, driven, Drift.of_capture(cap, config), config, run_pairs,
-                       lambda a, b: line_of_sight(rule, a, b), max_hop, radius, trust_priors=trust, known=known)
+                       lambda a, b: line_of_sight(rule, a, b), max_hop, radius, trust_priors=trust, known=known,
+                       gravity=gravity)
     timings["registration_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -316,6 +328,8 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
     images = {sc["id"]: [str((capture_dir / sc[k]).resolve()) for k in ("rgb", "depth")] for sc in scans}
     write_outputs(out, scans, poses, records, verdict, timings, config, {"points_per_scan": n_points,
                                                                          "noise_m_per_scan": noise,
+                                                                         "up_per_scan": up,
+                                                                         "pose_graph": reg.graph_stats,
                                                                          "unplaced_by_features": unplaced,
                                                                          "reused_scans": reused,
                                                                          "reused_pairs": len(known),
