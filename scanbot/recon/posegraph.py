@@ -3,18 +3,18 @@
 Nodes hold world_from_cam; an edge (s, t) holds target_from_source. Registered pairs are edges with the
 information matrix of their ICP; where the tour's chain has no registered pair, a "prior edge" carries the
 prior's relative motion with the information of its drift, so that every scan keeps a composed pose (and
-unconnected parts stay where the priors put them relative to the rest). Node ``nodes[0]`` is the
-reference. Open3D's line process is not used (every edge is certain): instead, after optimising, the
+unconnected parts stay where the priors put them relative to the rest). Node ``nodes[0]`` keeps its
+yaw and position (and, without gravity, its tilt too). Open3D's line process is not used (every edge is certain): instead, after optimising, the
 registered pair that disagrees most with the graph (its residual over its own limit) is dropped
 (``record.pruned``, with the residual in its reason) and the graph is optimised again, until every pair
 agrees: a pair whose cycles contradict the rest is rejected by name.
 
-Gravity: a scan whose cloud measured its up direction (``clouds.up_direction``) gets an edge to the
-reference node that holds only its tilt: the measurement is its own pose turned level (the least turn
+Gravity: a scan whose cloud measured its up direction (``clouds.up_direction``) gets an edge to a
+world node that holds only its tilt: the measurement is its own pose turned level (the least turn
 that takes its measured up to the world's z), the information 1 / sigma^2 on the two tilt components
 and 0 on yaw and translation. Without it the tilt of a long tour is a random walk of the pairs' small
-rotation errors, and every metre of lever arm turns it into height error. The reference node itself is
-levelled by its own measurement before the graph is optimised.
+rotation errors, and every metre of lever arm turns it into height error. The first scan's tilt is
+estimated with the others' (see ``_optimise_once``).
 """
 
 from __future__ import annotations
@@ -71,27 +71,26 @@ def optimise(init: dict[int, np.ndarray], nodes: list[int], records: list, prior
     ICP's information counts every correspondence as an independent measurement, so it states pairs
     far more certain than they are (on the benchmarks by a factor of hundreds), and beside them the
     prior and gravity edges weigh nothing. After a first optimisation the pairs' information is scaled
-    by the variance factor their own cycles show (``variance_factor``) and the graph is optimised again;
-    ``stats`` gets the factor as ``information_scale``."""
-    gravity = gravity or {}
-    if nodes and nodes[0] in gravity:  # the reference stays fixed: level it first
-        init = dict(init)
-        init[nodes[0]] = level(init[nodes[0]], gravity[nodes[0]][0])
-    poses = _prune(init, nodes, records, prior_edges, config, limit_of, gravity, 1.0)
-    k = variance_factor(records, poses)
+    by the variance factors their own cycles show (``variance_factors``, rotation and translation
+    apart) and the graph is optimised again; ``stats`` gets the scales as ``information_scale``."""
+    gravity = {n: g for n, g in (gravity or {}).items() if n in set(nodes)}
+    poses = _prune(init, nodes, records, prior_edges, config, limit_of, {}, np.ones(2))
+    k = variance_factors(records, poses)
     if stats is not None:
-        stats["information_scale"] = round(1.0 / k, 8) if k > 1.0 else 1.0
+        stats["information_scale"] = {"rotation": round(float(1.0 / k[0]), 8),
+                                      "translation": round(float(1.0 / k[1]), 8)}
         stats["gravity_edges"] = sum(1 for n in nodes[1:] if n in gravity)
-    if k > 1.0:
+    if gravity or (k > 1.0).any():
         poses = _prune(poses, nodes, records, prior_edges, config, limit_of, gravity, k)
     return poses
 
 
-def variance_factor(records: list, poses: dict[int, np.ndarray]) -> float:
-    """The a-posteriori variance factor of the kept pairs: the sum of their chi^2 (residual in the
-    source's frame, rotation vector then translation, as Open3D's pose graph has it, against their
-    information) over the redundancy 6 (E - V + C) of their graph; 1 when it has fewer than three
-    independent cycles (nothing to measure it by)."""
+def variance_factors(records: list, poses: dict[int, np.ndarray]) -> np.ndarray:
+    """The a-posteriori variance factors (rotation, translation) of the kept pairs: the sum of their
+    chi^2 in each block (the residual in the source's frame, rotation vector then translation, as
+    Open3D's pose graph has it, against the block of their information) over that block's share of the
+    redundancy, 3 (E - V + C); at least 1, and 1 when the graph has fewer than three independent cycles
+    (nothing to measure them by)."""
     from scipy.spatial.transform import Rotation
 
     live = [r for r in records if r.accepted and not r.pruned and r.information is not None
@@ -109,16 +108,16 @@ def variance_factor(records: list, poses: dict[int, np.ndarray]) -> float:
         parent[find(r.source_idx)] = find(r.target_idx)
     cycles = len(live) - len(nodes) + len({find(n) for n in nodes})
     if cycles < 3:
-        return 1.0
-    chi2 = 0.0
+        return np.ones(2)
+    chi2 = np.zeros(2)
     for r in live:
         e = invert(np.asarray(r.target_from_source)) @ invert(poses[r.target_idx]) @ poses[r.source_idx]
-        v = np.concatenate([Rotation.from_matrix(e[:3, :3]).as_rotvec(), e[:3, 3]])
-        chi2 += float(v @ np.asarray(r.information) @ v)
-    return chi2 / (6.0 * cycles)
+        rot, trans, info = Rotation.from_matrix(e[:3, :3]).as_rotvec(), e[:3, 3], np.asarray(r.information)
+        chi2 += [rot @ info[:3, :3] @ rot, trans @ info[3:, 3:] @ trans]
+    return np.maximum(chi2 / (3.0 * cycles), 1.0)
 
 
-def _prune(init, nodes, records, prior_edges, config, limit_of, gravity: Gravity, scale: float):
+def _prune(init, nodes, records, prior_edges, config, limit_of, gravity: Gravity, scale):
     while True:
         poses = _optimise_once(init, nodes, records, prior_edges, config, gravity, scale)
         live = [r for r in records if r.accepted and not r.pruned and r.source_idx in poses and r.target_idx in poses]
@@ -140,37 +139,58 @@ def _prune(init, nodes, records, prior_edges, config, limit_of, gravity: Gravity
                         f"{limit_of(worst)[1]:.2f} deg)")
 
 
-def _optimise_once(init, nodes, records, prior_edges, config, gravity: Gravity, scale: float = 1.0):
+def _optimise_once(init, nodes, records, prior_edges, config, gravity: Gravity, scale=(1.0, 1.0)):
+    """One Levenberg-Marquardt run; the pairs' information divided by ``scale`` (rotation, translation).
+    Without gravity the reference node is ``nodes[0]``, fixed. With it, the reference is a world node
+    (identity) that every scan with a measured up holds its tilt to, and ``nodes[0]`` is tied to it in
+    yaw and position only (the graph's gauge): its tilt is found with everyone else's, not taken from
+    its own prior or from its one measurement."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
-    index = {n: k for k, n in enumerate(nodes)}
+    world = 1 if gravity else 0  # graph index of the first scan
+    index = {n: k + world for k, n in enumerate(nodes)}
     graph = reg.PoseGraph()
+    if world:
+        graph.nodes.append(reg.PoseGraphNode(np.eye(4)))
     for n in nodes:
         graph.nodes.append(reg.PoseGraphNode(np.asarray(init[n], dtype=float)))
     for r in records:
         if not r.accepted or r.pruned or r.source_idx not in index or r.target_idx not in index:
             continue
-        info = (np.asarray(r.information) if r.information else np.eye(6)) / scale
+        d = np.repeat(1.0 / np.sqrt(np.asarray(scale, dtype=float)), 3)
+        info = (np.asarray(r.information) if r.information else np.eye(6)) * d[:, None] * d[None, :]
         graph.edges.append(reg.PoseGraphEdge(index[r.source_idx], index[r.target_idx],
                                              np.asarray(r.target_from_source), info, uncertain=False))
     for s, t, rel, info in prior_edges:
         if s in index and t in index:
             graph.edges.append(reg.PoseGraphEdge(index[s], index[t], rel, info, uncertain=False))
-    ref = nodes[0] if nodes else None
-    for n in nodes[1:]:
-        if n in gravity:
-            up, sigma_deg = gravity[n]
-            info = np.zeros((6, 6))
-            info[0, 0] = info[1, 1] = 1.0 / np.radians(sigma_deg) ** 2  # tilt only (rotation first)
-            rel = invert(np.asarray(init[ref], dtype=float)) @ level(np.asarray(init[n], dtype=float), up)
-            graph.edges.append(reg.PoseGraphEdge(index[n], 0, rel, info, uncertain=False))
+    if world:
+        for n in nodes:  # the residual is in the scan's frame: rotation about its x and y is its tilt
+            if n in gravity:
+                up, sigma_deg = gravity[n]
+                info = np.zeros((6, 6))
+                info[0, 0] = info[1, 1] = 1.0 / np.radians(sigma_deg) ** 2
+                graph.edges.append(reg.PoseGraphEdge(index[n], 0, level(np.asarray(init[n], dtype=float), up),
+                                                     info, uncertain=False))
+        gauge = np.diag([0.0, 0.0, GAUGE_INFORMATION, GAUGE_INFORMATION, GAUGE_INFORMATION, GAUGE_INFORMATION])
+        graph.edges.append(reg.PoseGraphEdge(index[nodes[0]], 0, np.asarray(init[nodes[0]], dtype=float), gauge,
+                                             uncertain=False))
     if len(nodes) > 1 and len(graph.edges):
         option = reg.GlobalOptimizationOption(max_correspondence_distance=config.icp_max_distances_m[-1],
                                               edge_prune_threshold=config.edge_prune_threshold,
                                               preference_loop_closure=config.preference_loop_closure,
-                                              reference_node=0)
+                                              reference_node=0)  # the world node, or nodes[0]
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-            reg.global_optimization(graph, reg.GlobalOptimizationLevenbergMarquardt(),
-                                    reg.GlobalOptimizationConvergenceCriteria(), option)
+            # Open3D's default stops at a relative increment of 1e-6 of the whole state, whose norm the
+            # translations of a large floor dominate: tilt corrections of 1e-4 rad then never start
+            criteria = reg.GlobalOptimizationConvergenceCriteria()
+            criteria.min_relative_increment = criteria.min_relative_residual_increment = 1e-12
+            criteria.min_right_term = criteria.min_residual = 1e-12
+            reg.global_optimization(graph, reg.GlobalOptimizationLevenbergMarquardt(), criteria, option)
     return {n: np.asarray(graph.nodes[index[n]].pose) for n in nodes}
+
+
+GAUGE_INFORMATION = 1e12
+"""Information of the tie that keeps the first scan's yaw and position where they are (the graph's
+gauge, not a measurement)."""
