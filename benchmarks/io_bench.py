@@ -9,7 +9,8 @@ matterport  a generated Matterport3D scan folder of --panos panoramas in the dat
             The faces' content is synthetic; the work per panorama does not depend on it.
 e57         `scanbot export e57 RUN -o RUN.e57` of a finished run (default: scanbot-demo, the demo's run
             folder; run `scanbot demo` first). Target for the demo run: < 30 s.
-nerfstudio  `scanbot export nerfstudio RUN -o DIR` of the same run; colmap: `scanbot export colmap`.
+nerfstudio  `scanbot export nerfstudio RUN -o DIR` of the same run; colmap: `scanbot export colmap` (text and
+            --binary).
 """
 
 from __future__ import annotations
@@ -90,7 +91,9 @@ def main() -> int:
             rows.append(["nerfstudio export", f"{run} ({n} scans)", f"{s:.1f}", "", "", ""])
             s = _run(SCANBOT + ["export", "colmap", str(run), "-o", str(tmp / "colmap")])
             n_pts = sum(1 for ln in (tmp / "colmap" / "points3D.txt").read_text().splitlines() if not ln.startswith("#"))
-            rows.append(["colmap export", f"{run} ({6 * n} cube faces, {n_pts:,} points3D)", f"{s:.1f}", "", "", ""])
+            rows.append(["colmap export (text)", f"{run} ({6 * n} cube faces, {n_pts:,} points3D)", f"{s:.1f}", "", "", ""])
+            s = _run(SCANBOT + ["export", "colmap", str(run), "-o", str(tmp / "colmap_bin"), "--binary"])
+            rows.append(["colmap export (--binary)", f"{run} ({6 * n} cube faces)", f"{s:.1f}", "", "", ""])
         else:
             print(f"no finished run at {run}: run `scanbot demo` first for the export rows", file=sys.stderr)
     finally:
