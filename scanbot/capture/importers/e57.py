@@ -63,20 +63,26 @@ def grid_points(points: np.ndarray, colours: np.ndarray | None, width: int) -> t
     return rgb.reshape(height, width, 3), range_m.reshape(height, width)
 
 
-def spherical_images(e57) -> dict[str, np.ndarray]:
-    """data3D guid -> the colour image of its images2D spherical representation (JPEG or PNG), if any."""
-    out = {}
+def _images2d(e57, representation: str):
+    """(index, node, representation node, data3D guid) of the images2D entries with that representation
+    that are associated with a scan."""
     root = e57.root
     if not root.isDefined("images2D"):
-        return out
+        return
     images = root["images2D"]
     for k in range(images.childCount()):
         node = images[k]
-        if not (node.isDefined("sphericalRepresentation") and node.isDefined("associatedData3DGuid")):
-            continue
-        rgb = _image_blob(node["sphericalRepresentation"])
+        if node.isDefined(representation) and node.isDefined("associatedData3DGuid"):
+            yield k, node, node[representation], str(node["associatedData3DGuid"].value())
+
+
+def spherical_images(e57) -> dict[str, np.ndarray]:
+    """data3D guid -> the colour image of its images2D spherical representation (JPEG or PNG), if any."""
+    out = {}
+    for _, _, rep, guid in _images2d(e57, "sphericalRepresentation"):
+        rgb = _image_blob(rep)
         if rgb is not None:
-            out[str(node["associatedData3DGuid"].value())] = rgb
+            out[guid] = rgb
     return out
 
 
@@ -129,15 +135,7 @@ def _world_from_node_pose(node) -> np.ndarray:
 def pinhole_images(e57) -> dict[str, list[PinholeImage]]:
     """data3D guid -> its images2D pinhole images (see the module's docstring for the frame)."""
     out: dict[str, list[PinholeImage]] = {}
-    root = e57.root
-    if not root.isDefined("images2D"):
-        return out
-    images = root["images2D"]
-    for k in range(images.childCount()):
-        node = images[k]
-        if not (node.isDefined("pinholeRepresentation") and node.isDefined("associatedData3DGuid")):
-            continue
-        rep = node["pinholeRepresentation"]
+    for k, node, rep, guid in _images2d(e57, "pinholeRepresentation"):
         rgb = _image_blob(rep)
         if rgb is None:
             continue
@@ -147,7 +145,7 @@ def pinhole_images(e57) -> dict[str, list[PinholeImage]]:
                         "not used", k)
             continue
         h, w = rgb.shape[:2]
-        out.setdefault(str(node["associatedData3DGuid"].value()), []).append(PinholeImage(
+        out.setdefault(guid, []).append(PinholeImage(
             rgb, focal / pw, focal / ph, float(_value(rep, "principalPointX", w / 2)),
             float(_value(rep, "principalPointY", h / 2)), np.linalg.inv(_world_from_node_pose(node))))
     return out
