@@ -102,6 +102,13 @@ class ReconConfig:
     feature_tol_m: float = 0.1
     """Lifted matches agree with a motion within this (it grows with depth noise)."""
     visual_max_features: int = 5000
+    """SIFT features found per panorama (strongest first). ``--priors visual`` matches all of them: with
+    2,000 the office demo's pairs through a doorway had 3-11 verified matches and could not be placed,
+    with 5,000 they have 44-57, each fit within 2 cm of the truth."""
+    visual_pair_features: int = 2000
+    """The strongest this many judge a pair and pin its degenerate directions: the weaker ones add matches
+    but not accuracy (with all 5,000, the short-reach close-loop scene's degenerate pairs were pinned by
+    features three times as often and its ATE went from 3.9 to 8.3 cm)."""
     visual_width: int = 768
     """Panoramas are resized to this width for the visual check."""
     priors: str = "capture"

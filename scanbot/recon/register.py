@@ -320,7 +320,7 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
     pa = pb = np.zeros((0, 3))
     t_feat, n_feat = None, 0
     if features is not None:
-        pa, pb = visual.lifted_matches(*features)
+        pa, pb = visual.lifted_matches(*(visual.strongest(f, config.visual_pair_features) for f in features))
         t_feat, inl = visual.feature_fit(pa, pb, gates.feature_tol_m, rng)
         n_feat = int(inl.sum()) if t_feat is not None else 0
         record.visual_matches = n_feat

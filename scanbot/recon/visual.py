@@ -2,7 +2,8 @@
 3D by the scan's own depth, and the rigid transform that verified matches between two scans agree on.
 
 Features: OpenCV's SIFT on the panorama resized to ``visual_width`` (grey), at most
-``visual_max_features``, as RootSIFT; each keypoint keeps the 3D point of its pixel in the camera frame (NaN where
+``visual_max_features``, strongest first, as RootSIFT (a pair is judged by its ``visual_pair_features``
+strongest; ``--priors visual`` matches them all); each keypoint keeps the 3D point of its pixel in the camera frame (NaN where
 the panorama has no depth). Matches: mutual nearest neighbours with Lowe's ratio test (0.8).
 Verification: the matches whose 3D points fit one rigid motion (RANSAC over triples, Kabsch); the
 verified count and that motion are a second opinion on every pair (``register.register_pair``), a
@@ -38,7 +39,9 @@ def extract_features(rgb: np.ndarray, depth_m: np.ndarray, config) -> dict:
     if desc is None or not kps:
         return {"kp": np.zeros((0, 2), np.float32), "desc": np.zeros((0, 128), np.float32),
                 "xyz": np.zeros((0, 3), np.float32)}
-    kp = np.array([k.pt for k in kps], dtype=np.float32)
+    order = np.argsort([-k.response for k in kps], kind="stable")  # strongest first (``strongest``)
+    kp = np.array([kps[i].pt for i in order], dtype=np.float32)
+    desc = desc[order]
     desc = np.sqrt(desc / (desc.sum(axis=1, keepdims=True) + 1e-9))   # RootSIFT (Arandjelovic 2012)
     h, wd = depth_m.shape
     s = wd / w
@@ -47,6 +50,11 @@ def extract_features(rgb: np.ndarray, depth_m: np.ndarray, config) -> dict:
     r = depth_m[i, j].astype(np.float64)
     xyz = pixel_to_ray(i, j, wd, h) * np.where(r > 0, r, np.nan)[:, None]
     return {"kp": kp, "desc": desc.astype(np.float32), "xyz": xyz.astype(np.float32)}
+
+
+def strongest(features: dict, n: int) -> dict:
+    """The ``n`` strongest features of a scan (``extract_features`` keeps them strongest first)."""
+    return {k: v[:n] for k, v in features.items()}
 
 
 def match(fa: dict, fb: dict) -> np.ndarray:
