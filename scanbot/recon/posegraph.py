@@ -4,8 +4,8 @@ Nodes hold world_from_cam; an edge (s, t) holds target_from_source. Registered p
 information matrix of their ICP; where the tour's chain has no registered pair, a "prior edge" carries the
 prior's relative motion with the information of its drift, so that every scan keeps a composed pose (and
 unconnected parts stay where the priors put them relative to the rest). Node ``nodes[0]`` keeps its
-yaw and position (and, without gravity, its tilt too). Open3D's line process is not used (every edge is certain): instead, after optimising, the
-registered pair that disagrees most with the graph (its residual over its own limit) is dropped
+yaw and position (and, without gravity, its tilt too). Open3D's line process is not used (every edge is
+certain): instead, after optimising, the registered pair that disagrees most with the graph (its residual over its own limit) is dropped
 (``record.pruned``, with the residual in its reason) and the graph is optimised again, until every pair
 agrees: a pair whose cycles contradict the rest is rejected by name.
 
@@ -45,6 +45,10 @@ def prior_information(sigma_m: float, sigma_deg: float) -> np.ndarray:
 
 Gravity = dict[int, tuple[np.ndarray, float]]
 """node -> (its measured up direction in its camera frame, sigma in degrees)."""
+
+GAUGE_INFORMATION = 1e12
+"""Information of the tie that keeps the first scan's yaw and position where they are (the graph's
+gauge, not a measurement)."""
 
 
 def level(pose: np.ndarray, up_cam: np.ndarray) -> np.ndarray:
@@ -118,6 +122,7 @@ def variance_factors(records: list, poses: dict[int, np.ndarray]) -> np.ndarray:
 
 
 def _prune(init, nodes, records, prior_edges, config, limit_of, gravity: Gravity, scale):
+    """Optimise, drop the pair that disagrees most beyond its limit, and again, until none does."""
     while True:
         poses = _optimise_once(init, nodes, records, prior_edges, config, gravity, scale)
         live = [r for r in records if r.accepted and not r.pruned and r.source_idx in poses and r.target_idx in poses]
@@ -155,10 +160,10 @@ def _optimise_once(init, nodes, records, prior_edges, config, gravity: Gravity, 
         graph.nodes.append(reg.PoseGraphNode(np.eye(4)))
     for n in nodes:
         graph.nodes.append(reg.PoseGraphNode(np.asarray(init[n], dtype=float)))
+    d = np.repeat(1.0 / np.sqrt(np.asarray(scale, dtype=float)), 3)  # the information's scale per row
     for r in records:
         if not r.accepted or r.pruned or r.source_idx not in index or r.target_idx not in index:
             continue
-        d = np.repeat(1.0 / np.sqrt(np.asarray(scale, dtype=float)), 3)
         info = (np.asarray(r.information) if r.information else np.eye(6)) * d[:, None] * d[None, :]
         graph.edges.append(reg.PoseGraphEdge(index[r.source_idx], index[r.target_idx],
                                              np.asarray(r.target_from_source), info, uncertain=False))
@@ -190,7 +195,3 @@ def _optimise_once(init, nodes, records, prior_edges, config, gravity: Gravity, 
             reg.global_optimization(graph, reg.GlobalOptimizationLevenbergMarquardt(), criteria, option)
     return {n: np.asarray(graph.nodes[index[n]].pose) for n in nodes}
 
-
-GAUGE_INFORMATION = 1e12
-"""Information of the tie that keeps the first scan's yaw and position where they are (the graph's
-gauge, not a measurement)."""

@@ -12,9 +12,9 @@ recon folder's cache, never pass clouds or images through the executor.
 
 from __future__ import annotations
 
+import json
 import logging
 import time
-import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable

@@ -3,8 +3,8 @@
 
 Features: OpenCV's SIFT on the panorama resized to ``visual_width`` (grey), at most
 ``visual_max_features``, strongest first, as RootSIFT (a pair is judged by its ``visual_pair_features``
-strongest; ``--priors visual`` matches them all); each keypoint keeps the 3D point of its pixel in the camera frame (NaN where
-the panorama has no depth). Matches: mutual nearest neighbours with Lowe's ratio test (0.8).
+strongest; ``--priors visual`` matches them all); each keypoint keeps the 3D point of its pixel in the
+camera frame (NaN where the panorama has no depth). Matches: mutual nearest neighbours with Lowe's ratio test (0.8).
 Verification: the matches whose 3D points fit one rigid motion (RANSAC over triples, Kabsch); the
 verified count and that motion are a second opinion on every pair (``register.register_pair``), a
 global initialisation when the prior is poor, and, chained along the visit order, the priors of a

@@ -155,7 +155,8 @@ CV_FROM_E57_IMAGE = np.diag([1.0, -1.0, -1.0])
 """OpenCV camera axes (x right, y down, z forward) from an E57 pinhole image's (x right, y up, looking -z)."""
 
 
-def colour_from_pinholes(range_m: np.ndarray, world_from_cam: np.ndarray, images: list[PinholeImage]) -> np.ndarray | None:
+def colour_from_pinholes(range_m: np.ndarray, world_from_cam: np.ndarray,
+                         images: list[PinholeImage]) -> np.ndarray | None:
     """The panorama's colours from its pinhole images (see the module's docstring); a pixel no image sees is
     black; None when no image sees any pixel."""
     import cv2
