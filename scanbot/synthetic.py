@@ -54,6 +54,12 @@ def office_floor(width_m: float = 16.0, height_m: float = 10.0, resolution_m: fl
             d = int(rng.integers(xa + t, xb - dw - t + 1))
             occ[y:y + t, d:d + dw] = FREE
 
+    def door_v(x, ya, yb):  # a door in a vertical wall between ya and yb
+        dw = c(rng.uniform(0.9, 1.2))
+        if yb - ya > dw + 2 * t:
+            d = int(rng.integers(ya + t, yb - dw - t + 1))
+            occ[d:d + dw, x:x + t] = FREE
+
     # bands from the bottom: rooms, corridor, rooms, (wall), rooms, corridor, rooms, ...
     y = y0 + t
     depth, corr = c(room_depth_m), c(corridor_m)
@@ -61,11 +67,13 @@ def office_floor(width_m: float = 16.0, height_m: float = 10.0, resolution_m: fl
         lower_top = min(y + depth, y1 - t)
         corr_top = min(lower_top + t + corr, y1 - t)
         upper_top = min(corr_top + t + depth, y1 - t)
-        rows = [(y, lower_top, lower_top)]            # (room bottom, room top, wall y towards corridor)
+        rows = [(y, lower_top, lower_top)]            # (room bottom, room top, wall y of its door)
         if corr_top < y1 - t:
             hwall(lower_top, x0, x1)
             hwall(corr_top, x0, x1)
             rows.append((corr_top + t, upper_top, corr_top))
+        else:  # no room for a corridor: one band of rooms up to the outer wall, doors into the band below
+            rows = [(y, y1 - t, y - t if y > y0 + t else None)]
         for bottom, top, wall_y in rows:
             if top - bottom < c(1.5):
                 continue
@@ -75,9 +83,12 @@ def office_floor(width_m: float = 16.0, height_m: float = 10.0, resolution_m: fl
                 xe = min(x + rw, x1 - t)
                 if x1 - t - xe < c(2.0):
                     xe = x1 - t
-                door_h(wall_y, x, xe)
+                if wall_y is not None:
+                    door_h(wall_y, x, xe)
                 if xe < x1 - t:
                     vwall(xe, bottom, top)
+                    if wall_y is None:  # a single band of rooms: each opens into the next
+                        door_v(xe, bottom, top)
                 if furniture and (xe - x) > c(2.5) and (top - bottom) > c(2.5):
                     for _ in range(int(rng.integers(0, 3))):
                         fw, fh = c(rng.uniform(0.6, 1.6)), c(rng.uniform(0.5, 0.9))

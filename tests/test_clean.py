@@ -75,6 +75,23 @@ def test_one_cell_gap_in_a_wall_is_closed():
     assert not free_component_of(c.grid, 3, 5)[5, 18]
 
 
+def test_a_speck_beside_a_door_jamb_is_speckle_and_the_door_stays_open():
+    # two rooms, a 0.8 m door between them; a speck 0.1 m from the jamb, closer than the cluster reach
+    g = box_room(6.0, 3.0, resolution_m=0.05)
+    occ = g.occupancy.copy()
+    h, w = occ.shape
+    x_wall = w // 2
+    occ[:, x_wall:x_wall + 2][occ[:, x_wall:x_wall + 2] == FREE] = OCCUPIED
+    door = slice(h // 2 - 8, h // 2 + 8)             # 16 cells = 0.8 m
+    occ[door, x_wall:x_wall + 2] = FREE
+    occ[h // 2 - 6, x_wall + 3] = OCCUPIED          # two cells (0.1 m) from the jamb, in the doorway
+    noisy = GridMap(occ, 0.05)
+    c = clean_map(noisy, 0.15, 0.3)
+    assert c.grid.free[h // 2 - 6, x_wall + 3]
+    region = find_region(c.grid, 0.3, None)
+    assert region.drivable[h // 2, x_wall - 10] and region.drivable[h // 2, x_wall + 12]
+
+
 def test_spray_ray_through_a_gap_is_dropped_and_is_no_target():
     g = box_room(4.0, 3.0, resolution_m=0.05, margin_m=3.0)
     occ = g.occupancy.copy()

@@ -95,6 +95,20 @@ def test_invariants_on_office_floors(seed):
     check_invariants(grid, plan(grid, cfg), cfg)
 
 
+@pytest.mark.parametrize("size", [(8.0, 6.0), (24.0, 16.0), (30.0, 20.0)])
+def test_every_room_of_a_generated_office_floor_is_drivable(size):
+    # known truth of the generator: one drivable region, and every free cell within a robot radius of it
+    # (a band of rooms too shallow for a corridor opens into the band below, not through the outer wall)
+    from scipy import ndimage
+
+    from scanbot.plan.region import find_region
+    grid = office_floor(*size, 0.05, seed=11)
+    region = find_region(grid, 0.3, None, quiet=True)
+    assert region.n_regions == 1
+    near = ndimage.binary_dilation(region.drivable, iterations=int(round(0.3 / 0.05)) + 1)
+    assert (grid.free & ~near).sum() < 0.005 * grid.free.sum()  # room corners only
+
+
 def test_invariants_with_start_and_shorter_hop():
     grid = office_floor(12.0, 8.0, 0.05, seed=5)
     cfg = PlanConfig(max_hop_m=1.5, start_xy_m=(2.0, 2.0))

@@ -7,11 +7,12 @@ Two steps, in this order (docs/formats.md, "Map cleaning"):
 
 1. **Speckle to free.** (a) An unknown speck: an 8-connected group of unknown cells that fits in a
    ``speck_m`` x ``speck_m`` box (two cells at least) and whose every neighbour is free (a cell nobody looked at, inside
-   floor that was seen all round) becomes free. (b) Occupied speckle: non-free cells are grouped into
-   clusters, two of them in one cluster when they lie within ``sliver`` cells of each other (so a
-   shelf drawn as speckle stays one obstacle). A cluster whose cells fit in a ``speck_m`` x ``speck_m``
-   box and which does not touch the map border is isolated speckle in open floor and becomes free;
-   anything larger stays a (small) obstacle.
+   floor that was seen all round) becomes free. (b) Occupied speckle: the small pieces of non-free
+   cells (8-connected, fitting in a ``speck_m`` x ``speck_m`` box, off the map border) are grouped
+   into clusters, two pieces in one cluster when they lie within ``sliver`` cells of each other (so a
+   shelf drawn as speckle stays one obstacle); walls and other large pieces join no cluster, so a
+   speck beside a door jamb does not narrow the door. A cluster that fits in the box is isolated
+   speckle in open floor and becomes free; anything larger stays a (small) obstacle.
 2. **Slivers off.** The free space is opened (eroded, then dilated) with a disk ``sliver`` cells
    across, the largest odd number of cells not wider than ``sliver_m`` (3 at least). Free parts
    narrower than the disk go: slivers, the thin rays of spray fans, free pixels between speckle of
@@ -109,13 +110,16 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float) -> Cleaning:
         made_free = unknown & small[ulab]
     free = free | made_free
 
-    # 1b. occupied speckle: clusters of non-free cells within n cells of each other, small, off the border
+    # 1b. occupied speckle: small pieces of non-free cells, clustered when within n cells of each other
+    # (walls and other large pieces do not join a cluster, so a speck beside a door jamb is still a speck)
     nonfree = ~free
-    reach = ndimage.binary_dilation(nonfree, structure=np.ones((n, n), dtype=bool))
-    labels, n_lab = ndimage.label(reach, structure=np.ones((3, 3), dtype=bool))
-    if n_lab:
-        lab_nf = np.where(nonfree, labels, 0)
-        made_free |= nonfree & small_boxes(lab_nf, n_lab)[lab_nf]
+    plab, n_p = ndimage.label(nonfree, structure=np.ones((3, 3), dtype=bool))
+    if n_p:
+        piece = nonfree & small_boxes(plab, n_p)[plab]
+        reach = ndimage.binary_dilation(piece, structure=np.ones((n, n), dtype=bool))
+        labels, n_lab = ndimage.label(reach, structure=np.ones((3, 3), dtype=bool))
+        lab_nf = np.where(piece, labels, 0)
+        made_free |= piece & small_boxes(lab_nf, n_lab)[lab_nf]
     free1 = free | made_free
 
     # 2. slivers: open the free space with the disk (cells outside the map count as non-free)
