@@ -47,7 +47,7 @@ def test_isolated_speck_becomes_free_and_a_small_obstacle_stays():
     occ[40:42, 60] = UNKNOWN                    # a grey speck of two
     occ[20:24, 50:54] = OCCUPIED                # 0.2 m x 0.2 m: a small obstacle (speck side 0.15 m)
     noisy = GridMap(occ, g.resolution_m)
-    c = clean_map(noisy, speck_m=0.15, sliver_m=0.3)
+    c = clean_map(noisy, speck_m=0.15, sliver_m=0.3, range_m=2.0)
     assert c.grid.free[30, 30] and c.grid.free[40:42, 60].all()
     assert c.grid.occupied[20:24, 50:54].all()
     assert c.made_free.sum() == 3
@@ -59,7 +59,7 @@ def test_grey_pixel_in_a_wall_stays_non_free():
     occ = g.occupancy.copy()
     wall_row = 6  # margin 6 cells, then the wall (2 cells) at rows 6, 7
     occ[wall_row + 1, 40] = UNKNOWN
-    c = clean_map(GridMap(occ, g.resolution_m), 0.15, 0.3)
+    c = clean_map(GridMap(occ, g.resolution_m), 0.15, 0.3, 2.0)
     assert not c.grid.free[wall_row + 1, 40]
 
 
@@ -70,7 +70,7 @@ def test_one_cell_gap_in_a_wall_is_closed():
     rows[5] = rows[5][:11] + "." + rows[5][12:]
     g = grid_from_rows(rows, res=0.1)
     assert free_component_of(g, 3, 5)[5, 18]
-    c = clean_map(g, 0.15, 0.3)
+    c = clean_map(g, 0.15, 0.3, 2.0)
     assert not c.grid.free[5, 11]
     assert not free_component_of(c.grid, 3, 5)[5, 18]
 
@@ -86,7 +86,7 @@ def test_a_speck_beside_a_door_jamb_is_speckle_and_the_door_stays_open():
     occ[door, x_wall:x_wall + 2] = FREE
     occ[h // 2 - 6, x_wall + 3] = OCCUPIED          # two cells (0.1 m) from the jamb, in the doorway
     noisy = GridMap(occ, 0.05)
-    c = clean_map(noisy, 0.15, 0.3)
+    c = clean_map(noisy, 0.15, 0.3, 2.0)
     assert c.grid.free[h // 2 - 6, x_wall + 3]
     region = find_region(c.grid, 0.3, None)
     assert region.drivable[h // 2, x_wall - 10] and region.drivable[h // 2, x_wall + 12]
@@ -102,15 +102,69 @@ def test_spray_ray_through_a_gap_is_dropped_and_is_no_target():
     noisy = GridMap(occ, 0.05)
     raw_region = find_region(noisy, 0.3, None)
     assert raw_region.region_targets[y, w - 5]  # the ray is a target on the raw map
-    c = clean_map(noisy, 0.15, 0.3)
+    c = clean_map(noisy, 0.15, 0.3, 2.0)
     region = find_region(c.grid, 0.3, None)
     assert not region.region_targets[y, x_wall + 1:].any()
     assert c.dropped[y, x_wall + 1:].all()
 
 
+def _room_with_a_fan(res=0.05):
+    """A 4 m x 3 m room in 3 m of unknown, a 0.9 m door in its right wall, and beyond it a solid wedge
+    of free cells (a spray fan the laser drew through the door), 3 m long, widening to 2 m."""
+    g = box_room(4.0, 3.0, resolution_m=res, margin_m=3.0)
+    occ = g.occupancy.copy()
+    h, w = occ.shape
+    c = lambda m: int(round(m / res))                              # noqa: E731
+    x_wall = w - c(3.0) - c(0.1)                                   # the right wall's first column
+    y = h // 2
+    occ[y - c(0.45):y + c(0.45), x_wall:x_wall + c(0.1)] = FREE    # the door
+    for k in range(c(3.0)):
+        half = c(0.45) + int(k * 0.55 / 3.0 * 1)                   # the wedge widens
+        occ[y - half:y + half, x_wall + c(0.1) + k] = FREE
+    return GridMap(occ, res), x_wall
+
+
+def test_a_spray_fan_beyond_a_door_is_a_glimpse_and_no_target():
+    g, x_wall = _room_with_a_fan()
+    c = clean_map(g, 0.15, 0.3, 2.0)
+    region = find_region(c.grid, 0.3, None)
+    beyond = np.zeros_like(g.free)
+    beyond[:, x_wall + 30:] = True                                 # 1.5 m and more beyond the wall
+    assert (g.free & beyond).sum() > 1000                          # the fan is there on the raw map
+    assert not (region.region_targets & beyond).any()
+    assert c.glimpsed[beyond & g.free].mean() > 0.9
+    inside = np.zeros_like(g.free)
+    inside[:, :x_wall] = True
+    assert not (c.dropped & inside).sum() > 4                      # the room keeps its floor (corners aside)
+
+
+def test_a_room_behind_a_door_whose_walls_the_laser_drew_is_no_glimpse():
+    # the same wedge, but closed by walls: a room seen through a door stays floor
+    g, x_wall = _room_with_a_fan()
+    occ = g.occupancy.copy()
+    free = occ == FREE
+    beyond = np.zeros_like(free)
+    beyond[:, x_wall + 2:] = True
+    from scipy import ndimage
+    rim = ndimage.binary_dilation(free & beyond, iterations=2) & ~free & beyond
+    occ[rim] = OCCUPIED
+    c = clean_map(GridMap(occ, 0.05), 0.15, 0.3, 2.0)
+    assert not c.glimpsed.any()
+
+
+def test_a_room_whose_walls_are_drawn_grey_with_black_in_them_keeps_its_floor(rng):
+    # as a probability map under map_server's thresholds draws walls: two in three wall cells unknown
+    g = room_with()
+    occ = g.occupancy.copy()
+    wall = occ == OCCUPIED
+    occ[wall & (rng.random(occ.shape) < 0.67)] = UNKNOWN
+    c = clean_map(GridMap(occ, 0.05), 0.15, 0.3, 2.0)
+    assert not c.glimpsed.any()
+
+
 def test_cleaning_keeps_a_clean_room_but_its_corner_cells():
     g = room_with()
-    c = clean_map(g, 0.15, 0.3)
+    c = clean_map(g, 0.15, 0.3, 2.0)
     assert c.made_free.sum() == 0
     assert c.dropped.sum() == 4  # the four corner cells, nothing else
 
@@ -123,7 +177,7 @@ def test_shelf_drawn_as_speckle_stays_one_obstacle_without_free_pixels():
     block = np.where(rng.random((10, 50)) < 0.6, OCCUPIED, FREE).astype(np.int8)
     block[0, :] = block[-1, :] = OCCUPIED
     occ[shelf] = block
-    c = clean_map(GridMap(occ, 0.05), 0.15, 0.3)
+    c = clean_map(GridMap(occ, 0.05), 0.15, 0.3, 2.0)
     assert c.grid.free[shelf].sum() < 0.1 * (occ[shelf] == FREE).sum()  # free pixels at its ends at most
     assert not c.grid.free[31:39, 43:87].any()
 
@@ -131,7 +185,7 @@ def test_shelf_drawn_as_speckle_stays_one_obstacle_without_free_pixels():
 def test_a_corridor_narrower_than_the_sliver_is_dropped_a_wider_one_kept():
     for width_m, kept in ((0.2, False), (0.4, True)):
         g = box_room(3.0, width_m, resolution_m=0.05)
-        c = clean_map(g, 0.15, 0.3)
+        c = clean_map(g, 0.15, 0.3, 2.0)
         assert c.grid.free.any() == kept
 
 

@@ -154,6 +154,55 @@ def test_the_cycle_check_drops_the_pair_that_disagrees_and_the_verdict_says_so()
     assert v["dropped_by_pose_graph"][0]["source"] == "scan_002" and v["dropped_by_pose_graph"][0]["residual_m"] > 0.1
 
 
+def test_of_two_pairs_in_series_whose_cycle_disagrees_the_one_with_less_overlap_goes():
+    # scans 0-4 tied by a ladder of good pairs; scan 5 by two pairs only, one of them 5 cm wrong and
+    # claiming three times the information: the graph puts most of the error on the right pair (3.75 cm,
+    # over the 3 cm limit), and cycles cannot tell two pairs in series apart (their normalised residuals
+    # are equal): the one with less overlap goes, whichever the test names
+    true = [level_pose(1.5 * k, 0.4 * (k % 2), 1.5, 0.1 * k) for k in range(6)]
+    rel = lambda s, t: invert(true[t]) @ true[s]               # noqa: E731
+    off = pose_matrix(np.eye(3), [0.05, 0.0, 0.0])
+    reg = Registration([f"scan_{k:03d}" for k in range(6)], true, [1.5] * 5, Drift(0.02, 0.3), CFG)
+    good = [_record(s, t, rel(s, t)) for s, t in ((1, 0), (2, 1), (3, 2), (4, 3), (2, 0), (3, 1), (4, 2))]
+    strong, weak = _record(5, 4, rel(5, 4)), _record(5, 3, rel(5, 3) @ off)
+    for r in good:
+        r.overlap = 0.7
+    strong.overlap, weak.overlap = 0.8, 0.35
+    weak.information = (3 * np.asarray(weak.information)).tolist()
+    for r in good + [strong, weak]:
+        reg.records[(r.source_idx, r.target_idx)] = r
+    reg.compose()
+    poses, connected = reg.final()
+    assert weak.pruned and "dropped by the pose graph" in weak.reason, weak.reason
+    assert not strong.pruned and not any(r.pruned for r in good)
+    assert connected == list(range(6))
+    assert max(np.linalg.norm((invert(true[k]) @ poses[k])[:3, 3]) for k in range(6)) < 1e-3
+
+
+def test_a_wrong_pair_that_hides_in_its_cycles_is_found_with_its_pull_on_the_graph_taken_out():
+    # scan 3 of a ladder has four pairs; one is 4 cm wrong and claims five times the information, so it
+    # pulls scan 3 most of the way: its residual in the graph (0.7 cm) stays far under the 3 cm limit,
+    # and the right pairs beside it show more
+    true = [level_pose(1.5 * (k // 2), 1.2 * (k % 2), 1.5, 0.05 * k) for k in range(6)]
+    rel = lambda s, t: invert(true[t]) @ true[s]               # noqa: E731
+    off = pose_matrix(np.eye(3), [0.0, 0.04, 0.0])
+    reg = Registration([f"scan_{k:03d}" for k in range(6)], true, [1.5] * 5, Drift(0.02, 0.3), CFG)
+    pairs = [(1, 0), (2, 0), (3, 1), (3, 2), (4, 2), (5, 3), (5, 4), (2, 1), (4, 3)]
+    recs = {p: _record(*p, rel(*p)) for p in pairs}
+    for r in recs.values():
+        r.overlap = 0.6
+    wrong = recs[(3, 2)]
+    wrong.target_from_source = (rel(3, 2) @ off).tolist()
+    wrong.information = (5 * np.asarray(wrong.information)).tolist()
+    for r in recs.values():
+        reg.records[(r.source_idx, r.target_idx)] = r
+    reg.compose()
+    poses, connected = reg.final()
+    assert wrong.pruned and "pull on the graph taken out" in wrong.reason, wrong.reason
+    assert sum(r.pruned for r in recs.values()) == 1
+    assert max(np.linalg.norm((invert(true[k]) @ poses[k])[:3, 3]) for k in range(6)) < 1e-3
+
+
 def test_a_dropped_loop_closure_that_was_a_scans_only_link_makes_the_verdict_say_so():
     true = [level_pose(1.5 * k, 0.0, 1.5) for k in range(3)]
     rel = lambda s, t: invert(true[t]) @ true[s]               # noqa: E731

@@ -60,6 +60,17 @@ def test_disk_table_radius_is_centre_to_centre():
     assert d2.max() == 4 and len(tab.dx) == 13  # the 13 lattice points within radius 2
 
 
+def test_segments_clear_gives_the_same_answer_with_and_without_threads(rng):
+    from scanbot.plan.visibility import PARALLEL_SEGMENTS
+    clear = rng.random((50, 50)) > 0.1
+    n = PARALLEL_SEGMENTS + 100
+    x0, y0, x1, y1 = (rng.integers(0, 50, n) for _ in range(4))
+    many = segments_clear(clear, x0, y0, x1, y1)                     # threads
+    few = np.concatenate([segments_clear(clear, x0[k:k + 50], y0[k:k + 50], x1[k:k + 50], y1[k:k + 50])
+                          for k in range(0, n, 50)])                 # one thread
+    assert (many == few).all() and (many == [segment_clear(clear, *v) for v in zip(x0, y0, x1, y1)]).all()
+
+
 def test_visible_sets_equal_brute_force_on_a_cluttered_map(rng):
     h, w = 60, 70
     clear = rng.random((h, w)) > 0.12

@@ -3,17 +3,24 @@
 Real SLAM maps carry noise that a surveyor ignores but a set cover chases: single occupied or grey
 pixels in open floor, free pixels inside shelves drawn as speckle, one-cell gaps in walls, and fans of
 free rays that the laser sprayed through doors, glass and gaps into space the robot never entered.
-Two steps, in this order (docs/formats.md, "Map cleaning"):
+Three steps, in this order (docs/formats.md, "Map cleaning"):
 
 1. **Speckle to free.** (a) An unknown speck: an 8-connected group of unknown cells that fits in a
-   ``speck_m`` x ``speck_m`` box (two cells at least) and whose every neighbour is free (a cell nobody looked at, inside
-   floor that was seen all round) becomes free. (b) Occupied speckle: the small pieces of non-free
-   cells (8-connected, fitting in a ``speck_m`` x ``speck_m`` box, off the map border) are grouped
-   into clusters, two pieces in one cluster when they lie within ``sliver`` cells of each other (so a
-   shelf drawn as speckle stays one obstacle); walls and other large pieces join no cluster, so a
-   speck beside a door jamb does not narrow the door. A cluster that fits in the box is isolated
-   speckle in open floor and becomes free; anything larger stays a (small) obstacle.
-2. **Slivers off.** The free space is opened (eroded, then dilated) with a disk ``sliver`` cells
+   ``speck_m`` x ``speck_m`` box (two cells at least) and whose every neighbour is free (a cell nobody
+   looked at, inside floor that was seen all round) becomes free. (b) Occupied speckle: the small
+   pieces of non-free cells (8-connected, fitting in the box, off the map border) are grouped into
+   clusters, two pieces in one cluster when they lie within ``sliver`` cells of each other (so a shelf
+   drawn as speckle stays one obstacle); walls and other large pieces join no cluster, so a speck
+   beside a door jamb does not narrow the door. A cluster of no more cells than the box holds is
+   isolated speckle in open floor and becomes free (two specks a hand apart in a doorway too); anything
+   larger stays a (small) obstacle.
+2. **Glimpses off.** A free cell from which more than half of ``GLIMPSE_RAYS`` directions run into
+   unknown space within the scan range (the first cell that is not free decides: occupied, or unknown
+   beside an occupied cell as in a wall a probability map draws grey, is a wall; other unknown is
+   open) is space the laser glimpsed through a door or glass, a spray fan, not floor: it becomes
+   unknown. Floor bounded by walls keeps every cell; at the edge of space the map never closed
+   (a frontier) only the cells right at the edge look into unknown in more than half the directions.
+3. **Slivers off.** The free space is opened (eroded, then dilated) with a disk ``sliver`` cells
    across, the largest odd number of cells not wider than ``sliver_m`` (3 at least). Free parts
    narrower than the disk go: slivers, the thin rays of spray fans, free pixels between speckle of
    an obstacle, and one- or two-cell gaps in walls (the disk is an odd number of cells across, so it
@@ -32,6 +39,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 from scipy import ndimage
 
@@ -44,7 +52,8 @@ class Cleaning:
 
     grid: GridMap               # the cleaned map
     made_free: np.ndarray       # non-free cells (speckle) that became free
-    dropped: np.ndarray         # free cells that became unknown (slivers, fans, gaps)
+    dropped: np.ndarray         # free cells that became unknown (glimpses, slivers, fans, gaps)
+    glimpsed: np.ndarray        # of them, the cells dropped as glimpses (step 2)
     speck_m: float
     sliver_cells: int
 
@@ -58,6 +67,7 @@ class Cleaning:
                 "sliver_m": self.sliver_cells * self.grid.resolution_m,
                 "specks_made_free_cells": int(self.made_free.sum()),
                 "free_dropped_cells": int(self.dropped.sum()),
+                "glimpse_cells": int(self.glimpsed.sum()),
                 "cleaned_cells": self.cleaned_cells,
                 "cleaned_area_m2": self.cleaned_cells * a}
 
@@ -77,7 +87,49 @@ def sliver_cells(sliver_m: float, resolution_m: float) -> int:
     return max(n, 3)
 
 
-def clean_map(grid: GridMap, speck_m: float, sliver_m: float) -> Cleaning:
+GLIMPSE_RAYS = 64
+"""Directions looked along from each free cell by ``glimpses``."""
+
+
+def glimpses(free: np.ndarray, occupied: np.ndarray, unknown: np.ndarray, range_cells: float) -> np.ndarray:
+    """(H, W) bool: free cells from which more than half of ``GLIMPSE_RAYS`` directions run into unknown
+    space within ``range_cells``: space the laser glimpsed through a door or glass, not floor. Along a
+    ray the first cell that is not free decides: occupied, or unknown beside an occupied cell (a wall
+    drawn grey with black in it, as probability maps draw walls), is a wall; other unknown is open.
+    A ray that stays in free space decides nothing. Cells outside the image are open."""
+    wall = occupied | (unknown & ndimage.binary_dilation(occupied, structure=np.ones((3, 3), dtype=bool)))
+    ang = np.arange(GLIMPSE_RAYS) * (2 * np.pi / GLIMPSE_RAYS)
+    return _glimpses(free, wall, np.cos(ang), np.sin(ang), float(range_cells))
+
+
+@nb.njit(cache=True, parallel=True)
+def _glimpses(free, wall, cos, sin, range_cells):
+    h, w = free.shape
+    out = np.zeros((h, w), dtype=np.bool_)
+    n_ray = cos.shape[0]
+    steps = int(range_cells * 2.0)
+    for y in nb.prange(h):
+        for x in range(w):
+            if not free[y, x]:
+                continue
+            open_ = 0
+            for k in range(n_ray):
+                for s in range(1, steps + 1):
+                    t = 0.5 * s
+                    cx = int(np.floor(x + 0.5 + t * cos[k]))
+                    cy = int(np.floor(y + 0.5 + t * sin[k]))
+                    if cx < 0 or cy < 0 or cx >= w or cy >= h:
+                        open_ += 1
+                        break
+                    if not free[cy, cx]:
+                        if not wall[cy, cx]:
+                            open_ += 1
+                        break
+            out[y, x] = 2 * open_ > n_ray
+    return out
+
+
+def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float) -> Cleaning:
     """Clean ``grid`` (see the module docstring). Deterministic; the input is not changed."""
     res = grid.resolution_m
     free = grid.free
@@ -119,10 +171,18 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float) -> Cleaning:
         reach = ndimage.binary_dilation(piece, structure=np.ones((n, n), dtype=bool))
         labels, n_lab = ndimage.label(reach, structure=np.ones((3, 3), dtype=bool))
         lab_nf = np.where(piece, labels, 0)
-        made_free |= piece & small_boxes(lab_nf, n_lab)[lab_nf]
+        # a cluster is speckle when it holds no more cells than a speck square (two specks a hand apart
+        # in front of a door are still speckle; a shelf drawn as speckle holds dozens)
+        few = np.bincount(lab_nf.ravel(), minlength=n_lab + 1) <= side * side
+        few[0] = False
+        made_free |= piece & few[lab_nf]
     free1 = free | made_free
 
-    # 2. slivers: open the free space with the disk (cells outside the map count as non-free)
+    # 2. glimpses: free cells that look mostly into unknown space (spray fans through doors and glass)
+    glimpsed = grid.free & glimpses(free1, grid.occupied & ~made_free, grid.unknown & ~made_free, range_m / res)
+    free1 &= ~glimpsed
+
+    # 3. slivers: open the free space with the disk (cells outside the map count as non-free)
     padded = np.pad(free1, n, constant_values=False)
     opened = ndimage.binary_opening(padded, structure=structure)[n:-n, n:-n]
     dropped = grid.free & ~opened
@@ -133,4 +193,5 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float) -> Cleaning:
     occ[dropped] = UNKNOWN
     cleaned = GridMap(occupancy=occ, resolution_m=res, origin_x_m=grid.origin_x_m,
                       origin_y_m=grid.origin_y_m, origin_yaw_rad=grid.origin_yaw_rad, source=grid.source)
-    return Cleaning(grid=cleaned, made_free=made_free, dropped=dropped, speck_m=speck_m, sliver_cells=n)
+    return Cleaning(grid=cleaned, made_free=made_free, dropped=dropped, glimpsed=glimpsed, speck_m=speck_m,
+                    sliver_cells=n)

@@ -74,10 +74,29 @@ def segment_clear(clear: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> bool
     return True
 
 
-@nb.njit(cache=True, parallel=True)
 def segments_clear(clear: np.ndarray, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray,
                    y1: np.ndarray) -> np.ndarray:
-    """Vectorised ``segment_clear`` over arrays of cell pairs. Returns (N,) bool."""
+    """Vectorised ``segment_clear`` over arrays of cell pairs. Returns (N,) bool. Threads only for
+    many pairs: starting them costs more than a few dozen short segments (the local search asks for
+    a handful at a time, hundreds of times)."""
+    kernel = _segments_clear_threads if len(x0) >= PARALLEL_SEGMENTS else _segments_clear
+    return kernel(clear, x0, y0, x1, y1)
+
+
+PARALLEL_SEGMENTS = 512
+"""From this many segments on, ``segments_clear`` uses numba's threads."""
+
+
+@nb.njit(cache=True)
+def _segments_clear(clear, x0, y0, x1, y1):
+    out = np.empty(x0.shape[0], dtype=np.bool_)
+    for k in range(x0.shape[0]):
+        out[k] = segment_clear(clear, x0[k], y0[k], x1[k], y1[k])
+    return out
+
+
+@nb.njit(cache=True, parallel=True)
+def _segments_clear_threads(clear, x0, y0, x1, y1):
     out = np.empty(x0.shape[0], dtype=np.bool_)
     for k in nb.prange(x0.shape[0]):
         out[k] = segment_clear(clear, x0[k], y0[k], x1[k], y1[k])

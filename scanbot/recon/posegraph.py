@@ -5,9 +5,10 @@ information matrix of their ICP; where the tour's chain has no registered pair, 
 prior's relative motion with the information of its drift, so that every scan keeps a composed pose (and
 unconnected parts stay where the priors put them relative to the rest). Node ``nodes[0]`` keeps its
 yaw and position (and, without gravity, its tilt too). Open3D's line process is not used (every edge is
-certain): instead, after optimising, the registered pair that disagrees most with the graph (its residual over its own limit) is dropped
-(``record.pruned``, with the residual in its reason) and the graph is optimised again, until every pair
-agrees: a pair whose cycles contradict the rest is rejected by name.
+certain): instead, after optimising, the registered pair that the cycle check blames (``_prune``: the
+residuals with each pair's own pull on the graph taken out) is dropped (``record.pruned``, with the
+residual in its reason) and the graph is optimised again, until every pair agrees: a pair whose
+cycles contradict the rest is rejected by name.
 
 Gravity: a scan whose cloud measured its up direction (``clouds.up_direction``) gets an edge to a
 world node that holds only its tilt: the measurement is its own pose turned level (the least turn
@@ -121,27 +122,84 @@ def variance_factors(records: list, poses: dict[int, np.ndarray]) -> np.ndarray:
     return np.maximum(chi2 / (3.0 * cycles), 1.0)
 
 
+def leverages(live: list, nodes: list[int]) -> list[float]:
+    """Each pair's leverage h in [0, 1]: the share of its own residual that the graph gives back to it
+    (1 for a bridge, which no cycle of pairs checks). The graph of the pairs alone (a prior edge is no
+    evidence against a pair), its translations linearised, each pair weighted by the mean of its
+    translation information: h = w R, R the effective resistance between its two scans in the graph of
+    those weights (the diagonal of the hat matrix of the weighted least squares)."""
+    index = {n: k for k, n in enumerate(nodes)}
+    w = np.array([float(np.trace(np.asarray(r.information)[3:, 3:])) if r.information else 1.0 for r in live])
+    w = w / max(float(w.max(initial=0.0)), 1e-300)  # a common scale does not change h
+    i = np.array([index[r.source_idx] for r in live], dtype=int)
+    j = np.array([index[r.target_idx] for r in live], dtype=int)
+    lap = np.zeros((len(nodes), len(nodes)))
+    np.add.at(lap, (i, i), w)
+    np.add.at(lap, (j, j), w)
+    np.add.at(lap, (i, j), -w)
+    np.add.at(lap, (j, i), -w)
+    pinv = np.linalg.pinv(lap, hermitian=True)
+    return np.clip(w * (pinv[i, i] + pinv[j, j] - 2 * pinv[i, j]), 0.0, 1.0).tolist()
+
+
 def _prune(init, nodes, records, prior_edges, config, limit_of, gravity: Gravity, scale):
-    """Optimise, drop the pair that disagrees most beyond its limit, and again, until none does."""
+    """Optimise, drop the pair that the cycle check blames, and again, until every pair agrees.
+
+    A pair's residual in the optimised graph understates how far its cycles disagree with it by the
+    share of the graph it pulls to itself (its leverage h, ``leverages``; ICP's information makes every
+    pair very certain, so a wrong pair can pull its cycles most of the way and the right pairs beside it
+    then show the residual). So the test is on the residual with that pull taken out, residual / (1 - h)
+    (the deleted residual of least squares), against the pair's limit (``limit_of``); the pair furthest
+    over its limit is blamed. Of pairs in series with it (every cycle through one runs through the
+    others, so cycles cannot tell them apart) the one with the least overlap goes. A bridge (h = 1)
+    cannot be checked."""
     while True:
         poses = _optimise_once(init, nodes, records, prior_edges, config, gravity, scale)
         live = [r for r in records if r.accepted and not r.pruned and r.source_idx in poses and r.target_idx in poses]
-        worst, worst_ratio = None, 1.0
-        for r in live:
+        hs = leverages(live, nodes)
+        best, best_w, best_dev = None, 0.0, None
+        for r, h in zip(live, hs):
+            if h > 1.0 - 1e-6:
+                continue
             (dm, dd), (lm, ld) = residual(r, poses), limit_of(r)
-            ratio = max(dm / lm, dd / ld)
-            if ratio > worst_ratio:
-                worst, worst_ratio = r, ratio
-        if worst is None:
+            deleted = (dm / (1.0 - h), dd / (1.0 - h))
+            w = max(deleted[0] / lm, deleted[1] / ld)
+            if w > best_w:
+                best, best_w, best_dev = r, w, deleted
+        if best_w <= 1.0:
             for r in live:
                 r.residual_m, r.residual_deg = residual(r, poses)
             return poses
-        dm, dd = residual(worst, poses)
-        worst.pruned = True
-        worst.residual_m, worst.residual_deg = dm, dd
-        worst.reason = ("dropped by the pose graph: its cycles disagree with the other pairs by "
-                        f"{100 * dm:.1f} cm / {dd:.2f} deg (limit {100 * limit_of(worst)[0]:.1f} cm / "
-                        f"{limit_of(worst)[1]:.2f} deg)")
+        others = [o for o in live if o is not best]
+        series = [o for o in others if not _is_bridge(o, live) and _is_bridge(o, others)]
+        culprit = min([best] + series, key=lambda o: o.overlap)
+        lm, ld = limit_of(best)
+        how = (f"{100 * best_dev[0]:.1f} cm / {best_dev[1]:.2f} deg, its own pull on the graph taken out "
+               f"(limit {100 * lm:.1f} cm / {ld:.2f} deg)")
+        culprit.pruned = True
+        culprit.residual_m, culprit.residual_deg = residual(culprit, poses)
+        if culprit is best:
+            culprit.reason = f"dropped by the pose graph: its cycles disagree with it by {how}"
+        else:
+            culprit.reason = (f"dropped by the pose graph: the cycles of {best.source_id}-{best.target_id} disagree "
+                              f"with it by {how}; this pair is in series with it (cycles cannot tell them apart) "
+                              f"and has less overlap ({culprit.overlap:.2f} against {best.overlap:.2f})")
+
+
+def _is_bridge(r, live) -> bool:
+    """Whether the pairs' graph without ``r`` no longer joins its two scans."""
+    adj: dict[int, list[int]] = {}
+    for o in live:
+        if o is not r:
+            adj.setdefault(o.source_idx, []).append(o.target_idx)
+            adj.setdefault(o.target_idx, []).append(o.source_idx)
+    seen, todo = {r.source_idx}, [r.source_idx]
+    while todo:
+        for m in adj.get(todo.pop(), ()):
+            if m not in seen:
+                seen.add(m)
+                todo.append(m)
+    return r.target_idx not in seen
 
 
 def _optimise_once(init, nodes, records, prior_edges, config, gravity: Gravity, scale=(1.0, 1.0)):
