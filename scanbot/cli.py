@@ -144,8 +144,9 @@ def _print_plan_summary(plan, out: Path, written: list[Path]) -> None:
         + (f"; left out {r['left_out_area_m2']:.1f} m2 in {r['n_drivable_regions'] - 1} other region(s)"
            if r["left_out_target_cells"] else ""),
         ("  cleaning     off" if cl is None else
-         f"  cleaning     {cl.dropped.sum() * a:.1f} m2 of free slivers, fans and gaps ignored, "
-         f"{cl.made_free.sum() * a:.2f} m2 of speckle made free ({cl.cleaned_cells} cells)"),
+         f"  cleaning     {cl.dropped.sum() * a:.1f} m2 of free space ignored ({cl.glimpsed.sum() * a:.1f} m2 "
+         f"glimpsed through doors and glass, the rest slivers and gaps), {cl.made_free.sum() * a:.2f} m2 of "
+         f"speckle made free ({cl.cleaned_cells} cells)"),
         ("" if start is None else f"  start        ({start[0]:.2f}, {start[1]:.2f}) m: "
          + {"given": "--start", "map origin": "the reachable cell nearest the map origin (0, 0)",
             "largest open area": "the most open spot of the largest region ((0, 0) is in no main drivable region)"}

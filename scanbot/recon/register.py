@@ -373,27 +373,33 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
         if not ok and tried:
             why = f"{why} (retried {'; '.join(tried)})"
     if ok and len(axes):
-        # along the directions geometry leaves open, colour ICP (every textured pixel) places the pair when
-        # it comes back to the same place from either side; else the verified matches (a few dozen
-        # keypoints, some on depth edges) do
+        # along the directions geometry leaves open, the verified matches place the pair (the median of
+        # their residuals along them, the rotation kept from ICP), else colour ICP when it comes back to
+        # the same place from either side; when both can, they must agree within the pair's cycle limit
         textured = not blank(target, config)
+        colour = textured and texture_pins(src_icp, tgt, t, axes, config, gates)
         explained = visual.agreement(t, pa, pb, gates.feature_tol_m)
-        if textured and texture_pins(src_icp, tgt, t, axes, config, gates):
-            method += "+colour"
-        elif feature_vote and explained.sum() >= config.visual_min_share * n_feat:
-            # the median of the matches' residuals along those directions, the rotation kept from ICP
+        if feature_vote and explained.sum() >= config.visual_min_share * n_feat:
             res = (pb[explained] - (pa[explained] @ t[:3, :3].T + t[:3, 3])) @ axes.T
+            shift = np.median(res, axis=0)
+            apart = float(np.abs(shift).max())
             t = t.copy()
-            t[:3, 3] += axes.T @ np.median(res, axis=0)
+            t[:3, 3] += axes.T @ shift
             ok, why, m = judge(t)
             method += "+features"
+            if ok and colour and apart > gates.residual_m:
+                ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s), and colour ICP and the "
+                                  f"verified features place it {100 * apart:.1f} cm apart along it (limit "
+                                  f"{100 * gates.residual_m:.1f} cm)")
+        elif colour:
+            method += "+colour"
         elif not textured:
             ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s) and the surfaces are blank "
                               "(no texture for colour ICP, no verified features)")
         else:
-            ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s), colour ICP does not come back "
-                              f"from {100 * config.degenerate_probe_m:g} cm off along it, and verified features "
-                              "do not pin it either")
+            ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s), verified features do not "
+                              f"either, and colour ICP does not come back from {100 * config.degenerate_probe_m:g} "
+                              "cm off along it")
     record.target_from_source = t.tolist()
     record.overlap, record.fitness, record.inlier_rmse_m = m["overlap"], m["fitness"], m["rmse"]
     record.deviation_from_prior_m, record.deviation_from_prior_deg = m["dm"], m["dd"]
