@@ -114,6 +114,8 @@ def _glimpses(free, wall, cos, sin, range_cells):
                 continue
             open_ = 0
             for k in range(n_ray):
+                if 2 * open_ > n_ray or 2 * (open_ + n_ray - k) <= n_ray:
+                    break  # decided either way
                 for s in range(1, steps + 1):
                     t = 0.5 * s
                     cx = int(np.floor(x + 0.5 + t * cos[k]))

@@ -375,22 +375,23 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
     if ok and len(axes):
         # along the directions geometry leaves open, the verified matches place the pair (the median of
         # their residuals along them, the rotation kept from ICP), else colour ICP when it comes back to
-        # the same place from either side; when both can, they must agree within the pair's cycle limit
+        # the same place from either side; when both can and disagree beyond the cycle limit, colour holds
         textured = not blank(target, config)
         colour = textured and texture_pins(src_icp, tgt, t, axes, config, gates)
         explained = visual.agreement(t, pa, pb, gates.feature_tol_m)
+        shift = None
         if feature_vote and explained.sum() >= config.visual_min_share * n_feat:
-            res = (pb[explained] - (pa[explained] @ t[:3, :3].T + t[:3, 3])) @ axes.T
-            shift = np.median(res, axis=0)
-            apart = float(np.abs(shift).max())
+            shift = np.median((pb[explained] - (pa[explained] @ t[:3, :3].T + t[:3, 3])) @ axes.T, axis=0)
+        if shift is not None and colour and float(np.abs(shift).max()) > gates.residual_m:
+            # two measurements disagree beyond the cycle limit: the one of every textured pixel, which
+            # came back to its place from both sides, holds (the matches are a few dozen keypoints, and
+            # a keypoint on a depth edge is lifted onto the wrong surface)
+            method += f"+colour (features {100 * float(np.abs(shift).max()):.1f} cm off)"
+        elif shift is not None:
             t = t.copy()
             t[:3, 3] += axes.T @ shift
             ok, why, m = judge(t)
             method += "+features"
-            if ok and colour and apart > gates.residual_m:
-                ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s), and colour ICP and the "
-                                  f"verified features place it {100 * apart:.1f} cm apart along it (limit "
-                                  f"{100 * gates.residual_m:.1f} cm)")
         elif colour:
             method += "+colour"
         elif not textured:
