@@ -181,8 +181,9 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float) ->
     free1 = free | made_free
 
     # 2. glimpses: free cells that look mostly into unknown space (spray fans through doors and glass)
-    glimpsed = grid.free & glimpses(free1, grid.occupied & ~made_free, grid.unknown & ~made_free, range_m / res)
-    free1 &= ~glimpsed
+    glimpse = glimpses(free1, grid.occupied & ~made_free, grid.unknown & ~made_free, range_m / res)
+    free1 &= ~glimpse
+    glimpsed = grid.free & glimpse
 
     # 3. slivers: open the free space with the disk (cells outside the map count as non-free)
     padded = np.pad(free1, n, constant_values=False)

@@ -157,16 +157,16 @@ def _prune(init, nodes, records, prior_edges, config, limit_of, gravity: Gravity
         poses = _optimise_once(init, nodes, records, prior_edges, config, gravity, scale)
         live = [r for r in records if r.accepted and not r.pruned and r.source_idx in poses and r.target_idx in poses]
         hs = leverages(live, nodes)
-        best, best_w, best_dev = None, 0.0, None
+        best, best_q, best_dev = None, 0.0, None
         for r, h in zip(live, hs):
             if h > 1.0 - 1e-6:
                 continue
             (dm, dd), (lm, ld) = residual(r, poses), limit_of(r)
             deleted = (dm / (1.0 - h), dd / (1.0 - h))
-            w = max(deleted[0] / lm, deleted[1] / ld)
-            if w > best_w:
-                best, best_w, best_dev = r, w, deleted
-        if best_w <= 1.0:
+            q = max(deleted[0] / lm, deleted[1] / ld)
+            if q > best_q:
+                best, best_q, best_dev = r, q, deleted
+        if best_q <= 1.0:
             for r in live:
                 r.residual_m, r.residual_deg = residual(r, poses)
             return poses
