@@ -18,8 +18,9 @@ Three steps, in this order (docs/formats.md, "Map cleaning"):
    unknown space within the scan range (the first cell that is not free decides: occupied, or unknown
    beside an occupied cell as in a wall a probability map draws grey, is a wall; other unknown is
    open) is space the laser glimpsed through a door or glass, a spray fan, not floor: it becomes
-   unknown. Floor bounded by walls keeps every cell; at the edge of space the map never closed
-   (a frontier) only the cells right at the edge look into unknown in more than half the directions.
+   unknown. Floor bounded by walls keeps every cell, and so does floor beside one straight frontier
+   (space the map never closed: at most half the directions are open there); a strip between two
+   frontiers narrower than about the scan range, or the tip of a convex corner of frontiers, goes.
 3. **Slivers off.** The free space is opened (eroded, then dilated) with a disk ``sliver`` cells
    across, the largest odd number of cells not wider than ``sliver_m`` (3 at least). Free parts
    narrower than the disk go: slivers, the thin rays of spray fans, free pixels between speckle of
