@@ -162,6 +162,18 @@ def test_a_room_whose_walls_are_drawn_grey_with_black_in_them_keeps_its_floor(rn
     assert not c.glimpsed.any()
 
 
+def test_floor_beside_one_straight_frontier_is_no_glimpse():
+    # a room whose right wall the map never drew: the floor ends in unknown along a straight edge
+    g = box_room(4.0, 3.0, resolution_m=0.05, margin_m=1.0)
+    occ = g.occupancy.copy()
+    h, w = occ.shape
+    x_wall = w - 20 - 2                                            # the right wall (2 cells) inside the margin
+    occ[:, x_wall:x_wall + 2][occ[:, x_wall:x_wall + 2] == OCCUPIED] = UNKNOWN
+    occ[22:h - 22, x_wall:x_wall + 2] = UNKNOWN
+    c = clean_map(GridMap(occ, 0.05), 0.15, 0.3, 2.0)
+    assert not c.glimpsed.any()
+
+
 def test_cleaning_keeps_a_clean_room_but_its_corner_cells():
     g = room_with()
     c = clean_map(g, 0.15, 0.3, 2.0)
