@@ -48,17 +48,14 @@ def office_floor(width_m: float = 16.0, height_m: float = 10.0, resolution_m: fl
     def vwall(x, ya, yb):
         occ[ya:yb, x:x + t] = OCCUPIED
 
-    def door_h(y, xa, xb):  # a door in a horizontal wall between xa and xb
+    def door(at, a, b, vertical=False):  # a door in the wall at row (or column) ``at``, between a and b
         dw = c(rng.uniform(0.9, 1.2))
-        if xb - xa > dw + 2 * t:
-            d = int(rng.integers(xa + t, xb - dw - t + 1))
-            occ[y:y + t, d:d + dw] = FREE
-
-    def door_v(x, ya, yb):  # a door in a vertical wall between ya and yb
-        dw = c(rng.uniform(0.9, 1.2))
-        if yb - ya > dw + 2 * t:
-            d = int(rng.integers(ya + t, yb - dw - t + 1))
-            occ[d:d + dw, x:x + t] = FREE
+        if b - a > dw + 2 * t:
+            d = int(rng.integers(a + t, b - dw - t + 1))
+            if vertical:
+                occ[d:d + dw, at:at + t] = FREE
+            else:
+                occ[at:at + t, d:d + dw] = FREE
 
     # bands from the bottom: rooms, corridor, rooms, (wall), rooms, corridor, rooms, ...
     y = y0 + t
@@ -84,11 +81,11 @@ def office_floor(width_m: float = 16.0, height_m: float = 10.0, resolution_m: fl
                 if x1 - t - xe < c(2.0):
                     xe = x1 - t
                 if wall_y is not None:
-                    door_h(wall_y, x, xe)
+                    door(wall_y, x, xe)
                 if xe < x1 - t:
                     vwall(xe, bottom, top)
                     if wall_y is None:  # a single band of rooms: each opens into the next
-                        door_v(xe, bottom, top)
+                        door(xe, bottom, top, vertical=True)
                 if furniture and (xe - x) > c(2.5) and (top - bottom) > c(2.5):
                     for _ in range(int(rng.integers(0, 3))):
                         fw, fh = c(rng.uniform(0.6, 1.6)), c(rng.uniform(0.5, 0.9))
@@ -99,7 +96,7 @@ def office_floor(width_m: float = 16.0, height_m: float = 10.0, resolution_m: fl
         y = upper_top + t
         if y < y1 - t:
             hwall(upper_top, x0, x1)
-            door_h(upper_top, x0 + t, x1 - t)  # keep the next band reachable
+            door(upper_top, x0 + t, x1 - t)  # keep the next band reachable
             y = upper_top + t
     return GridMap(occ, r, source=f"office_floor({width_m}x{height_m} m, seed {seed})")
 
