@@ -119,7 +119,7 @@ def _room_with_a_fan(res=0.05):
     y = h // 2
     occ[y - c(0.45):y + c(0.45), x_wall:x_wall + c(0.1)] = FREE    # the door
     for k in range(c(3.0)):
-        half = c(0.45) + int(k * 0.55 / 3.0 * 1)                   # the wedge widens
+        half = c(0.45) + int(k * 0.55 / 3.0)                       # the wedge widens
         occ[y - half:y + half, x_wall + c(0.1) + k] = FREE
     return GridMap(occ, res), x_wall
 
