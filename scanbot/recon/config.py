@@ -41,11 +41,16 @@ class ReconConfig:
     """A pair with degenerate directions is accepted only if colour ICP, started this far off along
     each of them, comes back (to within a third of it): then texture, not the prior, placed it."""
     blank_colour_std: float = 0.02
-    """A pair with degenerate directions is rejected when the target's colours vary less than this
-    (0..1 scale): blank walls leave those directions unknown, not measured."""
+    """Colour ICP is not tried on a pair with degenerate directions when the target's colours vary less
+    than this (0..1 scale): blank walls leave those directions to the odometry (``open_axes_from_odometry``)."""
     colored_icp: bool = True
     """Refine with colour-assisted ICP (robust Tukey kernel) at the finest scale; it also tests the
-    directions neither geometry nor verified features pin down (False: such pairs are rejected)."""
+    directions neither geometry nor verified features pin down."""
+    open_axes_from_odometry: bool = True
+    """A pair whose degenerate directions neither verified features nor colour ICP place (blank walls
+    along a corridor) is kept for what its geometry measured, and the pose graph takes those directions
+    from the tour's odometry, with the drift of the legs between the two scans (False: such pairs are
+    rejected). Only for a pair started from the odometry."""
     colored_icp_max_distance_m: float = 0.04
     colored_icp_iterations: int = 10
     tukey_k: float = 0.05

@@ -12,7 +12,8 @@ from the edges the final graph keeps.
    the least gate. Then compose again; a pair tried before is retried when its start moved by more than
    half its gate. Pairs run in parallel within a round; rounds repeat while the graph changes.
 4. Final graph: the scans connected to scan 0 through kept pairs, optimised over those pairs alone
-   (cycle check again); the verdict is computed from these edges.
+   (and the odometry along the open axes of pairs that nothing else placed there; cycle check again);
+   the verdict is computed from these edges.
 """
 
 from __future__ import annotations
@@ -93,8 +94,9 @@ class Registration:
 
         c = self.config
         edges = {(k, k - 1): (self.leg_var_m[k - 1] + 1e-12, self.leg_var_deg[k - 1] + 1e-12) for k in range(1, self.n)}
-        for r in self.kept():  # a registered chain pair replaces its leg
-            edges[(r.source_idx, r.target_idx)] = (c.registered_sigma_m ** 2, c.registered_sigma_deg ** 2)
+        for r in self.kept():  # a registered pair replaces its leg; along open axes it knows what its start did
+            open_var = (r.start_sigma_m or 0.0) ** 2 if r.open_axes else 0.0
+            edges[(r.source_idx, r.target_idx)] = (c.registered_sigma_m ** 2 + open_var, c.registered_sigma_deg ** 2)
         keys = list(edges)
         rows, cols = [k[0] for k in keys], [k[1] for k in keys]
         out = []
@@ -103,14 +105,17 @@ class Registration:
             out.append(dijkstra(g, directed=False))
         return out[0], out[1]
 
-    def gate(self, s: int, t: int, var_m: np.ndarray, var_deg: np.ndarray, poses: dict) -> tuple[float, float]:
-        """The least gate plus 3 sigma of the start's uncertainty; a rotation error turns the lever arm
-        between the two scans."""
-        c = self.config
+    def start_sigma(self, s: int, t: int, var_m: np.ndarray, var_deg: np.ndarray, poses: dict) -> tuple[float, float]:
+        """Sigma (m, deg) of the start of pair (s, t); a rotation error turns the lever arm between the two
+        scans."""
         d = float(np.linalg.norm(poses[s][:3, 3] - poses[t][:3, 3]))
         sigma_deg = float(np.sqrt(var_deg[s, t]))
-        sigma_m = float(np.sqrt(var_m[s, t] + (d * np.radians(sigma_deg)) ** 2))
-        return c.gate_translation_m + 3 * sigma_m, c.gate_rotation_deg + 3 * sigma_deg
+        return float(np.sqrt(var_m[s, t] + (d * np.radians(sigma_deg)) ** 2)), sigma_deg
+
+    def gate(self, s: int, t: int, var_m: np.ndarray, var_deg: np.ndarray, poses: dict) -> tuple[float, float]:
+        """The least gate plus 3 sigma of the start's uncertainty."""
+        sigma_m, sigma_deg = self.start_sigma(s, t, var_m, var_deg, poses)
+        return self.config.gate_translation_m + 3 * sigma_m, self.config.gate_rotation_deg + 3 * sigma_deg
 
     # ---------------------------------------------------------------- the graph
 
@@ -134,17 +139,7 @@ class Registration:
 
     def connected(self) -> list[int]:
         """The scans connected to scan 0 through kept pairs."""
-        adj = {k: set() for k in range(self.n)}
-        for r in self.kept():
-            adj[r.source_idx].add(r.target_idx)
-            adj[r.target_idx].add(r.source_idx)
-        seen, todo = {0}, [0]
-        while todo:
-            a = todo.pop()
-            for b in adj[a] - seen:
-                seen.add(b)
-                todo.append(b)
-        return sorted(seen)
+        return reached(self.n, self.kept())
 
     def final(self) -> tuple[dict[int, np.ndarray], list[int]]:
         """The final graph: the connected scans over their kept pairs alone, until the cycle check
@@ -156,6 +151,20 @@ class Registration:
                              self.gravity, self.graph_stats)
             if len(self.kept()) == n_kept:
                 return poses, nodes
+
+
+def reached(n: int, pairs: list[PairRecord]) -> list[int]:
+    """The scans (of ``n``) that ``pairs`` join to scan 0, sorted."""
+    adj: dict[int, set[int]] = {k: set() for k in range(n)}
+    for r in pairs:
+        adj[r.source_idx].add(r.target_idx)
+        adj[r.target_idx].add(r.source_idx)
+    seen, todo = {0}, [0]
+    while todo:
+        for b in adj[todo.pop()] - seen:
+            seen.add(b)
+            todo.append(b)
+    return sorted(seen)
 
 
 def register_all(ids: list[str], priors: list[np.ndarray], driven_m: list[float], drift: Drift,
@@ -183,6 +192,8 @@ def register_all(ids: list[str], priors: list[np.ndarray], driven_m: list[float]
                          prior_distance_m=float(np.linalg.norm(start[:3, 3])),
                          line_of_sight=line_of_sight(priors[k][:2, 3], priors[k - 1][:2, 3]), round=0)
         gate = reg.gate(k, k - 1, var_m, var_deg, reg.poses) if trust_priors else None
+        if trust_priors:
+            rec.start_sigma_m = reg.start_sigma(k, k - 1, var_m, var_deg, reg.poses)[0]
         jobs.append((rec, start, gate, True))
     _run(reg, jobs, run_pairs)
     reg.compose()
@@ -211,7 +222,9 @@ def register_all(ids: list[str], priors: list[np.ndarray], driven_m: list[float]
                     continue
                 d = float(np.linalg.norm(pos[s] - pos[t]))
                 rec = PairRecord(s, t, ids[s], ids[t], consecutive=(s - t == 1), prior_distance_m=d,
-                                 line_of_sight=los, round=rnd)
+                                 line_of_sight=los, round=rnd,
+                                 start_sigma_m=reg.start_sigma(s, t, var_m, var_deg, reg.poses)[0] if trust_priors
+                                 else None)
                 jobs.append((rec, start, gate, bool(hop.within(np.linalg.norm(pos[s, :2] - pos[t, :2]), max_hop_m))))
         if not jobs:
             break

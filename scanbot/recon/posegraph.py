@@ -1,7 +1,8 @@
 """Pose graph over the registered pairs, optimised with Open3D (Levenberg-Marquardt), and the cycle check.
 
 Nodes hold world_from_cam; an edge (s, t) holds target_from_source. Registered pairs are edges with the
-information matrix of their ICP; where the tour's chain has no registered pair, a "prior edge" carries the
+information matrix of their ICP (none along a pair's open axes, which a second edge with the odometry's
+sigma along them alone places: ``odometry_edge``); where the tour's chain has no registered pair, a "prior edge" carries the
 prior's relative motion with the information of its drift, so that every scan keeps a composed pose (and
 unconnected parts stay where the priors put them relative to the rest). Node ``nodes[0]`` keeps its
 yaw and position (and, without gravity, its tilt too). Open3D's line process is not used (every edge is
@@ -26,15 +27,33 @@ import numpy as np
 
 from scanbot.geometry import invert, rotation_angle_deg
 from scanbot.recon.config import ReconConfig
+from scanbot.recon.register import axes_of, source_axes
 
 PriorEdge = tuple[int, int, np.ndarray, np.ndarray]
 """(source, target, target_from_source, 6 x 6 information) of a prior edge."""
 
 
 def residual(r, poses: dict[int, np.ndarray]) -> tuple[float, float]:
-    """How far an edge disagrees with the poses: metres and degrees of inv(T_edge) @ inv(P_t) @ P_s."""
+    """How far an edge disagrees with the poses: metres and degrees of inv(T_edge) @ inv(P_t) @ P_s (its
+    translation in the source frame; a pair's open axes, which it did not measure, left out)."""
     e = invert(np.asarray(r.target_from_source)) @ invert(poses[r.target_idx]) @ poses[r.source_idx]
-    return float(np.linalg.norm(e[:3, 3])), rotation_angle_deg(e[:3, :3])
+    d = e[:3, 3]
+    for a in source_axes(r.target_from_source, axes_of(r)):
+        d = d - a * float(a @ d)
+    return float(np.linalg.norm(d)), rotation_angle_deg(e[:3, :3])
+
+
+def odometry_edge(r, floor_m: float) -> PriorEdge | None:
+    """The edge that places a pair along its open axes: the pair's motion (which has the odometry's
+    along them) with the information 1 / sigma^2 of its start along them alone."""
+    axes = axes_of(r)
+    if not len(axes):
+        return None
+    info = np.zeros((6, 6))
+    s = max(float(r.start_sigma_m or 0.0), floor_m)
+    for a in source_axes(r.target_from_source, axes):
+        info[3:, 3:] += np.outer(a, a) / s ** 2
+    return r.source_idx, r.target_idx, np.asarray(r.target_from_source, dtype=float), info
 
 
 def prior_information(sigma_m: float, sigma_deg: float) -> np.ndarray:
@@ -225,7 +244,9 @@ def _optimise_once(init, nodes, records, prior_edges, config, gravity: Gravity, 
         info = (np.asarray(r.information) if r.information else np.eye(6)) * d[:, None] * d[None, :]
         graph.edges.append(reg.PoseGraphEdge(index[r.source_idx], index[r.target_idx],
                                              np.asarray(r.target_from_source), info, uncertain=False))
-    for s, t, rel, info in prior_edges:
+    along = [odometry_edge(r, config.registered_sigma_m) for r in records
+             if r.accepted and not r.pruned and r.source_idx in index and r.target_idx in index]
+    for s, t, rel, info in list(prior_edges) + [e for e in along if e is not None]:
         if s in index and t in index:
             graph.edges.append(reg.PoseGraphEdge(index[s], index[t], rel, info, uncertain=False))
     if world:

@@ -27,6 +27,7 @@ from scanbot.executor import Executor, LocalExecutor
 from scanbot.plan import hop
 from scanbot.recon.clouds import CloudStore, cloud_from_images
 from scanbot.recon.config import ReconConfig
+from scanbot.recon.incremental import reached
 from scanbot.recon.register import PairRecord, register_pair
 
 log = logging.getLogger(__name__)
@@ -142,6 +143,7 @@ def verdict_of(records: list[PairRecord], ids: list[str], max_hop_m: float, conn
                 "no earlier scan was close enough to try"
             alone.append({"scan": ids[k], "why": why})
     seen = set(connected)
+    pinned = set(reached(n, [r for r in kept if not r.open_axes]))
     return {
         "all_connected": len(connected) == n and (rounds or not alone),
         "hop_rule_holds": not failed,
@@ -153,6 +155,9 @@ def verdict_of(records: list[PairRecord], ids: list[str], max_hop_m: float, conn
         "dropped_by_pose_graph": [{"source": r.source_id, "target": r.target_id, "residual_m": r.residual_m,
                                    "residual_deg": r.residual_deg} for r in records if r.pruned],
         "n_pairs_kept": len(kept),
+        "open_axis_pairs": [{"source": r.source_id, "target": r.target_id, "axes": len(r.open_axes),
+                             "sigma_m": round(float(r.start_sigma_m or 0.0), 4)} for r in kept if r.open_axes],
+        "placed_by_odometry": [ids[k] for k in sorted(seen - pinned)],
         "max_hop_m": max_hop_m,
         "from": "the final pose graph",
     }

@@ -35,7 +35,9 @@ class PairRecord:
     information: list = field(default_factory=list)
     accepted: bool = False
     reason: str = ""
-    method: str = ""          # "icp" | "features+icp" | "fpfh+icp", "+features" when features pinned a direction
+    method: str = ""
+    """The start ("icp": the prior, "features+icp", "fpfh+icp"), then what placed the degenerate directions:
+    "+features", "+colour", or "+odometry" (nothing did: ``open_axes``)."""
     deviation_from_prior_m: float = 0.0
     deviation_from_prior_deg: float = 0.0
     free_space: float = 0.0
@@ -50,6 +52,13 @@ class PairRecord:
     residual_deg: float | None = None
     """Disagreement with the final pose graph (accepted pairs)."""
     degenerate_directions: int = 0  # motions the geometry could not pin down (kept from the prior)
+    open_axes: list = field(default_factory=list)
+    """Unit translation directions (rows, in the target's camera frame) that nothing in the two scans
+    placed (blank surfaces, the same all along them): the pair keeps the start's motion along them and
+    the pose graph takes them from the tour's odometry (``start_sigma_m``), not from ICP."""
+    start_sigma_m: float | None = None
+    """Sigma of the start's translation: the drift of the tour's legs and the kept pairs between the two
+    scans (None: the start is not the odometry's, e.g. visual priors, and no direction may be left to it)."""
     noise_scale: float = 1.0
     """How much the pair's tolerances grew with its depth noise (register.pair_gates)."""
     time_s: float = 0.0
@@ -163,10 +172,39 @@ def keep_constrained(t: np.ndarray, prior: np.ndarray, source: dict, target: dic
     good = ev > ratio * ev.max()
     if good.all():
         return t, np.zeros((0, 3))
-    kept = t.copy()
-    step = t[:3, 3] - (t[:3, :3] @ np.linalg.inv(prior[:3, :3]) @ prior[:3, 3])   # translation moved by ICP
-    kept[:3, 3] -= vec[:, ~good] @ (vec[:, ~good].T @ step)
-    return kept, vec[:, ~good].T
+    axes = vec[:, ~good].T
+    return along_start(t, prior, axes), axes
+
+
+def axes_of(record: PairRecord) -> np.ndarray:
+    """The pair's open axes, (k, 3) unit rows in the target frame."""
+    return np.asarray(record.open_axes, dtype=float).reshape(-1, 3)
+
+
+def source_axes(target_from_source, axes: np.ndarray) -> np.ndarray:
+    """Directions given in the target frame, in the source's (where the pose graph's residual is)."""
+    return axes @ np.asarray(target_from_source, dtype=float)[:3, :3]
+
+
+def open_axes_removed(info: np.ndarray, target_from_source, axes: np.ndarray) -> np.ndarray:
+    """A pair's 6 x 6 information (rotation, then translation, the residual in the source frame) that
+    says nothing about translation along ``axes`` (target frame)."""
+    if not len(axes):
+        return info
+    p = np.eye(6)
+    for a in source_axes(target_from_source, axes):
+        u = np.concatenate([np.zeros(3), a])
+        p -= np.outer(u, u)
+    return p @ info @ p
+
+
+def along_start(t: np.ndarray, start: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """``t`` (target_from_source) with its translation along ``axes`` (unit rows, target frame) put back
+    where ``start`` had it, for the rotation of ``t``."""
+    out = t.copy()
+    step = t[:3, 3] - (t[:3, :3] @ np.linalg.inv(start[:3, :3]) @ start[:3, 3])   # translation moved since start
+    out[:3, 3] -= axes.T @ (axes @ step)
+    return out
 
 
 def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, gates: PairGates,
@@ -394,6 +432,15 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
             method += "+features"
         elif colour:
             method += "+colour"
+        elif config.open_axes_from_odometry and method == "icp" and record.start_sigma_m is not None:
+            # nothing in the two scans says where along these directions they lie: the surfaces are the
+            # same all along them, so the model does not depend on it; the pair keeps what it measured
+            # and the odometry it started from places it along them (posegraph: an edge along them alone)
+            t = along_start(t, init, axes)
+            ok, why, m = judge(t)
+            if ok:
+                record.open_axes = axes.tolist()
+                method += "+odometry"
         elif not textured:
             ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s) and the surfaces are blank "
                               "(no texture for colour ICP, no verified features)")
@@ -411,6 +458,6 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
     if ok:
         # J^T J of the correspondences over the noise variance: an information comparable with the priors'
         info = reg.get_information_matrix(src, tgt, gates.icp_max_distances_m[-1], o3d.core.Tensor(t)).numpy()
-        record.information = (info / max(gates.sigma_m, 0.005) ** 2).tolist()
+        record.information = open_axes_removed(info / max(gates.sigma_m, 0.005) ** 2, t, axes_of(record)).tolist()
     record.time_s = time.perf_counter() - t0
     return record

@@ -283,6 +283,12 @@ def to_html(doc: dict, images: dict[str, str]) -> str:
                          + "".join(f"<li>{html.escape(a['source'])} – {html.escape(a['target'])}: residual "
                                    f"{100 * a['residual_m']:.1f} cm / {a['residual_deg']:.2f} deg</li>"
                                    for a in v["dropped_by_pose_graph"]) + "</ul>")
+        if v.get("placed_by_odometry"):
+            parts.append("<p>Scans placed by the odometry alone along a direction no pair measured (blank "
+                         "surfaces, the same all along it: a corridor's axis): "
+                         + html.escape(", ".join(v["placed_by_odometry"])) + ". Pairs: " + ", ".join(
+                             f"{html.escape(a['source'])} – {html.escape(a['target'])} ({a['axes']} direction(s), "
+                             f"odometry sigma {100 * a['sigma_m']:.1f} cm)" for a in v["open_axis_pairs"]) + ".</p>")
         if v["hop_pairs_rejected"]:
             parts.append("<p>Pairs within the hop limit that did not register:</p><ul>" + "".join(
                 f"<li>{html.escape(a['source'])} – {html.escape(a['target'])} ({a['distance_m']:.2f} m): "
