@@ -370,3 +370,19 @@ def test_a_map_that_cleaning_empties_says_so():
     from scanbot.errors import PlanError
     with pytest.raises(PlanError, match="--no-clean"):
         plan(box_room(3.0, 0.2, 0.05), PlanConfig())
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_glimpses_skip_only_cells_that_cannot_be_glimpses(seed):
+    # the kernel traces only free cells within range of an open cell or the image's edge; tracing every
+    # free cell must give the same answer on a noisy floor (spray fans, grey walls, speckle)
+    from scanbot.plan.clean import GLIMPSE_RAYS, _glimpses, glimpses
+    from scipy import ndimage
+    g = robot_noise(office_floor(12.0, 8.0, resolution_m=0.05, seed=seed), seed=seed)
+    free, occ, unk = g.free, g.occupied, g.unknown
+    fast = glimpses(free, occ, unk, 40.0)
+    wall = occ | (unk & ndimage.binary_dilation(occ, structure=np.ones((3, 3), dtype=bool)))
+    ang = np.arange(GLIMPSE_RAYS) * (2 * np.pi / GLIMPSE_RAYS)
+    every = _glimpses(free, free, wall, np.cos(ang), np.sin(ang), 40.0)
+    assert every.any()                                             # the floor has fans to find
+    np.testing.assert_array_equal(fast, every)

@@ -99,19 +99,27 @@ def glimpses(free: np.ndarray, occupied: np.ndarray, unknown: np.ndarray, range_
     drawn grey with black in it, as probability maps draw walls), is a wall; other unknown is open.
     A ray that stays in free space decides nothing. Cells outside the image are open."""
     wall = occupied | (unknown & ndimage.binary_dilation(occupied, structure=np.ones((3, 3), dtype=bool)))
+    # a ray ends open in a cell that is neither free nor wall, or off the image, and (stepping half a
+    # cell) always right after a free cell: in an 8-neighbour of a free cell. A free cell farther than
+    # the range (plus a cell's rounding) from every such end cannot be a glimpse, and is not traced
+    eight = np.ones((3, 3), dtype=bool)
+    free_p = np.pad(free, 1, constant_values=False)
+    ends = ndimage.binary_dilation(free_p, structure=eight) & np.pad(~free & ~wall, 1, constant_values=True)
+    near_open = ndimage.distance_transform_edt(~ends)[1:-1, 1:-1] <= range_cells + 2.0 if ends.any() \
+        else np.zeros_like(free)
     ang = np.arange(GLIMPSE_RAYS) * (2 * np.pi / GLIMPSE_RAYS)
-    return _glimpses(free, wall, np.cos(ang), np.sin(ang), float(range_cells))
+    return _glimpses(free & near_open, free, wall, np.cos(ang), np.sin(ang), float(range_cells))
 
 
 @nb.njit(cache=True, parallel=True)
-def _glimpses(free, wall, cos, sin, range_cells):
+def _glimpses(todo, free, wall, cos, sin, range_cells):
     h, w = free.shape
     out = np.zeros((h, w), dtype=np.bool_)
     n_ray = cos.shape[0]
     steps = int(range_cells * 2.0)
     for y in nb.prange(h):
         for x in range(w):
-            if not free[y, x]:
+            if not todo[y, x]:
                 continue
             open_ = 0
             for k in range(n_ray):
