@@ -65,10 +65,14 @@ class Gaps:
     ceiling_z_m: float | None = None
     obstacles: np.ndarray | None = None  # (H, W) bool, target cells the mesh shows an obstacle on
     blind: list[str] = field(default_factory=list)
+    coverage_target: float = 1.0     # the plan's: the share of target cells the model must reconstruct
 
     @property
     def clean(self) -> bool:
-        return not (self.regions or self.wall_holes or self.unconnected or self.failed_hop_pairs)
+        """Nothing left to fix: every scan connected, every hop pair held, no hole in a wall, and the
+        plan's coverage target reconstructed (regions within its slack may stay, as the plan left them)."""
+        return not (self.wall_holes or self.unconnected or self.failed_hop_pairs) and \
+            self.coverage >= self.coverage_target - 1e-12
 
     @property
     def coverage(self) -> float:
@@ -83,6 +87,7 @@ class Gaps:
                 "coverage": {"target_cells": int(self.targets.sum()),
                              "reconstructed_cells": int((self.reconstructed & self.targets).sum()),
                              "reconstructed_share": round(self.coverage, 5),
+                             "target_share": self.coverage_target,
                              "unreconstructed_area_m2": round(float((self.targets & ~self.reconstructed).sum()) * a, 3),
                              "min_area_m2": self.min_area_m2, "regions": self.regions,
                              "obstacle_cells": int(self.obstacles.sum()) if self.obstacles is not None else 0},
@@ -201,7 +206,8 @@ def find_gaps(plan_doc: dict, registration: dict, poses_doc: dict, mesh_vertices
                              "bbox_xy_m": r["bbox_xy_m"]} for r, _ in holes], hole_cells=hole_cells,
                 components=comps, unconnected=list(verdict.get("not_connected", [])),
                 failed_hop_pairs=failed, floor_z_m=floor_z,
-                min_area_m2=config.min_gain_m2, ceiling_z_m=ceiling, obstacles=obstacles, blind=blind)
+                min_area_m2=config.min_gain_m2, ceiling_z_m=ceiling, obstacles=obstacles, blind=blind,
+                coverage_target=config.coverage)
 
 
 def _floor_height(v: np.ndarray, camera_z: float) -> float:

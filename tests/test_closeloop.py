@@ -117,6 +117,23 @@ def test_a_room_no_scan_saw_gets_a_viewpoint_that_sees_it(tmp_path):
     seen = seen_cells(gaps.grid, room_b, cells, CFG.plan.scan_range_m)
     assert seen.sum() > 0.95 * room_b.sum()
     assert rp.plan.stats["round"]["hop_violations"] == 0  # each new one in sight and reach of an earlier scan
+    assert 1 <= rp.plan.stats["round"]["cover_lower_bound"] <= len(rp.cover)  # a bound, never above a cover
+
+
+def test_gaps_are_clean_once_the_coverage_target_is_reconstructed():
+    """A piece of floor within the plan's coverage slack is left, as the first plan leaves it; below the
+    target, or with a scan not connected, the gaps are not clean."""
+    from scanbot.gaps import Gaps
+    grid = box_room(4.0, 3.0, resolution_m=0.05)
+    targets = grid.free.copy()
+    rec = targets.copy()
+    iy, ix = np.nonzero(targets)
+    rec[iy[:20], ix[:20]] = False                                  # 20 cells of floor, in one piece
+    share = rec.sum() / targets.sum()
+    region = [{"cells": 20, "area_m2": 0.05}]
+    assert Gaps(grid, targets, rec, regions=region, coverage_target=share - 1e-6).clean
+    assert not Gaps(grid, targets, rec, regions=region, coverage_target=min(1.0, share + 1e-3)).clean
+    assert not Gaps(grid, targets, rec, coverage_target=share - 1e-6, unconnected=["scan_003"]).clean
 
 
 def test_a_clean_run_has_no_gaps_and_no_round(tmp_path, capsys):

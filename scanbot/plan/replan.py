@@ -9,7 +9,8 @@ Given the gaps of the last reconstruction (scanbot/gaps.py), propose the fewest 
 2. **see** the target cells the mesh does not reach: a greedy set cover over the drivable lattice of the
    unreconstructed regions (minus what the linked scans will add), every new viewpoint linked by the
    hop rule to a registered scan or an earlier new one (relays where none is), at least the plan's
-   minimum gain each.
+   minimum gain each, until the plan's coverage target is reached (the rest is the plan's slack, as in
+   the first plan); with a proven lower bound on the viewpoints that takes (``cover_lower_bound``).
 
 The new viewpoints follow the tour from the robot's last position, in the order that keeps the hop rule
 with respect to the scans already registered. The result is a plan of every viewpoint so far (the old
@@ -140,15 +141,22 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
                              "see; more scans there would not register either")
         targets &= ~blank
     gap_cells = int(gaps.uncovered.sum())
-    cover = _cover(rule, grid, seeing, cand, targets, np.vstack([old_cells[anchors]] + ([np.array(new)] if new else [])))
+    # enough: what the plan's coverage target still needs once the linked scans are in (the rest of the
+    # unreconstructed floor is the plan's slack, as in the first plan)
+    need = math.ceil(config.coverage * int(gaps.targets.sum()) - 1e-9)
+    expected_before = int(((gaps.reconstructed | seen_later.reshape(targets.shape)) & gaps.targets).sum())
+    cover, bound = _cover(rule, grid, seeing, cand, targets,
+                          np.vstack([old_cells[anchors]] + ([np.array(new)] if new else [])), need - expected_before)
     first_cover = len(new)
     for c in cover:
         new.append(c)
-    expected = int(gap_cells - (targets.sum() - _seen_by(kernel, targets, cover)))
-    if targets.sum() - _seen_by(kernel, targets, cover) > 0:
-        left = (targets.sum() - _seen_by(kernel, targets, cover)) * res * res
+    seen_new = _seen_by(kernel, targets, cover)
+    expected = int(gap_cells - (targets.sum() - seen_new))
+    if seen_new < need - expected_before:
+        left = (targets.sum() - seen_new) * res * res
         unfixable.append(f"{left:.2f} m2 of the unreconstructed floor no drivable position linked to the "
-                         f"registered scans sees in pieces of {config.min_gain_m2:g} m2 or more")
+                         f"registered scans sees in pieces of {config.min_gain_m2:g} m2 or more (the coverage "
+                         f"target needs {(need - expected_before - seen_new) * res * res:.2f} m2 more)")
     if not new:  # say what is left that no scan is planned for
         inside = [f for f in gaps.failed_hop_pairs if f["source"] in gaps.components[0] and f["target"] in gaps.components[0]] \
             if gaps.components else []
@@ -163,7 +171,7 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
     plan = _round_plan(grid, region, config, plan_doc, new, kinds, t0,
                        {**(plan_doc.get("stats") or {}),
                         "round": {"first_new": n_old, "link_viewpoints": len(link), "reach_m": reach,
-                                  "cover_viewpoints": len(cover), "gap_cells": gap_cells,
+                                  "cover_viewpoints": len(cover), "cover_lower_bound": bound, "gap_cells": gap_cells,
                                   "expected_cells": expected, "unfixable": unfixable}})
     # the hop rule of the round: every new viewpoint linked to a registered scan or an earlier new one
     registered = old_cells[comps[0]] if comps else old_cells[:1]
@@ -289,15 +297,19 @@ def _link_chain(rule: HopRule, cand, old_cells, anchors, comp, new, max_hop_m) -
     return None
 
 
-def _cover(rule: HopRule, grid, config, cand: np.ndarray, targets: np.ndarray, anchors: np.ndarray) -> list[np.ndarray]:
+def _cover(rule: HopRule, grid, config, cand: np.ndarray, targets: np.ndarray, anchors: np.ndarray,
+           enough: int) -> tuple[list[np.ndarray], int]:
     """Greedy: the candidate linked to an anchor that newly sees the most targets (at least the minimum
-    gain), again and again; when only candidates out of reach see enough, the linked candidate nearest
-    to the best of them is added as a relay (while the relays get nearer to it)."""
+    gain), again and again, until ``enough`` of them are seen; when only candidates out of reach see
+    enough, the linked candidate nearest to the best of them is added as a relay (while the relays get
+    nearer to it). Returns the viewpoints and a proven lower bound on how many candidates it takes to
+    see as many targets as they see (plan/bound.py: 0 when there is nothing to see)."""
+    from scanbot.plan.bound import lower_bound
     from scanbot.plan.visibility import add_counts, transpose_sets
 
     res = grid.resolution_m
-    if not targets.any() or not len(cand):
-        return []
+    if not targets.any() or not len(cand) or enough <= 0:
+        return [], 0
     S = VisibilityKernel(grid.free, targets, config.scan_range_m / res).sets(cand[:, 0], cand[:, 1])
     seers = transpose_sets(S)
     gain = np.diff(S.indptr).astype(np.int64)
@@ -316,7 +328,8 @@ def _cover(rule: HopRule, grid, config, cand: np.ndarray, targets: np.ndarray, a
     link_to(anchors)
     chosen: list[np.ndarray] = []
     goal, goal_d = -1, np.inf
-    while True:
+    n_seen = 0
+    while n_seen < enough:
         worth = (gain >= min_gain) & ~used
         ok = linked & worth
         if ok.any():
@@ -340,10 +353,11 @@ def _cover(rule: HopRule, grid, config, cand: np.ndarray, targets: np.ndarray, a
         cells = S.indices[S.indptr[k]:S.indptr[k + 1]]
         fresh = cells[~covered[cells]]
         covered[fresh] = True
+        n_seen += len(fresh)
         if len(fresh):
             add_counts(gain, seers.indptr, seers.indices, fresh, -1)
         link_to(cand[k])
-    return chosen
+    return chosen, lower_bound(S, targets.ravel(), min(n_seen, enough), seers)[0]
 
 
 def save_round_figure(gaps, rp: RoundPlan, registered_xy: np.ndarray, path: Path) -> Path:
