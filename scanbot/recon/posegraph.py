@@ -2,14 +2,14 @@
 
 Nodes hold world_from_cam; an edge (s, t) holds target_from_source. Registered pairs are edges with the
 information matrix of their ICP (none along a pair's open axes, which a second edge with the odometry's
-sigma along them alone places: ``odometry_edge``); where the tour's chain has no registered pair, a "prior edge" carries the
-prior's relative motion with the information of its drift, so that every scan keeps a composed pose (and
-unconnected parts stay where the priors put them relative to the rest). Node ``nodes[0]`` keeps its
-yaw and position (and, without gravity, its tilt too). Open3D's line process is not used (every edge is
-certain): instead, after optimising, the registered pair that the cycle check blames (``_prune``: the
-residuals with each pair's own pull on the graph taken out) is dropped (``record.pruned``, with the
-residual in its reason) and the graph is optimised again, until every pair agrees: a pair whose
-cycles contradict the rest is rejected by name.
+sigma along them alone places: ``odometry_edge``); where the tour's chain has no registered pair, a
+"prior edge" carries the prior's relative motion with the information of its drift, so that every scan
+keeps a composed pose (and unconnected parts stay where the priors put them relative to the rest). Node
+``nodes[0]`` keeps its yaw and position (and, without gravity, its tilt too). Open3D's line process is
+not used (every edge is certain): instead, after optimising, the registered pair that the cycle check
+blames (``_prune``: the residuals with each pair's own pull on the graph taken out) is dropped
+(``record.pruned``, with the residual in its reason) and the graph is optimised again, until every pair
+agrees: a pair whose cycles contradict the rest is rejected by name.
 
 Gravity: a scan whose cloud measured its up direction (``clouds.up_direction``) gets an edge to a
 world node that holds only its tilt: the measurement is its own pose turned level (the least turn
