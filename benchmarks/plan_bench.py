@@ -2,8 +2,9 @@
 
     .venv/bin/python benchmarks/plan_bench.py [--maps DIR] [--no-large] [--no-real] [--seeds N]
 
-Every map runs in a fresh child process that first warms up (numba loads its compiled kernels) on a
-tiny room, so "plan s" is the planner's own time and "peak MB" the child's peak resident memory. All
+Every map runs in a fresh child process that first warms up on a small floor of rooms (numba loads its
+compiled kernels, and the libraries a plan imports when it first needs them, OR-tools for the tour, are
+imported), so "plan s" is the planner's own time and "peak MB" the child's peak resident memory. All
 runs use the defaults a user gets (`PlanConfig()`: cleaning on, minimum gain 0.25 m2).
 
 1. The paper's six maps. Targets: coverage >= 99 %, no hop violations, viewpoints <= the paper's,
@@ -75,9 +76,12 @@ def child(spec: dict) -> dict:
 
     from scanbot.plan.config import PlanConfig
     from scanbot.plan.planner import plan
-    from scanbot.synthetic import box_room
+    from scanbot.synthetic import office_floor
 
-    plan(box_room(3.0, 2.0, 0.1), PlanConfig())  # warm-up: load the compiled kernels
+    # warm-up: load the compiled kernels and the libraries a plan imports when it first needs them (a
+    # floor of rooms: tour, detours and relays; a box room needs no tour and left OR-tools' import, 0.2-0.3
+    # s, to the first map's time)
+    plan(office_floor(8.0, 6.0, resolution_m=0.1, seed=0), PlanConfig())
     grid = make_grid(spec)
     cfg = PlanConfig(**spec.get("config", {}))
     t0 = time.perf_counter()
