@@ -339,8 +339,8 @@ CLOSE_LOOP_SCENES = ("plain-corridor", "cabinets", "short-reach")
 """The scenes of ``scanbot bench --close-loop``, each made so that the first plan must fail:
 
 * ``plain-corridor``: a straight corridor 23 m x 1.6 m without doors, extruded with flat colours: blank
-  walls leave its axis to nothing (an L of corridors with rooms off it registers: doorways and corners
-  pin the axis);
+  walls leave its axis to nothing but the odometry (recon's ``open_axes_from_odometry``; without it the
+  chain falls apart, and closer scans would be as blind along the axis);
 * ``cabinets``: the bundled office map, but the scene holds eight cabinets 1.9 m tall the map does not
   show (map and 3D disagree: views blocked, a scan planned where a cabinet stands);
 * ``short-reach``: the bundled office map, but the scanner's range reaches 2.2 m (the floor only
