@@ -469,9 +469,9 @@ def _print_recon_summary(rec) -> None:
                      f"/ {a['residual_deg']:.2f} deg")
     if v.get("placed_by_odometry"):
         worst = max(a["sigma_m"] for a in v["open_axis_pairs"])
-        lines.append(f"  odometry     {len(v['open_axis_pairs'])} pairs of blank surfaces measured no position along "
-                     f"them (sigma up to {100 * worst:.1f} cm per pair from the odometry); placed along them by "
-                     f"the odometry alone: {', '.join(v['placed_by_odometry'][:20])}")
+        lines.append(f"  odometry     {len(v['open_axis_pairs'])} pair(s) measured nothing along a blank axis (a "
+                     f"corridor's; odometry sigma up to {100 * worst:.1f} cm per pair); placed along it by the "
+                     f"odometry alone: {', '.join(v['placed_by_odometry'][:20])}")
     if v["not_connected"]:
         lines.append(f"  left out of the mesh: {', '.join(v['not_connected'][:20])}")
     lines.append("  timings      " + ", ".join(f"{k[:-2]} {t:.1f} s" for k, t in rec.timings.items()))

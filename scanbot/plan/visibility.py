@@ -263,8 +263,8 @@ class VisibilityKernel:
         cand_flat_p = (cand_iy + self.pad) * self._wp + (cand_ix + self.pad)
         n_cand = len(cand_ix)
         counts = np.zeros(n_cand, dtype=np.int64)
-        # one buffer sized for every offset of every candidate: only the pages written are ever touched
-        # (the kernel's page faults and a concatenating copy were a third of a plan's time)
+        # one buffer sized for every offset of every candidate: only the pages written are ever touched,
+        # and no chunk's indices are copied again (140 MB on the paper's room map)
         indices = np.empty(n_cand * len(self._off_delta), dtype=np.int32)
         n = 0
         buf = np.empty((min(chunk, max(n_cand, 1)), len(self._off_delta)), dtype=np.bool_)
@@ -283,7 +283,7 @@ class VisibilityKernel:
                 progress(len(cnt))
         indptr = np.zeros(n_cand + 1, dtype=np.int64)
         np.cumsum(counts, out=indptr[1:])
-        return sparse.csr_matrix((_TRUE(n), indices[:n], indptr), shape=(n_cand, h * w))
+        return sparse.csr_matrix((_all_true(n), indices[:n], indptr), shape=(n_cand, h * w))
 
     def seen(self, cand_ix, cand_iy) -> np.ndarray:
         """Flat indices of the targets seen from a single cell (or the union over several)."""
@@ -340,9 +340,9 @@ def _transpose(indptr, indices, n_cols, n_parts):
 def transpose_sets(S: sparse.csr_matrix) -> sparse.csr_matrix:
     """S transposed, as CSR (who sees each cell): scipy's S.T.tocsr() without its copies, compiled."""
     indptr, indices = _transpose(S.indptr, S.indices, S.shape[1], max(1, nb.get_num_threads()))
-    return sparse.csr_matrix((_TRUE(len(indices)), indices, indptr), shape=(S.shape[1], S.shape[0]))
+    return sparse.csr_matrix((_all_true(len(indices)), indices, indptr), shape=(S.shape[1], S.shape[0]))
 
 
-def _TRUE(n: int) -> np.ndarray:
+def _all_true(n: int) -> np.ndarray:
     """The data of a boolean CSR whose entries are all True: one True seen n times (read-only, no memory)."""
     return np.broadcast_to(np.True_, (n,))
