@@ -530,7 +530,7 @@ def _print_run_summary(run: Path, rep: dict) -> None:
                         else r.get("stopped", "")))
     g = rep.get("gaps")
     if g is not None:
-        lines.append(f"  gaps         {'none' if g['clean'] else 'left'}: {len(g['unconnected'])} scan(s) not connected, "
+        lines.append(f"  gaps         {'none to fix' if g['clean'] else 'left'}: {len(g['unconnected'])} scan(s) not connected, "
                      f"{100 * g['target_cells_reconstructed']:.1f} % of target cells reconstructed, "
                      f"{g['unreconstructed_regions']} region(s) and {g['wall_holes']} wall hole(s) left")
     final = Path(rep.get("final", run))

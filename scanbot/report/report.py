@@ -330,7 +330,7 @@ def to_html(doc: dict, images: dict[str, str]) -> str:
     g = doc.get("gaps")
     if g is not None:
         parts.append("<h2>Gaps</h2>")
-        parts.append(f"<p class='{'ok' if g['clean'] else 'bad'}'><b>{'No gaps' if g['clean'] else 'Gaps left'}</b>: "
+        parts.append(f"<p class='{'ok' if g['clean'] else 'bad'}'><b>{'No gaps to fix' if g['clean'] else 'Gaps left'}</b>: "
                      f"{len(g['unconnected'])} scan(s) not connected, {g['failed_hop_pairs']} pair(s) within the hop "
                      f"limit failed, {100 * g['target_cells_reconstructed']:.1f} % of the target cells reconstructed "
                      f"({g['unreconstructed_regions']} region(s), {g['unreconstructed_area_m2']:.2f} m2, worth a scan "
