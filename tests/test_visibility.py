@@ -87,3 +87,15 @@ def test_visible_sets_equal_brute_force_on_a_cluttered_map(rng):
                             ty.astype(np.int64))
         want = set((ty[ok] * w + tx[ok]).tolist())
         assert set(sets[n].indices.tolist()) == want
+
+
+def test_visible_sets_are_the_same_in_any_chunking(rng):
+    # the chunks write into one buffer one after another: 7 candidates at a time gives the sets of one go
+    clear = rng.random((50, 60)) > 0.1
+    target = clear & (rng.random((50, 60)) > 0.3)
+    iy, ix = np.nonzero(clear)
+    kernel = VisibilityKernel(clear, target, 8.0)
+    one, chunked = kernel.sets(ix, iy), kernel.sets(ix, iy, chunk=7)
+    assert one.nnz > 0 and one.shape == chunked.shape
+    np.testing.assert_array_equal(one.indptr, chunked.indptr)
+    np.testing.assert_array_equal(one.indices, chunked.indices)
