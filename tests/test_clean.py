@@ -47,7 +47,7 @@ def test_isolated_speck_becomes_free_and_a_small_obstacle_stays():
     occ[40:42, 60] = UNKNOWN                    # a grey speck of two
     occ[20:24, 50:54] = OCCUPIED                # 0.2 m x 0.2 m: a small obstacle (speck side 0.15 m)
     noisy = GridMap(occ, g.resolution_m)
-    c = clean_map(noisy, speck_m=0.15, sliver_m=0.3, range_m=2.0)
+    c = clean_map(noisy, speck_m=0.15, sliver_m=0.3, range_m=2.0, robot_radius_m=0.3)
     assert c.grid.free[30, 30] and c.grid.free[40:42, 60].all()
     assert c.grid.occupied[20:24, 50:54].all()
     assert c.made_free.sum() == 3
@@ -59,7 +59,7 @@ def test_grey_pixel_in_a_wall_stays_non_free():
     occ = g.occupancy.copy()
     wall_row = 6  # margin 6 cells, then the wall (2 cells) at rows 6, 7
     occ[wall_row + 1, 40] = UNKNOWN
-    c = clean_map(GridMap(occ, g.resolution_m), 0.15, 0.3, 2.0)
+    c = clean_map(GridMap(occ, g.resolution_m), 0.15, 0.3, 2.0, 0.3)
     assert not c.grid.free[wall_row + 1, 40]
 
 
@@ -70,7 +70,7 @@ def test_one_cell_gap_in_a_wall_is_closed():
     rows[5] = rows[5][:11] + "." + rows[5][12:]
     g = grid_from_rows(rows, res=0.1)
     assert free_component_of(g, 3, 5)[5, 18]
-    c = clean_map(g, 0.15, 0.3, 2.0)
+    c = clean_map(g, 0.15, 0.3, 2.0, 0.3)
     assert not c.grid.free[5, 11]
     assert not free_component_of(c.grid, 3, 5)[5, 18]
 
@@ -86,10 +86,72 @@ def test_a_speck_beside_a_door_jamb_is_speckle_and_the_door_stays_open():
     occ[door, x_wall:x_wall + 2] = FREE
     occ[h // 2 - 6, x_wall + 3] = OCCUPIED          # two cells (0.1 m) from the jamb, in the doorway
     noisy = GridMap(occ, 0.05)
-    c = clean_map(noisy, 0.15, 0.3, 2.0)
+    c = clean_map(noisy, 0.15, 0.3, 2.0, 0.3)
     assert c.grid.free[h // 2 - 6, x_wall + 3]
     region = find_region(c.grid, 0.3, None)
     assert region.drivable[h // 2, x_wall - 10] and region.drivable[h // 2, x_wall + 12]
+
+
+def _two_rooms_with_a_door(res=0.1):
+    """Two 3 m x 3 m rooms side by side at ``res``, a 0.9 m door in the wall between them:
+    (occupancy, door rows, the wall's first column)."""
+    g = box_room(6.2, 3.0, resolution_m=res)
+    occ = g.occupancy.copy()
+    h, w = occ.shape
+    x_wall = w // 2
+    occ[:, x_wall][occ[:, x_wall] == FREE] = OCCUPIED
+    door = slice(h // 2 - 4, h // 2 + 5)             # 9 cells = 0.9 m
+    occ[door, x_wall] = FREE
+    return occ, door, x_wall
+
+
+def test_specks_that_shut_a_doorway_are_freed_and_the_same_specks_in_open_floor_stay():
+    occ, door, x = _two_rooms_with_a_door()
+    y = (door.start + door.stop) // 2
+    specks = [(y - 1, x - 2), (y - 2, x - 3), (y, x + 1), (y + 1, x + 2), (y + 3, x)]  # three pieces, 5 cells
+    for c in specks:
+        occ[c] = OCCUPIED
+    g = GridMap(occ, 0.1)
+    # as drawn, the cluster (5 cells, more than the 2 x 2 speck square holds) shuts the door to the robot
+    raw = find_region(g, 0.3, (0.5, 1.5), quiet=True)
+    assert raw.n_regions == 2
+    c = clean_map(g, 0.15, 0.3, 2.0, 0.3)
+    assert all(c.made_free[s] for s in specks)
+    region = find_region(c.grid, 0.3, (0.5, 1.5))
+    assert region.n_regions == 1 and region.drivable[y, x + 10]
+    # the same cluster in the middle of a room joins nothing: it stays an obstacle
+    occ2, _, _ = _two_rooms_with_a_door()
+    for (sy, sx) in specks:
+        occ2[sy, sx - 12] = OCCUPIED
+    c2 = clean_map(GridMap(occ2, 0.1), 0.15, 0.3, 2.0, 0.3)
+    assert not any(c2.made_free[sy, sx - 12] for sy, sx in specks)
+
+
+def test_an_obstacle_wider_than_the_robot_in_a_doorway_stays():
+    occ, door, x = _two_rooms_with_a_door()
+    occ[door.start + 1:door.stop - 1, x + 1] = OCCUPIED   # 0.7 m across, one piece: no speckle
+    c = clean_map(GridMap(occ, 0.1), 0.15, 0.3, 2.0, 0.3)
+    assert not c.made_free[door.start + 1:door.stop - 1, x + 1].any()
+    assert find_region(c.grid, 0.3, (0.5, 1.5), quiet=True).n_regions == 2
+
+
+def test_space_behind_a_staircase_wall_is_no_target_of_the_floor():
+    # a room whose right side is a diagonal wall of single cells (8-connected only); beyond it, space
+    # the laser sprayed and closed with walls, which touches the floor only at the staircase's corners
+    occ = np.full((40, 60), OCCUPIED, dtype=np.int8)
+    occ[3:37, 3:56] = FREE
+    for k in range(35):
+        occ[2 + k, 20 + k] = OCCUPIED                       # the staircase: one cell per row and column
+    g = GridMap(occ, 0.1)
+    raw = find_region(g, 0.3, (0.8, 0.8), quiet=True)
+    assert raw.region_targets[5, 50]                        # on the raw map, beyond the wall is a target
+    c = clean_map(g, 0.15, 0.3, 2.0, 0.3)
+    region = find_region(c.grid, 0.3, (0.8, 0.8))
+    assert not region.region_targets[5, 50] and region.region_targets[30, 8]
+    steps = np.zeros_like(g.free)
+    for k in range(35):
+        steps[2 + k, 19 + k:22 + k] = True                 # the staircase's cells and their two sides
+    assert (c.dropped & ~steps).sum() <= 8                  # elsewhere only the corners' single cells
 
 
 def test_spray_ray_through_a_gap_is_dropped_and_is_no_target():
@@ -102,7 +164,7 @@ def test_spray_ray_through_a_gap_is_dropped_and_is_no_target():
     noisy = GridMap(occ, 0.05)
     raw_region = find_region(noisy, 0.3, None)
     assert raw_region.region_targets[y, w - 5]  # the ray is a target on the raw map
-    c = clean_map(noisy, 0.15, 0.3, 2.0)
+    c = clean_map(noisy, 0.15, 0.3, 2.0, 0.3)
     region = find_region(c.grid, 0.3, None)
     assert not region.region_targets[y, x_wall + 1:].any()
     assert c.dropped[y, x_wall + 1:].all()
@@ -126,7 +188,7 @@ def _room_with_a_fan(res=0.05):
 
 def test_a_spray_fan_beyond_a_door_is_a_glimpse_and_no_target():
     g, x_wall = _room_with_a_fan()
-    c = clean_map(g, 0.15, 0.3, 2.0)
+    c = clean_map(g, 0.15, 0.3, 2.0, 0.3)
     region = find_region(c.grid, 0.3, None)
     beyond = np.zeros_like(g.free)
     beyond[:, x_wall + 30:] = True                                 # 1.5 m and more beyond the wall
@@ -148,7 +210,7 @@ def test_a_room_behind_a_door_whose_walls_the_laser_drew_is_no_glimpse():
     from scipy import ndimage
     rim = ndimage.binary_dilation(free & beyond, iterations=2) & ~free & beyond
     occ[rim] = OCCUPIED
-    c = clean_map(GridMap(occ, 0.05), 0.15, 0.3, 2.0)
+    c = clean_map(GridMap(occ, 0.05), 0.15, 0.3, 2.0, 0.3)
     assert not c.glimpsed.any()
 
 
@@ -158,7 +220,7 @@ def test_a_room_whose_walls_are_drawn_grey_with_black_in_them_keeps_its_floor(rn
     occ = g.occupancy.copy()
     wall = occ == OCCUPIED
     occ[wall & (rng.random(occ.shape) < 0.67)] = UNKNOWN
-    c = clean_map(GridMap(occ, 0.05), 0.15, 0.3, 2.0)
+    c = clean_map(GridMap(occ, 0.05), 0.15, 0.3, 2.0, 0.3)
     assert not c.glimpsed.any()
 
 
@@ -170,13 +232,13 @@ def test_floor_beside_one_straight_frontier_is_no_glimpse():
     x_wall = w - 20 - 2                                            # the right wall (2 cells) inside the margin
     occ[:, x_wall:x_wall + 2][occ[:, x_wall:x_wall + 2] == OCCUPIED] = UNKNOWN
     occ[22:h - 22, x_wall:x_wall + 2] = UNKNOWN
-    c = clean_map(GridMap(occ, 0.05), 0.15, 0.3, 2.0)
+    c = clean_map(GridMap(occ, 0.05), 0.15, 0.3, 2.0, 0.3)
     assert not c.glimpsed.any()
 
 
 def test_cleaning_keeps_a_clean_room_but_its_corner_cells():
     g = room_with()
-    c = clean_map(g, 0.15, 0.3, 2.0)
+    c = clean_map(g, 0.15, 0.3, 2.0, 0.3)
     assert c.made_free.sum() == 0
     assert c.dropped.sum() == 4  # the four corner cells, nothing else
 
@@ -189,7 +251,7 @@ def test_shelf_drawn_as_speckle_stays_one_obstacle_without_free_pixels():
     block = np.where(rng.random((10, 50)) < 0.6, OCCUPIED, FREE).astype(np.int8)
     block[0, :] = block[-1, :] = OCCUPIED
     occ[shelf] = block
-    c = clean_map(GridMap(occ, 0.05), 0.15, 0.3, 2.0)
+    c = clean_map(GridMap(occ, 0.05), 0.15, 0.3, 2.0, 0.3)
     assert c.grid.free[shelf].sum() < 0.1 * (occ[shelf] == FREE).sum()  # free pixels at its ends at most
     assert not c.grid.free[31:39, 43:87].any()
 
@@ -197,7 +259,7 @@ def test_shelf_drawn_as_speckle_stays_one_obstacle_without_free_pixels():
 def test_a_corridor_narrower_than_the_sliver_is_dropped_a_wider_one_kept():
     for width_m, kept in ((0.2, False), (0.4, True)):
         g = box_room(3.0, width_m, resolution_m=0.05)
-        c = clean_map(g, 0.15, 0.3, 2.0)
+        c = clean_map(g, 0.15, 0.3, 2.0, 0.3)
         assert c.grid.free.any() == kept
 
 

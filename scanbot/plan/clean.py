@@ -3,7 +3,7 @@
 Real SLAM maps carry noise that a surveyor ignores but a set cover chases: single occupied or grey
 pixels in open floor, free pixels inside shelves drawn as speckle, one-cell gaps in walls, and fans of
 free rays that the laser sprayed through doors, glass and gaps into space the robot never entered.
-Three steps, in this order (docs/formats.md, "Map cleaning"):
+Four steps, in this order (docs/formats.md, "Map cleaning"):
 
 1. **Speckle to free.** (a) An unknown speck: an 8-connected group of unknown cells that fits in a
    ``speck_m`` x ``speck_m`` box (two cells at least) and whose every neighbour is free (a cell nobody
@@ -13,7 +13,11 @@ Three steps, in this order (docs/formats.md, "Map cleaning"):
    drawn as speckle stays one obstacle); walls and other large pieces join no cluster, so a speck
    beside a door jamb does not narrow the door. A cluster of no more cells than the box holds is
    isolated speckle in open floor and becomes free (two specks a hand apart in a doorway too); anything
-   larger stays a (small) obstacle.
+   larger stays a (small) obstacle. (c) Pieces no wider than the robot (``robot_radius_m``), clustered
+   the same way: a cluster with fewer cells than the robot's footprint becomes free when freeing it
+   alone joins two drivable regions (4-connected reachable cells) that it keeps apart. Specks a doorway
+   collects (people walking through it) do not shut a room to a robot that would find the door open;
+   a wall is no such piece, and an obstacle in open floor joins nothing.
 2. **Glimpses off.** A free cell from which more than half of ``GLIMPSE_RAYS`` directions run into
    unknown space within the scan range (the first cell that is not free decides: occupied, or unknown
    beside an occupied cell as in a wall a probability map draws grey, is a wall; other unknown is
@@ -28,6 +32,10 @@ Three steps, in this order (docs/formats.md, "Map cleaning"):
    never touches a gap in a single cell). A spray fan behind a gap narrower than the disk is cut off
    from the floor and is then no target (targets need a reachable cell in their free component).
    The dropped cells become unknown: they block sight, as the wall they belong to does.
+4. **Diagonal leaks closed.** Where two free cells touch only at a corner between two non-free cells
+   (a wall drawn as a staircase of single cells, with free space on both sides), both become unknown:
+   free space on the two sides of a wall is not one 8-connected component, so space the laser sprayed
+   behind a diagonal wall is no target of the floor in front of it. Repeated until none is left.
 
 The default ``sliver_m`` is the robot radius: half the robot's width is the narrowest space worth a
 scan's attention (a camera on the robot cannot look into a slot narrower than that from a useful
@@ -140,7 +148,7 @@ def _glimpses(todo, free, wall, cos, sin, range_cells):
     return out
 
 
-def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float) -> Cleaning:
+def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float, robot_radius_m: float) -> Cleaning:
     """Clean ``grid`` (see the module docstring). Deterministic; the input is not changed."""
     res = grid.resolution_m
     free = grid.free
@@ -150,7 +158,7 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float) ->
     h, w = grid.shape
     side = max(2, int(math.ceil(speck_m / res - 1e-9)))  # cells; two at least, so that a speck of two counts
 
-    def small_boxes(labels: np.ndarray, n_lab: int) -> np.ndarray:
+    def small_boxes(labels: np.ndarray, n_lab: int, side: int = side) -> np.ndarray:
         """(n_lab + 1,) bool: the labels whose cells fit in a side x side box off the map border."""
         small = np.zeros(n_lab + 1, dtype=bool)
         for k, box in enumerate(ndimage.find_objects(labels, max_label=n_lab), start=1):
@@ -175,18 +183,32 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float) ->
 
     # 1b. occupied speckle: small pieces of non-free cells, clustered when within n cells of each other
     # (walls and other large pieces do not join a cluster, so a speck beside a door jamb is still a speck)
-    nonfree = ~free
-    plab, n_p = ndimage.label(nonfree, structure=np.ones((3, 3), dtype=bool))
-    if n_p:
-        piece = nonfree & small_boxes(plab, n_p)[plab]
+    def clusters(nonfree: np.ndarray, plab: np.ndarray, n_p: int, side: int) -> tuple[np.ndarray, np.ndarray]:
+        """(cluster label of each piece cell, 0 elsewhere; cells per cluster label) of the pieces that
+        fit in a side x side box, two pieces in one cluster when within n cells of each other."""
+        piece = nonfree & small_boxes(plab, n_p, side)[plab]
         reach = ndimage.binary_dilation(piece, structure=np.ones((n, n), dtype=bool))
         labels, n_lab = ndimage.label(reach, structure=np.ones((3, 3), dtype=bool))
         lab_nf = np.where(piece, labels, 0)
+        return lab_nf, np.bincount(lab_nf.ravel(), minlength=n_lab + 1)
+
+    nonfree = ~free
+    plab, n_p = ndimage.label(nonfree, structure=np.ones((3, 3), dtype=bool))
+    if n_p:
         # a cluster is speckle when it holds no more cells than a speck square (two specks a hand apart
         # in front of a door are still speckle; a shelf drawn as speckle holds dozens)
-        few = np.bincount(lab_nf.ravel(), minlength=n_lab + 1) <= side * side
+        lab_nf, count = clusters(nonfree, plab, n_p, side)
+        few = count <= side * side
         few[0] = False
-        made_free |= piece & few[lab_nf]
+        made_free |= (lab_nf > 0) & few[lab_nf]
+        # 1c. a cluster of pieces no wider than the robot, with fewer cells than its footprint, that alone
+        # shuts a passage between drivable regions
+        width = int(math.floor(2 * robot_radius_m / res + 1e-9))
+        lab_nf, count = clusters(nonfree & ~made_free, plab, n_p, width)
+        footprint = int(np.count_nonzero(disk(2 * int(math.ceil(robot_radius_m / res - 1e-9)) + 1)))
+        blockers = np.flatnonzero(count[1:] < footprint) + 1
+        if len(blockers):
+            made_free |= passage_blockers(free | made_free, lab_nf, blockers, robot_radius_m / res)
     free1 = free | made_free
 
     # 2. glimpses: free cells that look mostly into unknown space (spray fans through doors and glass)
@@ -197,6 +219,8 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float) ->
     # 3. slivers: open the free space with the disk (cells outside the map count as non-free)
     padded = np.pad(free1, n, constant_values=False)
     opened = ndimage.binary_opening(padded, structure=structure)[n:-n, n:-n]
+    # 4. diagonal leaks: free cells that touch only at a corner between two non-free cells
+    opened &= ~diagonal_leaks(opened)
     dropped = grid.free & ~opened
     made_free &= opened  # a speck inside a sliver that goes keeps its value
 
@@ -207,3 +231,66 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float) ->
                       origin_y_m=grid.origin_y_m, origin_yaw_rad=grid.origin_yaw_rad, source=grid.source)
     return Cleaning(grid=cleaned, made_free=made_free, dropped=dropped, glimpsed=glimpsed, speck_m=speck_m,
                     sliver_cells=n)
+
+
+def diagonal_leaks(free: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the free cells that make 8-connected links through walls (two free cells that touch
+    only at a corner, the other two cells of their 2 x 2 block non-free), repeated until none is left."""
+    free = free.copy()
+    leaks = np.zeros_like(free)
+    while True:
+        a, b, c, d = free[:-1, :-1], free[:-1, 1:], free[1:, :-1], free[1:, 1:]
+        main = a & d & ~b & ~c   # free on the block's main diagonal only
+        anti = b & c & ~a & ~d
+        if not (main.any() or anti.any()):
+            return leaks
+        hit = np.zeros_like(free)
+        hit[:-1, :-1] |= main
+        hit[1:, 1:] |= main
+        hit[:-1, 1:] |= anti
+        hit[1:, :-1] |= anti
+        leaks |= hit
+        free &= ~hit
+
+
+def passage_blockers(free: np.ndarray, cluster_of: np.ndarray, candidates: np.ndarray,
+                     radius_cells: float) -> np.ndarray:
+    """(H, W) bool: the cells of the clusters among ``candidates`` (labels of ``cluster_of``) whose
+    freeing alone joins two drivable regions (4-connected cells with clearance >= ``radius_cells``, as
+    region.reachable_cells) that are separate with the cluster in place."""
+    four = ndimage.generate_binary_structure(2, 1)
+    h, w = free.shape
+    edt = ndimage.distance_transform_edt(np.pad(free, 1, constant_values=False))[1:-1, 1:-1]
+    regions, _ = ndimage.label(free & (edt >= radius_cells - 1e-9), structure=four)
+    boxes = ndimage.find_objects(cluster_of, max_label=int(cluster_of.max()))
+    # a cell that freeing the cluster makes reachable lies within the radius of it, and so does its
+    # nearest obstacle: in a window of twice the radius (and a margin) around the cluster, with the map
+    # beyond the window taken as free (outside the image as non-free), its clearance is exact
+    m = 2 * int(math.ceil(radius_cells)) + 3
+    out = np.zeros_like(free)
+    for k in candidates:
+        ys, xs = boxes[k - 1]
+        y0, y1, x0, x1 = max(ys.start - m, 0), min(ys.stop + m, h), max(xs.start - m, 0), min(xs.stop + m, w)
+        near = regions[y0:y1, x0:x1]
+        if len(np.unique(near[near > 0])) < 2:
+            continue  # one region (or none) around it: freeing it joins nothing
+        mine = cluster_of[y0:y1, x0:x1] == k
+        f = free[y0:y1, x0:x1] | mine
+        pad = np.pad(f, 1, constant_values=True)
+        if y0 == 0:
+            pad[0, :] = False
+        if y1 == h:
+            pad[-1, :] = False
+        if x0 == 0:
+            pad[:, 0] = False
+        if x1 == w:
+            pad[:, -1] = False
+        clear = ndimage.distance_transform_edt(pad)[1:-1, 1:-1]
+        by_it = ndimage.distance_transform_edt(~mine) <= radius_cells + 1.0
+        reach = (near > 0) | (f & by_it & (clear >= radius_cells - 1e-9))
+        lab, n = ndimage.label(reach, structure=four)
+        for j in range(1, n + 1):
+            if np.count_nonzero(np.unique(near[lab == j])) >= 2:
+                out[y0:y1, x0:x1] |= mine
+                break
+    return out

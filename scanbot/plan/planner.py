@@ -72,7 +72,8 @@ def working_map(grid: GridMap, config: PlanConfig) -> tuple[GridMap, Cleaning | 
     """The map a plan is made on: ``grid`` cleaned (config.clean, the default) or as it is."""
     if not config.clean:
         return grid, None
-    cleaning = clean_map(grid, config.clean_speck_m, config.clean_sliver_resolved_m, config.scan_range_m)
+    cleaning = clean_map(grid, config.clean_speck_m, config.clean_sliver_resolved_m, config.scan_range_m,
+                         config.robot_radius_m)
     if cleaning.cleaned_cells:
         log.info("map cleaning: %d specks made free, %d free cells dropped", int(cleaning.made_free.sum()),
                  int(cleaning.dropped.sum()))
