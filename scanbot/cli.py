@@ -617,7 +617,7 @@ def cmd_replan(args) -> int:
     from scanbot import formats
     from scanbot.gaps import gaps_of_run
     from scanbot.pipeline import ROUNDS_DIR, latest_round
-    from scanbot.plan.replan import planned_xy, replan, write_round
+    from scanbot.plan.replan import replan, taken_xy, write_round
 
     run = Path(args.run)
     if not run.is_dir():
@@ -644,7 +644,7 @@ def cmd_replan(args) -> int:
     if out.exists() and any(out.iterdir()) and not args.overwrite:
         raise ScanbotError(f"{out} already exists; pass --overwrite to plan that round again")
     main = [ids.index(i) for i in gaps.components[0]] if gaps.components else []
-    written = write_round(rp, gaps, planned_xy(plan_doc)[main], out)
+    written = write_round(rp, gaps, taken_xy(plan_doc, gaps)[main], out)
     print(f"  proposes {len(rp.link) + len(rp.cover)} new viewpoint(s): {len(rp.link)} linking the components, "
           f"{len(rp.cover)} seeing the gaps; from the robot's last scan, hop rule kept with the registered scans "
           f"({rp.plan.stats['round']['hop_violations']} violations); in {seconds:.2f} s (gaps and plan)")

@@ -66,6 +66,7 @@ class Gaps:
     obstacles: np.ndarray | None = None  # (H, W) bool, target cells the mesh shows an obstacle on
     blind: list[str] = field(default_factory=list)
     coverage_target: float = 1.0     # the plan's: the share of target cells the model must reconstruct
+    scan_xy: np.ndarray | None = None  # (N, 2) where each scan was taken, as recon estimated it (poses.json)
 
     @property
     def clean(self) -> bool:
@@ -207,7 +208,9 @@ def find_gaps(plan_doc: dict, registration: dict, poses_doc: dict, mesh_vertices
                 components=comps, unconnected=list(verdict.get("not_connected", [])),
                 failed_hop_pairs=failed, floor_z_m=floor_z,
                 min_area_m2=config.min_gain_m2, ceiling_z_m=ceiling, obstacles=obstacles, blind=blind,
-                coverage_target=config.coverage)
+                coverage_target=config.coverage,
+                scan_xy=np.array([np.asarray(s["world_from_cam"], dtype=float)[:2, 3] for s in poses_doc["scans"]],
+                                 dtype=float).reshape(-1, 2))
 
 
 def _floor_height(v: np.ndarray, camera_z: float) -> float:

@@ -372,7 +372,7 @@ def _close_loop(run: Path, config: RunConfig, max_rounds: int, overwrite: bool, 
     round's folder, the rounds' records (also RUN/rounds.json) and the stage outcomes."""
     from scanbot.capture.capture import capture_round
     from scanbot.gaps import gaps_of_run
-    from scanbot.plan.replan import planned_xy, replan, write_round
+    from scanbot.plan.replan import replan, taken_xy, write_round
     from scanbot.recon.reconstruct import reconstruct
     from scanbot.report.report import make_report
 
@@ -400,7 +400,7 @@ def _close_loop(run: Path, config: RunConfig, max_rounds: int, overwrite: bool, 
             ids = [s["id"] for s in formats.read_capture(prev_cap)["scans"]]
             rp = replan(plan_doc, gaps, ids)
             main = [ids.index(i) for i in gaps.components[0]] if gaps.components else []
-            write_round(rp, gaps, planned_xy(plan_doc)[main], d_plan)
+            write_round(rp, gaps, taken_xy(plan_doc, gaps)[main], d_plan)
 
         def do_capture(k=k, d_plan=d_plan, d_cap=d_cap, prev_cap=prev_cap):
             plan_doc = formats.read_plan(d_plan)

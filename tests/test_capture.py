@@ -221,3 +221,46 @@ def test_mesh_files_keep_colours_and_missing_textures_warn(tmp_path, caplog):
         sc = scene_from_mesh(tmp_path / "t.obj")
     assert len(sc.faces) == 1
     assert "missing" in caplog.text or "texture" in caplog.text
+
+
+def test_a_robot_stops_beside_a_cabinet_the_map_does_not_show_and_before_one_that_shuts_a_door(tmp_path):
+    from scanbot.capture.capture import robot_poses
+    from scanbot.capture.scene import Scene, merge_scenes
+    from scanbot.gridmap import FREE, OCCUPIED, GridMap, save_map
+    from scanbot.plan.region import reachable_cells
+    from scanbot.synthetic_worlds import box_mesh
+
+    # two rooms 3 m x 3 m joined by a 1 m door at x 3.0..3.1, y 1.0..2.0 (map frame, 5 cm cells)
+    res = 0.05
+    occ = np.full((int(3.2 / res), int(6.3 / res)), OCCUPIED, dtype=np.int8)
+    c = lambda m: int(round(m / res))  # noqa: E731
+    occ[c(0.1):c(3.1), c(0.1):c(3.0)] = FREE
+    occ[c(0.1):c(3.1), c(3.1):c(6.2)] = FREE
+    occ[c(1.0):c(2.0), c(3.0):c(3.1)] = FREE
+    grid = GridMap(occ, res)
+    yaml_path = save_map(grid, tmp_path / "map.yaml")
+    doc = {"map": str(yaml_path), "params": PlanConfig().to_dict(), "viewpoints": [], "legs": []}
+    planned = [level_pose(1.0, 1.5, 1.5), level_pose(2.0, 2.5, 1.5, 0.7), level_pose(5.0, 1.5, 1.5)]
+    walls = scene_from_map(grid, 2.5)
+    # the same scene: nothing moves
+    poses, moved = robot_poses(doc, walls, planned)
+    assert moved == [0.0, 0.0, 0.0]
+    # a cabinet 0.6 m x 0.6 m around the second pose; another one shutting the door
+    v1, f1, _ = box_mesh((1.7, 2.2, 0.0), (2.3, 2.8, 1.9))
+    v2, f2, _ = box_mesh((2.7, 0.9, 0.0), (3.4, 2.1, 1.9))
+    scene = merge_scenes([walls, Scene(v1, f1, source="cabinet"), Scene(v2, f2, source="cabinet")], "with cabinets")
+    poses, moved = robot_poses(doc, scene, planned)
+    assert moved[0] == 0.0 and np.allclose(poses[0], planned[0])
+    # beside the cabinet: out of its footprint by the robot radius (cell centre to cell centre, so up to
+    # a cell less from the box's face), heading and height kept
+    x, y = poses[1][:2, 3]
+    assert 0.25 <= moved[1] <= 0.7
+    r = 0.3 - res
+    assert not (1.7 - r < x < 2.3 + r and 2.2 - r < y < 2.8 + r)
+    assert np.allclose(poses[1][:3, :3], planned[1][:3, :3]) and poses[1][2, 3] == 1.5
+    # the far room is shut: the robot stops on its own side of the door, as near to the goal as it gets
+    assert poses[2][0, 3] < 3.0 and moved[2] > 2.0
+    ok = reachable_cells(grid, 0.3)
+    for p in poses:
+        ix, iy = grid.world_to_cell(p[0, 3], p[1, 3])
+        assert ok[iy, ix]

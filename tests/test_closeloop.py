@@ -91,6 +91,10 @@ def test_a_scan_missing_at_a_corner_is_replaced_and_the_next_round_connects(tmp_
     for part in gaps.components:  # the new scans reach both sides within the hop limit
         assert any(rule.linked(cells[rp.link], cells[[index[s]]].repeat(len(rp.link), 0)).any() for s in part)
     assert rp.plan.stats["round"]["hop_violations"] == 0
+    # the round starts where the last scan was taken, as the reconstruction estimated it (here within a few
+    # cm of the plan: nothing stood in the robot's way)
+    assert np.allclose(rp.plan.legs[rp.n_old - 1][0], gaps.scan_xy[-1])
+    assert np.abs(gaps.scan_xy - np.array([[v.x_m, v.y_m] for v in p.viewpoints])).max() < 0.1
     # the round: capture the new scan from the robot's last position, reconstruct reusing the old ones
     final, rounds, outcomes = _close_loop(run, CFG, 1, False, lambda *a: None, None, None)
     assert final == run / "rounds" / "1" and rounds[0]["scans_added"] == len(rp.link) + len(rp.cover)

@@ -43,6 +43,70 @@ def scan_poses(plan_doc: dict, camera_height_m: float | list[float]) -> list[np.
     return poses
 
 
+def robot_poses(plan_doc: dict, scene: Scene | str | Path, poses: list[np.ndarray],
+                start_xy_m: tuple[float, float] | None = None) -> tuple[list[np.ndarray], list[float]]:
+    """Where a robot really takes the scans of ``poses`` (the planned ones) in ``scene``: a planned pose
+    that obstacles the map does not show (``slicer.compare_maps``' missing obstacles, the scene sliced
+    on the plan's map) leave out of the robot's reach moves to the nearest cell the robot can drive to
+    from its start (the first scan, or ``start_xy_m``): inside a cabinet it stops beside it, behind a
+    cabinet that closes a doorway it stops in front. Returns the poses (height and heading kept) and how
+    far each one moved (m). A plan without a map file, or a scene that agrees with the map, moves none."""
+    from scipy import ndimage
+
+    from scanbot.capture.scene import load_scene
+    from scanbot.capture.slicer import compare_maps, map_from_scene
+    from scanbot.gridmap import OCCUPIED, GridMap, load_map
+    from scanbot.plan.config import PlanConfig, SliceConfig
+    from scanbot.plan.planner import working_map
+    from scanbot.plan.region import FOUR, reachable_cells
+
+    moved = [0.0] * len(poses)
+    if not poses or not plan_doc.get("map") or not Path(plan_doc["map"]).is_file():
+        return poses, moved
+    config = PlanConfig.from_dict(plan_doc["params"])
+    grid, _ = working_map(load_map(plan_doc["map"]), config)
+    sc = scene if isinstance(scene, Scene) else load_scene(scene, textures=False)
+    truth = map_from_scene(sc, SliceConfig(resolution_m=grid.resolution_m, robot_radius_m=config.robot_radius_m),
+                           like=grid)
+    missing = compare_maps(grid, truth).masks["missing_obstacles"]
+    if not missing.any():
+        return poses, moved
+    occ = grid.occupancy.copy()
+    occ[missing] = OCCUPIED
+    real = GridMap(occ, grid.resolution_m, grid.origin_x_m, grid.origin_y_m, grid.origin_yaw_rad)
+    reach = reachable_cells(real, config.robot_radius_m)
+    if not reach.any():
+        return poses, moved
+    labels, _ = ndimage.label(reach, structure=FOUR)
+    _, (ny, nx) = ndimage.distance_transform_edt(~reach, return_indices=True)
+    sx, sy = start_xy_m if start_xy_m is not None else poses[0][:2, 3]
+    ix, iy = (int(v) for v in grid.world_to_cell(sx, sy))
+    ix, iy = min(max(ix, 0), grid.shape[1] - 1), min(max(iy, 0), grid.shape[0] - 1)
+    region = labels == labels[ny[iy, ix], nx[iy, ix]]
+    _, (ry, rx) = ndimage.distance_transform_edt(~region, return_indices=True)
+    out = []
+    for k, pose in enumerate(poses):
+        x, y = pose[0, 3], pose[1, 3]
+        ix, iy = (int(v) for v in grid.world_to_cell(x, y))
+        if grid.contains(ix, iy) and region[iy, ix]:
+            out.append(pose)
+            continue
+        ix, iy = min(max(ix, 0), grid.shape[1] - 1), min(max(iy, 0), grid.shape[0] - 1)
+        cx, cy = grid.cell_to_world(rx[iy, ix], ry[iy, ix])
+        p = pose.copy()
+        p[0, 3], p[1, 3] = float(cx), float(cy)
+        moved[k] = float(np.hypot(cx - x, cy - y))
+        out.append(p)
+    return out, moved
+
+
+def _say_moved(ids: list[str], moved: list[float]) -> None:
+    far = [(i, m) for i, m in zip(ids, moved) if m > 0]
+    if far:
+        log.warning("%d scan(s) could not be taken where planned (an obstacle the map does not show): %s",
+                    len(far), ", ".join(f"{i} {m:.2f} m away" for i, m in far))
+
+
 def driven_lengths(plan_doc: dict) -> list[float]:
     """Metres of path driven from each viewpoint to the next (the plan's legs)."""
     out = []
@@ -95,7 +159,7 @@ def capture(plan_doc: dict, scene: Scene | str | Path, config: CaptureConfig, ou
     out = Path(out).resolve()  # jobs may run in another folder
     (out / formats.RGB_DIR).mkdir(parents=True, exist_ok=True)
     (out / formats.DEPTH_DIR).mkdir(parents=True, exist_ok=True)
-    true = scan_poses(plan_doc, tripod_heights(len(plan_doc["viewpoints"]), config))
+    true, moved = robot_poses(plan_doc, scene, scan_poses(plan_doc, tripod_heights(len(plan_doc["viewpoints"]), config)))
     legs_ok = len(plan_doc.get("legs", [])) >= len(true) - 1
     priors = odometry_priors(true, config, np.random.default_rng(config.seed),
                              driven_lengths(plan_doc) if legs_ok else None)
@@ -103,8 +167,10 @@ def capture(plan_doc: dict, scene: Scene | str | Path, config: CaptureConfig, ou
     doc["depth"]["step_m"] = max(config.depth_step_m, formats.DEPTH_UNIT_M)
     doc["prior_drift"] = config.prior_drift()
     doc["source"] = {"kind": "rendered", "config": config.to_dict(), **(source or {})}
-    entries = [formats.scan_entry(f"scan_{k:03d}", p_pose, t_pose, kind=plan_doc["viewpoints"][k].get("kind", "cover"))
+    entries = [formats.scan_entry(f"scan_{k:03d}", p_pose, t_pose, kind=plan_doc["viewpoints"][k].get("kind", "cover"),
+                                  **({"moved_m": round(moved[k], 3)} if moved[k] else {}))
                for k, (t_pose, p_pose) in enumerate(zip(true, priors))]
+    _say_moved([e["id"] for e in entries], moved)
     scene_ref = scene if isinstance(scene, Scene) else str(Path(scene).resolve())
     if isinstance(scene, Scene) and executor is not None and executor.workers > 1:
         raise ScanbotError("capture with several workers needs the scene as a file path")
@@ -139,6 +205,8 @@ def capture_round(plan_doc: dict, first: int, scene: str | Path, config: Capture
     heights = tripod_heights(len(vps), config)
     true_all = scan_poses(plan_doc, heights)
     last_true = np.asarray(old[-1].get("world_from_cam_true", old[-1]["world_from_cam_prior"]), dtype=float)
+    true_new, moved = robot_poses(plan_doc, scene, true_all[first:], start_xy_m=tuple(last_true[:2, 3]))
+    true_all = true_all[:first] + true_new
     last_prior = np.asarray(old[-1]["world_from_cam_prior"], dtype=float)
     walk = odometry_priors([last_true] + true_all[first:], config, np.random.default_rng([config.seed, 7919, round_no]),
                            driven_lengths(plan_doc)[first - 1:])
@@ -154,8 +222,11 @@ def capture_round(plan_doc: dict, first: int, scene: str | Path, config: Capture
     for k in range(first, len(vps)):
         e = formats.scan_entry(f"scan_{k:03d}", error @ walk[k - first + 1], true_all[k], kind=vps[k].get("kind", "cover"))
         e["round"] = round_no
+        if moved[k - first]:
+            e["moved_m"] = round(moved[k - first], 3)
         entries.append(e)
         jobs.append((str(Path(scene).resolve()), k, true_all[k], config, str(out / e["rgb"]), str(out / e["depth"])))
+    _say_moved([e["id"] for e in entries[first:]], moved)
     ex = executor or LocalExecutor(1)
     for n, _ in enumerate(ex.map(_render_job, jobs)):
         if progress is not None:

@@ -57,6 +57,14 @@ def planned_xy(plan_doc: dict) -> np.ndarray:
     return np.array([[v["x"], v["y"]] for v in plan_doc["viewpoints"]], dtype=float).reshape(-1, 2)
 
 
+def taken_xy(plan_doc: dict, gaps) -> np.ndarray:
+    """(N, 2) where the scans were taken, as the reconstruction estimated it (a robot stops short of a
+    pose it cannot reach): the scans' positions in poses.json, else the planned ones."""
+    planned = planned_xy(plan_doc)
+    xy = getattr(gaps, "scan_xy", None)
+    return xy if xy is not None and xy.shape == planned.shape else planned
+
+
 def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
     """The round plan for ``gaps`` of a run whose plan (every viewpoint so far, in scan order) is
     ``plan_doc``; ``scan_ids[k]`` is the scan taken at viewpoint k."""
@@ -73,11 +81,11 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
         occ[gaps.obstacles] = OCCUPIED
         grid = replace(grid, occupancy=occ)
     res = grid.resolution_m
-    xy_old = planned_xy(plan_doc)
-    n_old = len(xy_old)
+    n_old = len(plan_doc["viewpoints"])
     if len(scan_ids) != n_old:
         raise ScanbotError(f"the plan has {n_old} viewpoints but the capture {len(scan_ids)} scans: replan needs "
                            "the capture of that plan")
+    xy_old = taken_xy(plan_doc, gaps)
     ix, iy = grid.world_to_cell(xy_old[:, 0], xy_old[:, 1])
     old_cells = np.stack([ix, iy], axis=1)
     region = find_region(grid, config.robot_radius_m, None)
@@ -168,7 +176,7 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
                              "that no drivable position linked to the registered scans sees better")
     kinds = [v.get("kind", "cover") for v in plan_doc["viewpoints"]] + \
         ["link" if k < first_cover else "cover" for k in range(len(new))]
-    plan = _round_plan(grid, region, config, plan_doc, new, kinds, t0,
+    plan = _round_plan(grid, region, config, plan_doc, gaps, new, kinds, t0,
                        {**(plan_doc.get("stats") or {}),
                         "round": {"first_new": n_old, "link_viewpoints": len(link), "reach_m": reach,
                                   "cover_viewpoints": len(cover), "cover_lower_bound": bound, "gap_cells": gap_cells,
@@ -193,7 +201,7 @@ def _degenerate_components(gaps, comps: list[list[int]], scan_ids: list[str]) ->
     return {tuple(comps[j]) for j, flags in tried.items() if flags and all(flags)}
 
 
-def _round_plan(grid, region, config, plan_doc: dict, new: list, kinds: list[str], t0: float, stats: dict):
+def _round_plan(grid, region, config, plan_doc: dict, gaps, new: list, kinds: list[str], t0: float, stats: dict):
     """The Plan of every viewpoint: the old legs as they were driven, then A* legs on the drivable cells
     (as the reconstruction found them) from the robot's last scan through the new viewpoints."""
     from scipy.spatial import cKDTree
@@ -204,12 +212,13 @@ def _round_plan(grid, region, config, plan_doc: dict, new: list, kinds: list[str
 
     to_m = lambda c: np.stack(grid.cell_to_world(c[:, 0], c[:, 1]), axis=1)  # noqa: E731
     xy_old = planned_xy(plan_doc)
+    last = taken_xy(plan_doc, gaps)[-1]  # the robot starts the round where it took its last scan
     legs = [np.asarray(leg["path"], dtype=float).reshape(-1, 2) for leg in plan_doc["legs"]]
     finder = PathFinder(region.drivable)
     dy, dx = np.nonzero(region.drivable)
     tree = cKDTree(np.stack([dx, dy], axis=1).astype(float))
-    here = np.array(grid.world_to_cell(*xy_old[-1]), dtype=np.int64)
-    prev_xy = xy_old[-1]
+    here = np.array(grid.world_to_cell(*last), dtype=np.int64)
+    prev_xy = last
     start = tuple(int(v) for v in (np.stack([dx, dy], axis=1)[tree.query(here.astype(float))[1]]))
     for c in new:
         path = finder.path(start, (int(c[0]), int(c[1])))
