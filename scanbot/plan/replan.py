@@ -61,7 +61,7 @@ def taken_xy(plan_doc: dict, gaps) -> np.ndarray:
     """(N, 2) where the scans were taken, as the reconstruction estimated it (a robot stops short of a
     pose it cannot reach): the scans' positions in poses.json, else the planned ones."""
     planned = planned_xy(plan_doc)
-    xy = getattr(gaps, "scan_xy", None)
+    xy = gaps.scan_xy
     return xy if xy is not None and xy.shape == planned.shape else planned
 
 
@@ -176,7 +176,7 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
                              "that no drivable position linked to the registered scans sees better")
     kinds = [v.get("kind", "cover") for v in plan_doc["viewpoints"]] + \
         ["link" if k < first_cover else "cover" for k in range(len(new))]
-    plan = _round_plan(grid, region, config, plan_doc, gaps, new, kinds, t0,
+    plan = _round_plan(grid, region, config, plan_doc, xy_old[-1], new, kinds, t0,
                        {**(plan_doc.get("stats") or {}),
                         "round": {"first_new": n_old, "link_viewpoints": len(link), "reach_m": reach,
                                   "cover_viewpoints": len(cover), "cover_lower_bound": bound, "gap_cells": gap_cells,
@@ -201,9 +201,10 @@ def _degenerate_components(gaps, comps: list[list[int]], scan_ids: list[str]) ->
     return {tuple(comps[j]) for j, flags in tried.items() if flags and all(flags)}
 
 
-def _round_plan(grid, region, config, plan_doc: dict, gaps, new: list, kinds: list[str], t0: float, stats: dict):
+def _round_plan(grid, region, config, plan_doc: dict, last: np.ndarray, new: list, kinds: list[str], t0: float,
+                stats: dict):
     """The Plan of every viewpoint: the old legs as they were driven, then A* legs on the drivable cells
-    (as the reconstruction found them) from the robot's last scan through the new viewpoints."""
+    (as the reconstruction found them) from the robot's last scan (taken at ``last``) through the new ones."""
     from scipy.spatial import cKDTree
 
     from scanbot.plan.metrics import evaluate
@@ -212,7 +213,6 @@ def _round_plan(grid, region, config, plan_doc: dict, gaps, new: list, kinds: li
 
     to_m = lambda c: np.stack(grid.cell_to_world(c[:, 0], c[:, 1]), axis=1)  # noqa: E731
     xy_old = planned_xy(plan_doc)
-    last = taken_xy(plan_doc, gaps)[-1]  # the robot starts the round where it took its last scan
     legs = [np.asarray(leg["path"], dtype=float).reshape(-1, 2) for leg in plan_doc["legs"]]
     finder = PathFinder(region.drivable)
     dy, dx = np.nonzero(region.drivable)
