@@ -342,7 +342,8 @@ CLOSE_LOOP_SCENES = ("plain-corridor", "cabinets", "short-reach")
   walls leave its axis to nothing but the odometry (recon's ``open_axes_from_odometry``; without it the
   chain falls apart, and closer scans would be as blind along the axis);
 * ``cabinets``: the bundled office map, but the scene holds eight cabinets 1.9 m tall the map does not
-  show (map and 3D disagree: views blocked, a scan planned where a cabinet stands);
+  show (map and 3D disagree: views blocked, scans planned where a cabinet stands or behind two that close
+  a corridor and a doorway: the robot stops short of them, capture.robot_poses);
 * ``short-reach``: the bundled office map, but the scanner's range reaches 2.2 m (the floor only
   1.6 m out from a 1.5 m camera) while the plan counts on 2 m of floor."""
 
