@@ -61,7 +61,11 @@ def robot_poses(plan_doc: dict, scene: Scene | str | Path, poses: list[np.ndarra
     from scanbot.plan.region import FOUR, reachable_cells
 
     moved = [0.0] * len(poses)
-    if not poses or not plan_doc.get("map") or not Path(plan_doc["map"]).is_file():
+    if not poses or not plan_doc.get("map"):
+        return poses, moved
+    if not Path(plan_doc["map"]).is_file():
+        log.warning("the plan's map %s is not found: scans are taken where planned, even where the scene "
+                    "has an obstacle", plan_doc["map"])
         return poses, moved
     config = PlanConfig.from_dict(plan_doc["params"])
     grid, _ = working_map(load_map(plan_doc["map"]), config)
