@@ -206,7 +206,7 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float, ro
         width = int(math.floor(2 * robot_radius_m / res + 1e-9))
         lab_nf, count = clusters(nonfree & ~made_free, plab, n_p, width)
         footprint = int(np.count_nonzero(disk(2 * int(math.ceil(robot_radius_m / res - 1e-9)) + 1)))
-        blockers = np.flatnonzero(count[1:] < footprint) + 1
+        blockers = np.flatnonzero((count[1:] > 0) & (count[1:] < footprint)) + 1
         if len(blockers):
             made_free |= passage_blockers(free | made_free, lab_nf, blockers, robot_radius_m / res)
     free1 = free | made_free
