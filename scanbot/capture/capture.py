@@ -1,4 +1,5 @@
-"""The capture stage: render an equirectangular RGB-D panorama at every planned scan, in tour order.
+"""The capture stage: render an equirectangular RGB-D panorama at every planned scan, in tour order,
+where a robot really stands (``robot_poses``: not inside furniture the map does not show).
 
 ``capture(plan_doc, scene, CaptureConfig, out) -> Path`` writes a capture folder (docs/formats.md):
 ``capture.json`` with the true pose of every scan (for evaluation only) and a drifting prior, and the
@@ -83,19 +84,23 @@ def robot_poses(plan_doc: dict, scene: Scene | str | Path, poses: list[np.ndarra
         return poses, moved
     labels, _ = ndimage.label(reach, structure=FOUR)
     _, (ny, nx) = ndimage.distance_transform_edt(~reach, return_indices=True)
-    sx, sy = start_xy_m if start_xy_m is not None else poses[0][:2, 3]
-    ix, iy = (int(v) for v in grid.world_to_cell(sx, sy))
-    ix, iy = min(max(ix, 0), grid.shape[1] - 1), min(max(iy, 0), grid.shape[0] - 1)
+    h, w = grid.shape
+
+    def cell_of(x: float, y: float) -> tuple[int, int, bool]:
+        """(ix, iy) of a point clamped into the map, and whether it lies inside."""
+        ix, iy = (int(v) for v in grid.world_to_cell(x, y))
+        return min(max(ix, 0), w - 1), min(max(iy, 0), h - 1), grid.contains(ix, iy)
+
+    ix, iy, _ = cell_of(*(start_xy_m if start_xy_m is not None else poses[0][:2, 3]))
     region = labels == labels[ny[iy, ix], nx[iy, ix]]
     _, (ry, rx) = ndimage.distance_transform_edt(~region, return_indices=True)
     out = []
     for k, pose in enumerate(poses):
         x, y = pose[0, 3], pose[1, 3]
-        ix, iy = (int(v) for v in grid.world_to_cell(x, y))
-        if grid.contains(ix, iy) and region[iy, ix]:
+        ix, iy, inside = cell_of(x, y)
+        if inside and region[iy, ix]:
             out.append(pose)
             continue
-        ix, iy = min(max(ix, 0), grid.shape[1] - 1), min(max(iy, 0), grid.shape[0] - 1)
         cx, cy = grid.cell_to_world(rx[iy, ix], ry[iy, ix])
         p = pose.copy()
         p[0, 3], p[1, 3] = float(cx), float(cy)
