@@ -78,6 +78,10 @@ def test_pairs_adjacency_and_violations_match_brute_force(world):
         assert rule.linked_to_any(cells[k], cells[:k]) == (k not in viol)
     assert rule.linked(cells[:-1], cells[1:]).tolist() == [
         _brute_linked(free, res, hop, a, b) for a, b in zip(cells[:-1], cells[1:])]
+    for k in range(n):  # the compiled one-to-many query of the local search is the same rule
+        others = np.delete(cells, k, axis=0)
+        assert rule.linked_to(cells[k], others[:, 0], others[:, 1]).tolist() == [
+            (min(k, t), max(k, t)) in brute for t in range(n) if t != k]
 
 
 def test_the_diagonal_gap_and_the_limit_itself():

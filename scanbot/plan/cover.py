@@ -105,6 +105,10 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     lat_shape = ((h + s - 1) // s, (w + s - 1) // s)
     lat_drive = np.zeros(lat_shape, dtype=bool)
     lat_drive[ciy // s, cix // s] = True
+    lat_cand = np.full(lat_shape, -1, dtype=np.int64)  # lattice cell -> candidate
+    lat_cand[ciy // s, cix // s] = np.arange(n_c)
+    in_h = np.zeros(n_c, dtype=bool)       # per candidate: in H
+    on_contour = np.zeros(n_c, dtype=bool)  # per candidate: on the contour of H
     in_hop = np.zeros(lat_shape, dtype=bool)
     contour = np.zeros(lat_shape, dtype=bool)  # cells of H with a lattice neighbour outside H
 
@@ -132,6 +136,7 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
         hc = hc[hc >= 0]
         ly, lx = ciy[hc] // s, cix[hc] // s
         in_hop[ly, lx] = True
+        in_h[hc] = True
         if len(hc):  # the contour changes only around the new hop cells: redo it in their window
             y0, y1 = max(int(ly.min()) - 1, 0), min(int(ly.max()) + 2, lat_shape[0])
             x0, x1 = max(int(lx.min()) - 1, 0), min(int(lx.max()) + 2, lat_shape[1])
@@ -140,11 +145,12 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
             inner = ndimage.binary_erosion(slab, structure=EIGHT, border_value=0)
             inner = inner[y0 - py0:y1 - py0, x0 - px0:x1 - px0]
             contour[y0:y1, x0:x1] = in_hop[y0:y1, x0:x1] & ~inner & lat_drive[y0:y1, x0:x1]
+            ids = lat_cand[y0:y1, x0:x1]
+            on_contour[ids[ids >= 0]] = contour[y0:y1, x0:x1][ids >= 0]
         if n_cov >= need:
             break
         worth = gain >= min_gain
-        in_h = in_hop[ciy // s, cix // s]
-        ok = contour[ciy // s, cix // s] & worth
+        ok = on_contour & worth
         if not ok.any():  # nothing worth a scan on the contour: anywhere in H
             ok = in_h & worth
         if ok.any():
@@ -234,26 +240,21 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
         return S.indices[S.indptr[k]:S.indptr[k + 1]]
 
     rule = HopRule.of_grid(grid, config.max_hop_m)
-    edge: dict[tuple[int, int], bool] = {}  # hop-rule links between candidates, checked once
 
-    def linked(a: int, others: list[int]) -> list[int]:
+    def linked(a: int, others: np.ndarray) -> list[int]:
+        """The candidates of ``others`` that keep the hop rule with candidate ``a``."""
         o = np.asarray(others, dtype=np.int64)
-        near = o[within(rule.distance_m(np.stack([cix[o], ciy[o]], axis=1), [[cix[a], ciy[a]]]), rule.max_hop_m)]
-        todo = [b for b in near if (min(a, b), max(a, b)) not in edge]
-        if todo:
-            t = np.asarray(todo, dtype=np.int64)
-            ok = rule.linked(np.stack([np.full(len(t), cix[a]), np.full(len(t), ciy[a])], axis=1),
-                             np.stack([cix[t], ciy[t]], axis=1))
-            for b, v in zip(todo, ok):
-                edge[(min(a, b), max(a, b))] = bool(v)
-        return [int(b) for b in near if edge[(min(a, b), max(a, b))]]
+        return [int(b) for b in o[rule.linked_to((cix[a], ciy[a]), cix[o], ciy[o])]]
 
     nbrs = {a: set(linked(a, [b for b in alive if b != a])) for a in alive}
+    parts: dict[int, dict[int, int]] = {}  # parts_without, until the next commit
 
     def parts_without(k: int) -> dict[int, int]:
         """The parts of the hop graph without ``k`` that hold a neighbour of k: {node: part}. k may go
         when there is at most one part; moving k to a candidate keeps the graph connected iff the
         candidate links to every part."""
+        if k in parts:
+            return parts[k]
         part: dict[int, int] = {}
         for start in nbrs[k]:
             if start in part:
@@ -267,9 +268,11 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
                     if b != k and b not in part:
                         part[b] = pid
                         todo.append(b)
+        parts[k] = part
         return part
 
     def commit(drop: int, add_node: int | None = None) -> None:
+        parts.clear()
         alive.remove(drop)
         for b in nbrs.pop(drop):
             nbrs[b].discard(drop)
@@ -294,7 +297,6 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
             lost = c[seen_count[c] == 0]
             add_counts(gain, seers.indptr, seers.indices, lost, 1)
 
-    scratch = np.zeros(n_c, dtype=np.int64)
     for _ in range(20):  # passes; each pass either shrinks the set or grows the slack
         changed = False
         for _, k in sorted((len(only_by(k)), k) for k in alive):
@@ -310,19 +312,18 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
             if k not in nbrs:
                 continue
             u = only_by(k)
-            add_counts(scratch, seers.indptr, seers.indices, u, 1)
-            value = gain + scratch + tie  # what c would see anew
-            add_counts(scratch, seers.indptr, seers.indices, u, -1)
+            value = gain + tie  # what each candidate would see anew with k gone
+            add_counts(value, seers.indptr, seers.indices, u, 1)
             value[alive] = -1
-            top = np.argpartition(-value, RELOCATE_TRIES)[:RELOCATE_TRIES] if n_c > RELOCATE_TRIES else np.arange(n_c)
-            part = None
-            for c in top[np.argsort(-value[top])]:
-                if value[c] <= len(u) + 1e-3:
-                    break
-                if part is None:
-                    part = parts_without(k)
-                    n_parts = len(set(part.values()))
-                others = [b for b in alive if b != k]
+            better = np.flatnonzero(value > len(u) + 1e-3)
+            if not len(better):
+                continue
+            if len(better) > RELOCATE_TRIES:
+                better = better[np.argpartition(-value[better], RELOCATE_TRIES)[:RELOCATE_TRIES]]
+            part = parts_without(k)
+            n_parts = len(set(part.values()))
+            others = [b for b in alive if b != k]
+            for c in better[np.argsort(-value[better])]:
                 links = linked(int(c), others) if others else []
                 if not others or (links and len({part[b] for b in links if b in part}) == n_parts):
                     add(k, -1)

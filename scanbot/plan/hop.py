@@ -9,6 +9,9 @@ verdict about map-frame positions; all of them call this module, so the rule can
 
 from __future__ import annotations
 
+import math
+
+import numba as nb
 import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
@@ -59,6 +62,12 @@ class HopRule:
             k = np.flatnonzero(ok)
             ok[k] = segments_clear(self.free, a[k, 0], a[k, 1], b[k, 0], b[k, 1])
         return ok
+
+    def linked_to(self, cell, others_ix: np.ndarray, others_iy: np.ndarray) -> np.ndarray:
+        """(M,) bool: cell (ix, iy) is linked to each of the cells (others_ix, others_iy); the same test
+        as ``linked``, in one compiled loop (the local search asks this thousands of times)."""
+        return _linked_to(self.free, int(cell[0]), int(cell[1]), np.asarray(others_ix, dtype=np.int64),
+                          np.asarray(others_iy, dtype=np.int64), self.resolution_m, self.max_hop_m + TOLERANCE_M)
 
     def linked_to_any(self, cell, others: np.ndarray) -> bool:
         """Cell ``cell`` is linked to at least one of ``others`` (M, 2) (the nearest are tried first)."""
@@ -133,3 +142,15 @@ class HopRule:
             if within(d, self.max_hop_m) and self.in_sight_xy(xy[s], xy[t]):
                 out[(int(s), int(t))] = d
         return out
+
+
+@nb.njit(cache=True)
+def _linked_to(free, ax, ay, bx, by, resolution_m, limit_m):
+    h, w = free.shape
+    out = np.zeros(bx.shape[0], dtype=np.bool_)
+    if not (0 <= ax < w and 0 <= ay < h):
+        return out
+    for k in range(bx.shape[0]):
+        if 0 <= bx[k] < w and 0 <= by[k] < h and math.hypot(bx[k] - ax, by[k] - ay) * resolution_m <= limit_m:
+            out[k] = segment_clear(free, ax, ay, bx[k], by[k])
+    return out
