@@ -1,6 +1,6 @@
 """Benchmark of `scanbot plan`: the paper's six Explore-Bench maps, real-robot-style maps, a large floor.
 
-    .venv/bin/python benchmarks/plan_bench.py [--maps DIR] [--no-large] [--no-real] [--seeds N]
+    .venv/bin/python benchmarks/plan_bench.py [--maps DIR] [--no-large] [--no-real] [--no-thorough] [--seeds N]
 
 Every map runs in a fresh child process that first warms up on a small floor of rooms (numba loads its
 compiled kernels, and the libraries a plan imports when it first needs them, OR-tools for the tour, are
@@ -9,7 +9,8 @@ runs use the defaults a user gets (`PlanConfig()`: cleaning on, minimum gain 0.2
 
 1. The paper's six maps. Targets: coverage >= 99 %, no hop violations, viewpoints <= the paper's,
    planning < 1 s (aim 0.5 s); the gap to the lower bound is printed. Aim (issue 14): 55 / 46 / 31 /
-   54 / 67 / 75 viewpoints.
+   54 / 67 / 75 viewpoints. Then the same maps with `--effort thorough` (its defaults: 40 restarts, at
+   most 60 s of them), against the default plan (skip with --no-thorough).
 2. Real-style maps: clean floors (the paper's maps, generated office floors at 0.03-0.1 m) and the same
    floors through `scanbot.synthetic.robot_noise` (speckle, spray fans through doors and glass, ragged
    walls, speckled furniture; the model is documented there), one as a raw probability image
@@ -95,7 +96,7 @@ def child(spec: dict) -> dict:
             "unseeable_m2": m.get("unseen_unseeable_cells", 0) * grid.resolution_m ** 2,
             "below_gain_m2": m.get("unseen_below_gain_cells", 0) * grid.resolution_m ** 2,
             "cleaned_m2": (p.cleaning.cleaned_cells * grid.resolution_m ** 2) if p.cleaning else 0.0,
-            "stride": p.stats["lattice_stride"],
+            "stride": p.stats["lattice_stride"], "restarts": p.stats.get("restarts", 0),
             "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
@@ -111,7 +112,8 @@ def table(head: list[str]) -> None:
     print("|" + "|".join("---" for _ in head) + "|")
 
 
-def paper_section(paper_maps: list[tuple[str, dict]]) -> bool:
+def paper_section(paper_maps: list[tuple[str, dict]], results: dict) -> bool:
+    """Section 1; each map's figures go into ``results`` by name (section 1b compares with them)."""
     print("## 1. The paper's six maps (0.1 m), defaults")
     print()
     table(["map", "coverage %", "viewpoints (Steiner)", "paper", "aim", "lower bound", "gap", "hop viol.",
@@ -119,7 +121,7 @@ def paper_section(paper_maps: list[tuple[str, dict]]) -> bool:
     ok = True
     total = {"n": 0, "paper": 0, "aim": 0}
     for name, base in paper_maps:
-        r = run_child({"base": base})
+        r = results[name] = run_child({"base": base})
         if "error" in r:
             print(f"| {name} | – | – | – | – | – | – | – | – | – | – | {r['error']} |")
             ok = False
@@ -135,6 +137,32 @@ def paper_section(paper_maps: list[tuple[str, dict]]) -> bool:
         ok &= (paper is None) or r["n"] <= paper[1]
     if paper_maps:
         print(f"| all | | {total['n']} | {total['paper']} | {total['aim']} | | | | | | | |")
+    print()
+    return ok
+
+
+def thorough_section(paper_maps: list[tuple[str, dict]], results: dict) -> bool:
+    print("## 1b. The paper's six maps with --effort thorough")
+    print()
+    table(["map", "default: viewpoints", "thorough: viewpoints (Steiner)", "aim", "coverage %", "hop viol.",
+           "restarts", "plan s"])
+    ok = True
+    total = {"fast": 0, "thorough": 0, "aim": 0}
+    for name, base in paper_maps:
+        fast = results[name]
+        r = run_child({"base": base, "config": {"effort": "thorough"}})
+        if "error" in r or "error" in fast:
+            print(f"| {name} | – | {r.get('error', fast.get('error'))} |")
+            ok = False
+            continue
+        print(f"| {name} | {fast['n']} | {r['n']} ({r['steiner']}) | {AIM.get(name, '–')} | {100 * r['coverage']:.2f} "
+              f"| {r['hops']} | {r['restarts']} | {r['time']:.1f} |")
+        total["fast"] += fast["n"]
+        total["thorough"] += r["n"]
+        total["aim"] += AIM.get(name, 0)
+        ok &= r["coverage"] >= 0.99 and r["hops"] == 0 and r["time"] < 60.0 + 5.0
+    if paper_maps:
+        print(f"| all | {total['fast']} | {total['thorough']} | {total['aim']} | | | | |")
     print()
     return ok
 
@@ -195,6 +223,7 @@ def main() -> int:
     ap.add_argument("--no-large", action="store_true", help="skip the 600,000-cell floor")
     ap.add_argument("--no-real", action="store_true", help="skip the real-robot-style maps")
     ap.add_argument("--no-paper", action="store_true", help="skip the paper's maps")
+    ap.add_argument("--no-thorough", action="store_true", help="skip the paper's maps with --effort thorough")
     ap.add_argument("--seeds", type=int, default=2, help="noise seeds per real-style floor (default 2)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -216,7 +245,10 @@ def main() -> int:
     print()
     ok = True
     if not args.no_paper:
-        ok &= paper_section(paper_maps)
+        results: dict = {}
+        ok &= paper_section(paper_maps, results)
+        if not args.no_thorough:
+            ok &= thorough_section(paper_maps, results)
     if not args.no_real:
         ok &= real_section(paper_maps, args.seeds)
     if not args.no_large:

@@ -22,9 +22,9 @@ class PlanConfig:
         "clean_sliver_m": "clean-sliver", "obstacle_length_m": "obstacle-length", "min_gain_m2": "min-gain",
         "grid_spacing_m": "grid-spacing", "lane_spacing_m": "lane-spacing", "gkvm_length_scale_m": "gkvm-length-scale",
         "gkvm_variance_threshold": "gkvm-threshold", "gkvm_max_viewpoints": "gkvm-budget",
-        "nbv_lambda_per_m": "nbv-lambda"}
+        "nbv_lambda_per_m": "nbv-lambda", "thorough_time_s": "thorough-time"}
     """Command-line spelling of the fields (scanbot/options.py); the rest are the field names with dashes."""
-    CHOICES: ClassVar[dict] = {"method": METHOD_NAMES}
+    CHOICES: ClassVar[dict] = {"method": METHOD_NAMES, "effort": ("fast", "thorough")}
     METAVARS: ClassVar[dict] = {"start_xy_m": "X,Y"}
 
     method: str = "scanbot"
@@ -52,6 +52,14 @@ class PlanConfig:
     """Longest Delaunay edge kept in the roadmap G_r (the 'relaxed' range); longer ones are cut."""
     tsp_time_limit_s: float = 0.0
     """0: OR-Tools local search to a local optimum. >0: guided local search for this long."""
+    effort: str = "fast"
+    """fast: one greedy cover and its local search (about a second on a 25 m x 25 m floor at 0.1 m).
+    thorough: then thorough_restarts more from randomised steps on the same visible sets, keeping the
+    cover with the fewest viewpoints (seconds to a minute)."""
+    thorough_restarts: int = 40
+    """thorough: the number of randomised restarts (each as costly as the greedy and its local search)."""
+    thorough_time_s: float = 60.0
+    """thorough: no restart begins after this many seconds of restarts."""
     prune: bool = True
     """After the greedy cover, drop viewpoints whose scans are redundant (keeps the hop chain)."""
     clean: bool = True
@@ -109,6 +117,12 @@ class PlanConfig:
                 raise ConfigError(f"{name} must be a positive number, got {val!r}")
         if not (math.isfinite(self.nbv_lambda_per_m) and self.nbv_lambda_per_m >= 0):
             raise ConfigError(f"nbv_lambda_per_m must be >= 0, got {self.nbv_lambda_per_m!r}")
+        if self.effort not in ("fast", "thorough"):
+            raise ConfigError(f"effort must be fast or thorough, got {self.effort!r}")
+        if not (isinstance(self.thorough_restarts, int) and self.thorough_restarts >= 0):
+            raise ConfigError(f"thorough_restarts must be an integer >= 0, got {self.thorough_restarts!r}")
+        if not (math.isfinite(self.thorough_time_s) and self.thorough_time_s >= 0):
+            raise ConfigError(f"thorough_time_s must be >= 0, got {self.thorough_time_s!r}")
         if self.gkvm_max_viewpoints < 0:
             raise ConfigError(f"gkvm_max_viewpoints must be >= 0, got {self.gkvm_max_viewpoints!r}")
         if self.start_xy_m is not None:

@@ -39,6 +39,10 @@ RELOCATE_TRIES = 8
 until one keeps the hop graph connected (4 gave 59 viewpoints on the paper's corner map, 8 gives 58;
 the other five maps are the same)."""
 
+RESTART_NOISE = 0.3
+"""A restart of a thorough plan scales each gain the greedy compares by a random factor in [1, 1.3): its
+steps stay among the nearly best ones (a restart picks what a plain run ranks up to 30 % lower)."""
+
 VISIBLE_SET_BUDGET = 80_000_000
 """Upper bound on the stored visible-set entries (about 5 bytes each, twice): the lattice is thinned
 until the candidates fit, which keeps a 600,000-cell map well under 4 GB."""
@@ -56,6 +60,7 @@ class CoverResult:
     lower_bound: int = 0               # proven: fewer candidates cannot see as much (plan/bound.py)
     lower_bound_dual: float = 0.0
     bound_time_s: float = 0.0
+    restarts: int = 0                  # randomised restarts of a thorough plan (PlanConfig.effort)
 
 
 def candidate_lattice(region: Region, grid: GridMap, config: PlanConfig, n_offsets: int):
@@ -74,125 +79,171 @@ def candidate_lattice(region: Region, grid: GridMap, config: PlanConfig, n_offse
 
 
 def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=None) -> CoverResult:
-    """Select viewpoints. ``progress(done, total)`` follows the visible-set computation."""
-    h, w = grid.shape
-    res = grid.resolution_m
-    free = grid.free
-    sight = VisibilityKernel(free, region.region_targets, config.scan_range_m / res)
-    s, cix, ciy = candidate_lattice(region, grid, config, len(sight.table.disk.dx))
-    n_c = len(cix)
-    log.info("visible sets for %d candidates (lattice stride %d)", n_c, s)
-    done = [0]
-
-    def tick(k: int) -> None:
-        done[0] += k
-        if progress is not None:
-            progress(done[0], n_c)
-
-    S = sight.sets(cix, ciy, progress=tick)                             # (n_c, H*W)
-    gain = np.diff(S.indptr).astype(np.int64)
-    max_s = max(int(gain.max()), 1)
-    seers = transpose_sets(S)                                            # (H*W, n_c): who sees a cell
-    penalty = np.exp(-region.clearance_m[ciy, cix] / config.obstacle_length_m)  # the obstacle term of phi
-    min_gain = max(1, int(math.ceil(config.min_gain_m2 / (res * res) - 1e-9)))
-
-    # the hop region H on the lattice: candidates within max hop and in sight of a chosen viewpoint
-    cand_mask = np.zeros((h, w), dtype=bool)
-    cand_mask[ciy, cix] = True
-    hop = HopRule.of_grid(grid, config.max_hop_m).region_kernel(cand_mask)
-    cand_id = np.full(h * w, -1, dtype=np.int64)
-    cand_id[ciy * w + cix] = np.arange(n_c)
-    lat_shape = ((h + s - 1) // s, (w + s - 1) // s)
-    lat_drive = np.zeros(lat_shape, dtype=bool)
-    lat_drive[ciy // s, cix // s] = True
-    lat_cand = np.full(lat_shape, -1, dtype=np.int64)  # lattice cell -> candidate
-    lat_cand[ciy // s, cix // s] = np.arange(n_c)
-    in_h = np.zeros(n_c, dtype=bool)       # per candidate: in H
-    on_contour = np.zeros(n_c, dtype=bool)  # per candidate: on the contour of H
-    in_hop = np.zeros(lat_shape, dtype=bool)
-    contour = np.zeros(lat_shape, dtype=bool)  # cells of H with a lattice neighbour outside H
-
-    covered = np.zeros(h * w, dtype=bool)
-    seen_count = np.zeros(h * w, dtype=np.int32)
-    need = math.ceil(config.coverage * region.n_region_targets - 1e-9)
-    n_cov = 0
-    chosen: list[int] = []
-    k = int(np.argmax(gain))
-    stop = "coverage target met"
-    relays = 0
-    given_up = np.zeros(n_c, dtype=bool)  # goals that relays cannot bring into H
-    goal, goal_dist, last_d = -1, None, np.inf
-    while True:
-        chosen.append(k)
-        cells = S.indices[S.indptr[k]:S.indptr[k + 1]]
-        seen_count[cells] += 1
-        new = cells[~covered[cells]]
-        covered[new] = True
-        n_cov += len(new)
-        if len(new):
-            add_counts(gain, seers.indptr, seers.indices, new, -1)
-        hop_cells = hop.seen([cix[k]], [ciy[k]])
-        hc = cand_id[hop_cells]
-        hc = hc[hc >= 0]
-        ly, lx = ciy[hc] // s, cix[hc] // s
-        in_hop[ly, lx] = True
-        in_h[hc] = True
-        if len(hc):  # the contour changes only around the new hop cells: redo it in their window
-            y0, y1 = max(int(ly.min()) - 1, 0), min(int(ly.max()) + 2, lat_shape[0])
-            x0, x1 = max(int(lx.min()) - 1, 0), min(int(lx.max()) + 2, lat_shape[1])
-            py0, px0 = max(y0 - 1, 0), max(x0 - 1, 0)
-            slab = in_hop[py0:min(y1 + 1, lat_shape[0]), px0:min(x1 + 1, lat_shape[1])]
-            inner = ndimage.binary_erosion(slab, structure=EIGHT, border_value=0)
-            inner = inner[y0 - py0:y1 - py0, x0 - px0:x1 - px0]
-            contour[y0:y1, x0:x1] = in_hop[y0:y1, x0:x1] & ~inner & lat_drive[y0:y1, x0:x1]
-            ids = lat_cand[y0:y1, x0:x1]
-            on_contour[ids[ids >= 0]] = contour[y0:y1, x0:x1][ids >= 0]
-        if n_cov >= need:
-            break
-        worth = gain >= min_gain
-        ok = on_contour & worth
-        if not ok.any():  # nothing worth a scan on the contour: anywhere in H
-            ok = in_h & worth
-        if ok.any():
-            k = int(np.argmax(np.where(ok, gain / max_s - penalty, -np.inf)))
-            goal = -1
-            continue
-        # a relay: the candidate of H nearest (driving) to the best candidate outside H worth a scan
-        k = -1
-        while k < 0:
-            far = worth & ~given_up
-            if not far.any():
+    """Select viewpoints. ``progress(stage, done, total)`` follows the visible sets and the restarts."""
+    problem = CoverProblem(grid, region, config, progress)
+    best = problem.select()
+    restarts = 0
+    if config.effort == "thorough":
+        t0 = time.perf_counter()
+        for restarts in range(1, config.thorough_restarts + 1):
+            run = problem.select(np.random.default_rng(restarts))
+            if (len(run.chosen), -run.n_cov) < (len(best.chosen), -best.n_cov):
+                best = run
+            if progress is not None:
+                progress("restarts", restarts, config.thorough_restarts)
+            if time.perf_counter() - t0 > config.thorough_time_s:
                 break
-            if goal < 0 or given_up[goal]:
-                goal = int(np.argmax(np.where(far, gain / max_s - penalty, -np.inf)))
-                goal_dist, last_d = drive_distance(region.drivable, int(cix[goal]), int(ciy[goal])), np.inf
-            d = np.where(in_h, goal_dist[ciy, cix], np.inf)
-            d[chosen] = np.inf
-            best = int(np.argmin(d))
-            if np.isfinite(d[best]) and d[best] < last_d:
-                k, last_d = best, d[best]
-            else:  # no progress towards this goal: leave it
-                given_up[goal] = True
-                goal = -1
-        if k < 0:
-            stop = (f"no drivable position newly sees {config.min_gain_m2:g} m2 or more"
-                    if config.min_gain_m2 > 0 else "no drivable position sees anything new")
-            break
-        relays += 1
-    coverage = n_cov / max(region.n_region_targets, 1)
-    log.info("greedy cover: %d viewpoints (%d relays), coverage %.4f (%s)", len(chosen), relays, coverage, stop)
-    chosen_arr = np.array(chosen, dtype=np.int64)
-    if config.prune:
-        chosen_arr = improve(grid, config, S, seers, chosen_arr, cix, ciy, region.clearance_m,
-                             seen_count, gain, n_cov - need)
-    cells = np.stack([cix[chosen_arr], ciy[chosen_arr]], axis=1)
-    seeable = (np.diff(seers.indptr) > 0).reshape(h, w)
+        log.info("thorough: %d restarts, best %d viewpoints", restarts, len(best.chosen))
+    n_c, h, w = problem.n_c, *grid.shape
+    cells = np.stack([problem.cix[best.chosen], problem.ciy[best.chosen]], axis=1)
+    seeable = (np.diff(problem.seers.indptr) > 0).reshape(h, w)
     t_b = time.perf_counter()
-    n_seen = int((seen_count > 0).sum())
-    bound, dual = lower_bound(S, region.region_targets.ravel(), min(need, n_seen), seers)
-    return CoverResult(cells=cells, seen_count=seen_count, n_candidates=n_c, lattice_stride=s,
-                       stop_reason=stop, n_relays=relays, seeable=seeable, lower_bound=bound,
-                       lower_bound_dual=dual, bound_time_s=time.perf_counter() - t_b)
+    n_seen = int((best.seen_count > 0).sum())
+    bound, dual = lower_bound(problem.S, region.region_targets.ravel(), min(problem.need, n_seen), problem.seers)
+    return CoverResult(cells=cells, seen_count=best.seen_count, n_candidates=n_c, lattice_stride=problem.s,
+                       stop_reason=best.stop, n_relays=best.relays, seeable=seeable, lower_bound=bound,
+                       lower_bound_dual=dual, bound_time_s=time.perf_counter() - t_b, restarts=restarts)
+
+
+@dataclass
+class Selection:
+    chosen: np.ndarray     # candidate indices, in selection order
+    seen_count: np.ndarray  # (H*W,) int32
+    n_cov: int
+    stop: str
+    relays: int
+
+
+class CoverProblem:
+    """The set cover of one map, prepared once (candidates, visible sets, who sees each cell, the hop
+    kernel) and solved by ``select``, once or, in a thorough plan, again from randomised starts."""
+
+    def __init__(self, grid: GridMap, region: Region, config: PlanConfig, progress=None):
+        self.grid, self.region, self.config = grid, region, config
+        h, w = grid.shape
+        res = grid.resolution_m
+        sight = VisibilityKernel(grid.free, region.region_targets, config.scan_range_m / res)
+        self.s, self.cix, self.ciy = s, cix, ciy = candidate_lattice(region, grid, config, len(sight.table.disk.dx))
+        self.n_c = n_c = len(cix)
+        log.info("visible sets for %d candidates (lattice stride %d)", n_c, s)
+        done = [0]
+
+        def tick(k: int) -> None:
+            done[0] += k
+            if progress is not None:
+                progress("visible sets", done[0], n_c)
+
+        self.S = sight.sets(cix, ciy, progress=tick)                      # (n_c, H*W)
+        self.gain0 = np.diff(self.S.indptr).astype(np.int64)
+        self.max_s = max(int(self.gain0.max()), 1)
+        self.seers = transpose_sets(self.S)                              # (H*W, n_c): who sees a cell
+        self.penalty = np.exp(-region.clearance_m[ciy, cix] / config.obstacle_length_m)  # the obstacle term of phi
+        self.min_gain = max(1, int(math.ceil(config.min_gain_m2 / (res * res) - 1e-9)))
+        self.need = math.ceil(config.coverage * region.n_region_targets - 1e-9)
+        # the hop region H on the lattice: candidates within max hop and in sight of a chosen viewpoint
+        cand_mask = np.zeros((h, w), dtype=bool)
+        cand_mask[ciy, cix] = True
+        self.hop = HopRule.of_grid(grid, config.max_hop_m).region_kernel(cand_mask)
+        self.cand_id = np.full(h * w, -1, dtype=np.int64)
+        self.cand_id[ciy * w + cix] = np.arange(n_c)
+        self.lat_shape = lat_shape = ((h + s - 1) // s, (w + s - 1) // s)
+        self.lat_drive = np.zeros(lat_shape, dtype=bool)
+        self.lat_drive[ciy // s, cix // s] = True
+        self.lat_cand = np.full(lat_shape, -1, dtype=np.int64)  # lattice cell -> candidate
+        self.lat_cand[ciy // s, cix // s] = np.arange(n_c)
+
+    def select(self, rng: np.random.Generator | None = None) -> Selection:
+        """The greedy cover and its local search. With ``rng`` (a restart), every step compares gains
+        scaled by random factors in [1, 1 + RESTART_NOISE), so the run takes other, nearly as good steps."""
+        config, region, S, seers = self.config, self.region, self.S, self.seers
+        cix, ciy, s, n_c, lat_shape = self.cix, self.ciy, self.s, self.n_c, self.lat_shape
+        hop, cand_id, lat_drive, lat_cand = self.hop, self.cand_id, self.lat_drive, self.lat_cand
+        max_s, penalty, min_gain, need = self.max_s, self.penalty, self.min_gain, self.need
+        w = self.grid.shape[1]
+
+        def noisy(g: np.ndarray) -> np.ndarray:
+            return g if rng is None else g * (1.0 + RESTART_NOISE * rng.random(len(g)))
+
+        gain = self.gain0.copy()
+        in_hop = np.zeros(lat_shape, dtype=bool)
+        contour = np.zeros(lat_shape, dtype=bool)  # cells of H with a lattice neighbour outside H
+        in_h = np.zeros(n_c, dtype=bool)       # per candidate: in H
+        on_contour = np.zeros(n_c, dtype=bool)  # per candidate: on the contour of H
+        covered = np.zeros(S.shape[1], dtype=bool)
+        seen_count = np.zeros(S.shape[1], dtype=np.int32)
+        n_cov = 0
+        chosen: list[int] = []
+        k = int(np.argmax(noisy(gain)))
+        stop = "coverage target met"
+        relays = 0
+        given_up = np.zeros(n_c, dtype=bool)  # goals that relays cannot bring into H
+        goal, goal_dist, last_d = -1, None, np.inf
+        while True:
+            chosen.append(k)
+            cells = S.indices[S.indptr[k]:S.indptr[k + 1]]
+            seen_count[cells] += 1
+            new = cells[~covered[cells]]
+            covered[new] = True
+            n_cov += len(new)
+            if len(new):
+                add_counts(gain, seers.indptr, seers.indices, new, -1)
+            hop_cells = hop.seen([cix[k]], [ciy[k]])
+            hc = cand_id[hop_cells]
+            hc = hc[hc >= 0]
+            ly, lx = ciy[hc] // s, cix[hc] // s
+            in_hop[ly, lx] = True
+            in_h[hc] = True
+            if len(hc):  # the contour changes only around the new hop cells: redo it in their window
+                y0, y1 = max(int(ly.min()) - 1, 0), min(int(ly.max()) + 2, lat_shape[0])
+                x0, x1 = max(int(lx.min()) - 1, 0), min(int(lx.max()) + 2, lat_shape[1])
+                py0, px0 = max(y0 - 1, 0), max(x0 - 1, 0)
+                slab = in_hop[py0:min(y1 + 1, lat_shape[0]), px0:min(x1 + 1, lat_shape[1])]
+                inner = ndimage.binary_erosion(slab, structure=EIGHT, border_value=0)
+                inner = inner[y0 - py0:y1 - py0, x0 - px0:x1 - px0]
+                contour[y0:y1, x0:x1] = in_hop[y0:y1, x0:x1] & ~inner & lat_drive[y0:y1, x0:x1]
+                ids = lat_cand[y0:y1, x0:x1]
+                on_contour[ids[ids >= 0]] = contour[y0:y1, x0:x1][ids >= 0]
+            if n_cov >= need:
+                break
+            worth = gain >= min_gain
+            ok = on_contour & worth
+            if not ok.any():  # nothing worth a scan on the contour: anywhere in H
+                ok = in_h & worth
+            if ok.any():
+                k = int(np.argmax(np.where(ok, noisy(gain) / max_s - penalty, -np.inf)))
+                goal = -1
+                continue
+            # a relay: the candidate of H nearest (driving) to the best candidate outside H worth a scan
+            k = -1
+            while k < 0:
+                far = worth & ~given_up
+                if not far.any():
+                    break
+                if goal < 0 or given_up[goal]:
+                    goal = int(np.argmax(np.where(far, gain / max_s - penalty, -np.inf)))
+                    goal_dist, last_d = drive_distance(region.drivable, int(cix[goal]), int(ciy[goal])), np.inf
+                d = np.where(in_h, goal_dist[ciy, cix], np.inf)
+                d[chosen] = np.inf
+                best = int(np.argmin(d))
+                if np.isfinite(d[best]) and d[best] < last_d:
+                    k, last_d = best, d[best]
+                else:  # no progress towards this goal: leave it
+                    given_up[goal] = True
+                    goal = -1
+            if k < 0:
+                stop = (f"no drivable position newly sees {config.min_gain_m2:g} m2 or more"
+                        if config.min_gain_m2 > 0 else "no drivable position sees anything new")
+                break
+            relays += 1
+        if rng is None:
+            log.info("greedy cover: %d viewpoints (%d relays), coverage %.4f (%s)", len(chosen), relays,
+                     n_cov / max(region.n_region_targets, 1), stop)
+        chosen_arr = np.array(chosen, dtype=np.int64)
+        if config.prune:
+            chosen_arr = improve(self.grid, config, S, seers, chosen_arr, cix, ciy, region.clearance_m,
+                                 seen_count, gain, n_cov - need, quiet=rng is not None)
+        n_cov = int((seen_count > 0).sum())  # the columns of S are target cells only
+        return Selection(chosen_arr, seen_count, n_cov, stop, relays)
 
 
 def drive_distance(drivable: np.ndarray, ix: int, iy: int) -> np.ndarray:
@@ -223,7 +274,7 @@ def _bfs(drivable, ix, iy):
 
 def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: sparse.csr_matrix,
             chosen: np.ndarray, cix, ciy, clearance: np.ndarray, seen_count: np.ndarray,
-            gain: np.ndarray, slack: int) -> np.ndarray:
+            gain: np.ndarray, slack: int, quiet: bool = False) -> np.ndarray:
     """Local search on the greedy cover that keeps coverage >= target and G_v connected.
 
     Moves, repeated until none applies:
@@ -334,6 +385,6 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
                     break
         if not changed:
             break
-    if len(alive) < len(chosen):
+    if len(alive) < len(chosen) and not quiet:
         log.info("local search removed %d viewpoints", len(chosen) - len(alive))
     return np.array(alive, dtype=np.int64)

@@ -15,8 +15,7 @@ from scanbot.plan.tour import build_roadmap, repair_order
 
 def plan_scanbot(grid: GridMap, region: Region, config: PlanConfig, progress=None) -> Tour:
     t0 = time.perf_counter()
-    cb = None if progress is None else (lambda done, total: progress("visible sets", done, total))
-    cover = greedy_cover(grid, region, config, progress=cb)
+    cover = greedy_cover(grid, region, config, progress=progress)
     t_cover = time.perf_counter() - t0
     cells = cover.cells
     ordered = tsp_order(grid, region, config, cells)
@@ -27,7 +26,8 @@ def plan_scanbot(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     seq, rstats = repair_order(grid, config, roadmap, order)
     kinds = ["cover" if i < roadmap.n_viewpoints else "steiner" for i in seq]
     stats = {"candidates": cover.n_candidates, "lattice_stride": cover.lattice_stride,
-             "cover_stop": cover.stop_reason, "relays": cover.n_relays, "cover_time_s": t_cover,
+             "cover_stop": cover.stop_reason, "relays": cover.n_relays, "restarts": cover.restarts,
+             "cover_time_s": t_cover,
              "tsp_time_s": t_tsp, "lower_bound": cover.lower_bound, "lower_bound_dual": cover.lower_bound_dual,
              "bound_time_s": cover.bound_time_s, **rstats}
     return Tour(roadmap.cells[seq], kinds, stats, seeable=cover.seeable)
