@@ -12,6 +12,8 @@
    (when a candidate outside H still does, relays are added: the candidate of H nearest to it along
    the drivable space, until it is in H; the hop rule needs them, whatever they see).
 5. Prune: drop viewpoints whose unique cells fit into the coverage slack, while G_v stays connected.
+6. A thorough plan (``PlanConfig.effort``) repeats 2-5 from seeded restarts whose steps compare
+   randomly scaled gains, on the same visible sets, and keeps the cover with the fewest viewpoints.
 """
 
 from __future__ import annotations
@@ -159,7 +161,6 @@ class CoverProblem:
         cix, ciy, s, n_c, lat_shape = self.cix, self.ciy, self.s, self.n_c, self.lat_shape
         hop, cand_id, lat_drive, lat_cand = self.hop, self.cand_id, self.lat_drive, self.lat_cand
         max_s, penalty, min_gain, need = self.max_s, self.penalty, self.min_gain, self.need
-        w = self.grid.shape[1]
 
         def noisy(g: np.ndarray) -> np.ndarray:
             return g if rng is None else g * (1.0 + RESTART_NOISE * rng.random(len(g)))

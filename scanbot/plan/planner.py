@@ -119,8 +119,8 @@ def finish_plan(grid: GridMap, region: Region, config: PlanConfig, method: str, 
         unseen = region.region_targets & ~seen
         metrics["unseen_unseeable_cells"] = int((unseen & ~seeable).sum())
         metrics["unseen_below_gain_cells"] = int((unseen & seeable).sum())
-    metrics["coverage_raw"] = (raw_coverage(raw, config, xy) if cleaning is not None and raw is not None
-                               else metrics["coverage"])
+    changed = cleaning is not None and raw is not None and not np.array_equal(raw.occupancy, grid.occupancy)
+    metrics["coverage_raw"] = raw_coverage(raw, config, xy) if changed else metrics["coverage"]
     vps = [Viewpoint(float(x), float(y), k) for (x, y), k in zip(xy, kinds)]
     return Plan(method=method, config=config, viewpoints=vps, legs=legs_m,
                 approach=to_m(approach) if approach is not None else None, metrics=metrics,
