@@ -16,7 +16,7 @@ import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
 
-from scanbot.plan.visibility import VisibilityKernel, segment_clear, segments_clear
+from scanbot.plan.visibility import PARALLEL_SEGMENTS, VisibilityKernel, segment_clear
 
 TOLERANCE_M = 1e-9
 """A distance equal to the hop limit (up to rounding) is within it."""
@@ -57,17 +57,18 @@ class HopRule:
         """(N,) bool: cells a[n] and b[n] are within the hop limit and in line of sight."""
         a = np.asarray(a, dtype=np.int64).reshape(-1, 2)
         b = np.asarray(b, dtype=np.int64).reshape(-1, 2)
-        ok = within(self.distance_m(a, b), self.max_hop_m) & self._inside(a) & self._inside(b)
-        if ok.any():
-            k = np.flatnonzero(ok)
-            ok[k] = segments_clear(self.free, a[k, 0], a[k, 1], b[k, 0], b[k, 1])
-        return ok
+        return self._linked(a[:, 0], a[:, 1], b[:, 0], b[:, 1])
 
     def linked_to(self, cell, others_ix: np.ndarray, others_iy: np.ndarray) -> np.ndarray:
-        """(M,) bool: cell (ix, iy) is linked to each of the cells (others_ix, others_iy); the same test
-        as ``linked``, in one compiled loop (the local search asks this thousands of times)."""
-        return _linked_to(self.free, int(cell[0]), int(cell[1]), np.asarray(others_ix, dtype=np.int64),
-                          np.asarray(others_iy, dtype=np.int64), self.resolution_m, self.max_hop_m + TOLERANCE_M)
+        """(M,) bool: cell (ix, iy) is linked to each of the cells (others_ix, others_iy) (the local search
+        asks this thousands of times, for a handful of cells each)."""
+        bx = np.asarray(others_ix, dtype=np.int64).ravel()
+        by = np.asarray(others_iy, dtype=np.int64).ravel()
+        return self._linked(np.full(len(bx), int(cell[0]), np.int64), np.full(len(bx), int(cell[1]), np.int64), bx, by)
+
+    def _linked(self, ax, ay, bx, by) -> np.ndarray:
+        kernel = _linked_threads if len(ax) >= PARALLEL_SEGMENTS else _linked_pairs
+        return kernel(self.free, ax, ay, bx, by, self.resolution_m, self.max_hop_m + TOLERANCE_M)
 
     def linked_to_any(self, cell, others: np.ndarray) -> bool:
         """Cell ``cell`` is linked to at least one of ``others`` (M, 2) (the nearest are tried first)."""
@@ -145,12 +146,25 @@ class HopRule:
 
 
 @nb.njit(cache=True)
-def _linked_to(free, ax, ay, bx, by, resolution_m, limit_m):
+def _linked_pair(free, ax, ay, bx, by, resolution_m, limit_m) -> bool:
+    """Both cells inside the map, their centres at most limit_m apart, the segment through free cells."""
     h, w = free.shape
-    out = np.zeros(bx.shape[0], dtype=np.bool_)
-    if not (0 <= ax < w and 0 <= ay < h):
-        return out
-    for k in range(bx.shape[0]):
-        if 0 <= bx[k] < w and 0 <= by[k] < h and math.hypot(bx[k] - ax, by[k] - ay) * resolution_m <= limit_m:
-            out[k] = segment_clear(free, ax, ay, bx[k], by[k])
+    if not (0 <= ax < w and 0 <= ay < h and 0 <= bx < w and 0 <= by < h):
+        return False
+    return math.hypot(bx - ax, by - ay) * resolution_m <= limit_m and segment_clear(free, ax, ay, bx, by)
+
+
+@nb.njit(cache=True)
+def _linked_pairs(free, ax, ay, bx, by, resolution_m, limit_m):
+    out = np.empty(ax.shape[0], dtype=np.bool_)
+    for k in range(ax.shape[0]):
+        out[k] = _linked_pair(free, ax[k], ay[k], bx[k], by[k], resolution_m, limit_m)
+    return out
+
+
+@nb.njit(cache=True, parallel=True)
+def _linked_threads(free, ax, ay, bx, by, resolution_m, limit_m):
+    out = np.empty(ax.shape[0], dtype=np.bool_)
+    for k in nb.prange(ax.shape[0]):
+        out[k] = _linked_pair(free, ax[k], ay[k], bx[k], by[k], resolution_m, limit_m)
     return out
