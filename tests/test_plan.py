@@ -195,15 +195,15 @@ def test_plan_is_deterministic():
     assert np.array_equal(a.xy_m, b.xy_m)
 
 
-def test_thorough_effort_keeps_the_rules_never_adds_cover_viewpoints_and_repeats():
+def test_thorough_effort_keeps_the_rules_never_adds_scans_and_repeats():
     grid = office_floor(14.0, 9.0, 0.1, seed=3)
     fast = plan(grid, PlanConfig())
     cfg = PlanConfig(effort="thorough", thorough_restarts=8)
     a, b = plan(grid, cfg), plan(grid, cfg)
     check_invariants(grid, a, cfg)
     assert a.stats["restarts"] == 8 and fast.stats["restarts"] == 0
-    n_cover = lambda p: sum(v.kind == "cover" for v in p.viewpoints)  # noqa: E731
-    assert n_cover(a) <= n_cover(fast)
+    assert len(a.viewpoints) <= len(fast.viewpoints)  # the plain run is among the covers compared
+    assert a.stats["tours_compared"] >= 2
     assert np.array_equal(a.xy_m, b.xy_m)  # restarts are seeded: the same map gives the same plan
     # the bound does not depend on the effort: it is a property of the map and the candidates
     assert a.metrics["lower_bound"] == fast.metrics["lower_bound"] <= len(a.viewpoints)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba as nb
 import numpy as np
@@ -45,6 +45,10 @@ RESTART_NOISE = 0.3
 """A restart of a thorough plan scales each gain the greedy compares by a random factor in [1, 1.3): its
 steps stay among the nearly best ones (a restart picks what a plain run ranks up to 30 % lower)."""
 
+ALTERNATIVE_SLACK = 1
+"""A thorough plan also orders and repairs the distinct covers of at most this many viewpoints more than
+the smallest (and the plain run's): the hop repair may add fewer Steiner scans to one of them."""
+
 VISIBLE_SET_BUDGET = 80_000_000
 """Upper bound on the stored visible-set entries (about 5 bytes each, twice): the lattice is thinned
 until the candidates fit, which keeps a 600,000-cell map well under 4 GB."""
@@ -63,6 +67,7 @@ class CoverResult:
     lower_bound_dual: float = 0.0
     bound_time_s: float = 0.0
     restarts: int = 0                  # randomised restarts of a thorough plan (PlanConfig.effort)
+    alternatives: list = field(default_factory=list)  # thorough: other covers to order and repair ((V, 2) cells)
 
 
 def candidate_lattice(region: Region, grid: GridMap, config: PlanConfig, n_offsets: int):
@@ -83,28 +88,40 @@ def candidate_lattice(region: Region, grid: GridMap, config: PlanConfig, n_offse
 def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=None) -> CoverResult:
     """Select viewpoints. ``progress(stage, done, total)`` follows the visible sets and the restarts."""
     problem = CoverProblem(grid, region, config, progress)
-    best = problem.select()
-    restarts = 0
+    plain = problem.select()
+    runs = [plain]
     if config.effort == "thorough":
         t0 = time.perf_counter()
-        for restarts in range(1, config.thorough_restarts + 1):
-            run = problem.select(np.random.default_rng(restarts))
-            if (len(run.chosen), -run.n_cov) < (len(best.chosen), -best.n_cov):
-                best = run
+        for k in range(1, config.thorough_restarts + 1):
+            runs.append(problem.select(np.random.default_rng(k)))
             if progress is not None:
-                progress("restarts", restarts, config.thorough_restarts)
+                progress("restarts", k, config.thorough_restarts)
             if time.perf_counter() - t0 > config.thorough_time_s:
                 break
-        log.info("thorough: %d restarts, best %d viewpoints", restarts, len(best.chosen))
-    n_c, h, w = problem.n_c, *grid.shape
-    cells = np.stack([problem.cix[best.chosen], problem.ciy[best.chosen]], axis=1)
+    # fewest viewpoints first, then the one that sees more; the plain run first among equals
+    runs = [runs[i] for i in sorted(range(len(runs)), key=lambda i: (len(runs[i].chosen), -runs[i].n_cov, i))]
+    best = runs[0]
+    to_cells = lambda r: np.stack([problem.cix[r.chosen], problem.ciy[r.chosen]], axis=1)  # noqa: E731
+    # covers one viewpoint larger may need fewer Steiner scans: the tour decides (methods/scanbot.py); the
+    # plain run is always among them, so a thorough plan never has more scans than a fast one
+    alternatives, seen = [], {tuple(sorted(best.chosen.tolist()))}
+    for r in runs[1:]:
+        key = tuple(sorted(r.chosen.tolist()))
+        if (len(r.chosen) <= len(best.chosen) + ALTERNATIVE_SLACK or r is plain) and key not in seen:
+            seen.add(key)
+            alternatives.append(to_cells(r))
+    if len(runs) > 1:
+        log.info("thorough: %d restarts, best %d viewpoints, %d alternatives", len(runs) - 1, len(best.chosen),
+                 len(alternatives))
+    h, w = grid.shape
     seeable = (np.diff(problem.seers.indptr) > 0).reshape(h, w)
     t_b = time.perf_counter()
     n_seen = int((best.seen_count > 0).sum())
     bound, dual = lower_bound(problem.S, region.region_targets.ravel(), min(problem.need, n_seen), problem.seers)
-    return CoverResult(cells=cells, seen_count=best.seen_count, n_candidates=n_c, lattice_stride=problem.s,
-                       stop_reason=best.stop, n_relays=best.relays, seeable=seeable, lower_bound=bound,
-                       lower_bound_dual=dual, bound_time_s=time.perf_counter() - t_b, restarts=restarts)
+    return CoverResult(cells=to_cells(best), seen_count=best.seen_count, n_candidates=problem.n_c,
+                       lattice_stride=problem.s, stop_reason=best.stop, n_relays=best.relays, seeable=seeable,
+                       lower_bound=bound, lower_bound_dual=dual, bound_time_s=time.perf_counter() - t_b,
+                       restarts=len(runs) - 1, alternatives=alternatives)
 
 
 @dataclass

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 
 from scanbot.gridmap import GridMap
 from scanbot.plan.config import PlanConfig
@@ -17,17 +18,28 @@ def plan_scanbot(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     t0 = time.perf_counter()
     cover = greedy_cover(grid, region, config, progress=progress)
     t_cover = time.perf_counter() - t0
-    cells = cover.cells
-    ordered = tsp_order(grid, region, config, cells)
-    index = {tuple(c): i for i, c in enumerate(cells)}
-    order = [index[tuple(c)] for c in ordered]
-    t_tsp = time.perf_counter() - t0 - t_cover
-    roadmap = build_roadmap(grid, region.drivable, config, cells)
-    seq, rstats = repair_order(grid, config, roadmap, order)
+    best = None
+    for cells in [cover.cells, *cover.alternatives]:  # a thorough plan keeps the one with the fewest scans
+        tour = order_and_repair(grid, region, config, cells)
+        if best is None or len(tour[1]) < len(best[1]):
+            best = tour
+    roadmap, seq, rstats = best
+    t_tour = time.perf_counter() - t0 - t_cover  # TSP and hop repair, of every cover compared
     kinds = ["cover" if i < roadmap.n_viewpoints else "steiner" for i in seq]
     stats = {"candidates": cover.n_candidates, "lattice_stride": cover.lattice_stride,
              "cover_stop": cover.stop_reason, "relays": cover.n_relays, "restarts": cover.restarts,
-             "cover_time_s": t_cover,
-             "tsp_time_s": t_tsp, "lower_bound": cover.lower_bound, "lower_bound_dual": cover.lower_bound_dual,
+             "tours_compared": 1 + len(cover.alternatives), "cover_time_s": t_cover,
+             "tour_time_s": t_tour, "lower_bound": cover.lower_bound, "lower_bound_dual": cover.lower_bound_dual,
              "bound_time_s": cover.bound_time_s, **rstats}
     return Tour(roadmap.cells[seq], kinds, stats, seeable=cover.seeable)
+
+
+def order_and_repair(grid: GridMap, region: Region, config: PlanConfig, cells: np.ndarray):
+    """The open TSP over the cover's cells, then the hop repair: (roadmap, visit sequence of roadmap nodes,
+    repair stats)."""
+    ordered = tsp_order(grid, region, config, cells)
+    index = {tuple(c): i for i, c in enumerate(cells)}
+    order = [index[tuple(c)] for c in ordered]
+    roadmap = build_roadmap(grid, region.drivable, config, cells)
+    seq, rstats = repair_order(grid, config, roadmap, order)
+    return roadmap, seq, rstats
