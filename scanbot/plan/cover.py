@@ -126,6 +126,7 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
 
 @dataclass
 class Selection:
+    """One solution of a CoverProblem: the greedy cover after its local search."""
     chosen: np.ndarray     # candidate indices, in selection order
     seen_count: np.ndarray  # (H*W,) int32
     n_cov: int
