@@ -9,8 +9,8 @@ runs use the defaults a user gets (`PlanConfig()`: cleaning on, minimum gain 0.2
 
 1. The paper's six maps. Targets: coverage >= 99 %, no hop violations, viewpoints <= the paper's,
    planning < 1 s (aim 0.5 s); the gap to the lower bound is printed. Aim (issue 14): 55 / 46 / 31 /
-   54 / 67 / 75 viewpoints. Then the same maps with `--effort thorough` (its defaults: 40 restarts, at
-   most 60 s of them), against the default plan (skip with --no-thorough).
+   54 / 67 / 75 viewpoints. Then the same maps with `--effort thorough` (its defaults: 150 moves, at most
+   60 s of them), against the default plan (skip with --no-thorough).
 2. Real-style maps: clean floors (the paper's maps, generated office floors at 0.03-0.1 m) and the same
    floors through `scanbot.synthetic.robot_noise` (speckle, spray fans through doors and glass, ragged
    walls, speckled furniture; the model is documented there), one as a raw probability image
@@ -96,7 +96,7 @@ def child(spec: dict) -> dict:
             "unseeable_m2": m.get("unseen_unseeable_cells", 0) * grid.resolution_m ** 2,
             "below_gain_m2": m.get("unseen_below_gain_cells", 0) * grid.resolution_m ** 2,
             "cleaned_m2": (p.cleaning.cleaned_cells * grid.resolution_m ** 2) if p.cleaning else 0.0,
-            "stride": p.stats["lattice_stride"], "restarts": p.stats.get("restarts", 0),
+            "stride": p.stats["lattice_stride"], "moves": p.stats.get("moves", 0),
             "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
@@ -145,7 +145,7 @@ def thorough_section(paper_maps: list[tuple[str, dict]], results: dict) -> bool:
     print("## 1b. The paper's six maps with --effort thorough")
     print()
     table(["map", "default: viewpoints", "thorough: viewpoints (Steiner)", "aim", "coverage %", "hop viol.",
-           "restarts", "plan s"])
+           "moves", "plan s"])
     ok = True
     total = {"fast": 0, "thorough": 0, "aim": 0}
     for name, base in paper_maps:
@@ -156,7 +156,7 @@ def thorough_section(paper_maps: list[tuple[str, dict]], results: dict) -> bool:
             ok = False
             continue
         print(f"| {name} | {fast['n']} | {r['n']} ({r['steiner']}) | {AIM.get(name, '–')} | {100 * r['coverage']:.2f} "
-              f"| {r['hops']} | {r['restarts']} | {r['time']:.1f} |")
+              f"| {r['hops']} | {r['moves']} | {r['time']:.1f} |")
         total["fast"] += fast["n"]
         total["thorough"] += r["n"]
         total["aim"] += AIM.get(name, 0)

@@ -198,14 +198,42 @@ def test_plan_is_deterministic():
 def test_thorough_effort_keeps_the_rules_never_adds_scans_and_repeats():
     grid = office_floor(14.0, 9.0, 0.1, seed=3)
     fast = plan(grid, PlanConfig())
-    cfg = PlanConfig(effort="thorough", thorough_restarts=8)
+    cfg = PlanConfig(effort="thorough", thorough_moves=12)
     a, b = plan(grid, cfg), plan(grid, cfg)
     check_invariants(grid, a, cfg)
-    assert a.stats["restarts"] == 8 and fast.stats["restarts"] == 0
+    assert a.stats["moves"] == 12 and fast.stats["moves"] == 0
     assert len(a.viewpoints) <= len(fast.viewpoints)  # the plain run is among the covers compared
     assert a.stats["tours_compared"] >= 2
-    assert np.array_equal(a.xy_m, b.xy_m)  # restarts are seeded: the same map gives the same plan
+    assert np.array_equal(a.xy_m, b.xy_m)  # the search is seeded: the same map gives the same plan
     # the bound does not depend on the effort: it is a property of the map and the candidates
     assert a.metrics["lower_bound"] == fast.metrics["lower_bound"] <= len(a.viewpoints)
     with pytest.raises(ConfigError):
         PlanConfig(effort="exhaustive")
+
+
+def test_a_search_move_cuts_one_branch_and_leaves_a_connected_chain():
+    from scipy.sparse.csgraph import connected_components
+
+    from scanbot.plan.cover import BRANCH_VIEWPOINTS, CoverProblem
+    from scanbot.plan.hop import HopRule
+    grid = office_floor(14.0, 9.0, 0.1, seed=3)
+    cfg = PlanConfig()
+    work, _ = working_map(grid, cfg)
+    region = find_region(work, cfg.robot_radius_m, None, quiet=True)
+    problem = CoverProblem(work, region, cfg)
+    chosen = problem.select().chosen
+    rule = HopRule.of_grid(work, cfg.max_hop_m)
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        seed = problem.without_branch(chosen, rng)
+        assert seed is not None
+        lo, hi = BRANCH_VIEWPOINTS
+        assert lo <= len(chosen) - len(seed) <= hi and set(seed) < set(chosen.tolist())
+        cx, cy = problem.cix[seed], problem.ciy[seed]
+        for k in range(1, len(seed)):  # breadth-first: each kept viewpoint links to an earlier one
+            assert rule.linked_to((cx[k], cy[k]), cx[:k], cy[:k]).any()
+        # covering again from the rest keeps the target and the hop rule
+        run = problem.select(np.random.default_rng(1), seed=seed)
+        assert run.n_cov >= problem.need
+        cells = np.stack([problem.cix[run.chosen], problem.ciy[run.chosen]], axis=1)
+        assert connected_components(rule.adjacency(cells), directed=False)[0] == 1

@@ -54,12 +54,12 @@ class PlanConfig:
     """0: OR-Tools local search to a local optimum. >0: guided local search for this long."""
     effort: str = "fast"
     """fast: one greedy cover and its local search (about a second on a 25 m x 25 m floor at 0.1 m).
-    thorough: then thorough_restarts more from randomised steps on the same visible sets, keeping the
-    cover with the fewest viewpoints (seconds to a minute)."""
-    thorough_restarts: int = 40
-    """thorough: the number of randomised restarts (each as costly as the greedy and its local search)."""
+    thorough: then an iterated local search (thorough_moves moves, each cutting a branch of the hop graph
+    and covering the hole again), keeping the plan with the fewest scans (seconds to a minute)."""
+    thorough_moves: int = 150
+    """thorough: the number of moves of the search (each about as costly as the local search)."""
     thorough_time_s: float = 60.0
-    """thorough: no restart begins after this many seconds of restarts."""
+    """thorough: no move begins after this many seconds of search."""
     prune: bool = True
     """After the greedy cover, drop viewpoints whose scans are redundant (keeps the hop chain)."""
     clean: bool = True
@@ -119,8 +119,8 @@ class PlanConfig:
             raise ConfigError(f"nbv_lambda_per_m must be >= 0, got {self.nbv_lambda_per_m!r}")
         if self.effort not in ("fast", "thorough"):
             raise ConfigError(f"effort must be fast or thorough, got {self.effort!r}")
-        if not (isinstance(self.thorough_restarts, int) and self.thorough_restarts >= 0):
-            raise ConfigError(f"thorough_restarts must be an integer >= 0, got {self.thorough_restarts!r}")
+        if not (isinstance(self.thorough_moves, int) and self.thorough_moves >= 0):
+            raise ConfigError(f"thorough_moves must be an integer >= 0, got {self.thorough_moves!r}")
         if not (math.isfinite(self.thorough_time_s) and self.thorough_time_s >= 0):
             raise ConfigError(f"thorough_time_s must be >= 0, got {self.thorough_time_s!r}")
         if self.gkvm_max_viewpoints < 0:

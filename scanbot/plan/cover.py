@@ -12,8 +12,9 @@
    (when a candidate outside H still does, relays are added: the candidate of H nearest to it along
    the drivable space, until it is in H; the hop rule needs them, whatever they see).
 5. Prune: drop viewpoints whose unique cells fit into the coverage slack, while G_v stays connected.
-6. A thorough plan (``PlanConfig.effort``) repeats 2-5 from seeded restarts whose steps compare
-   randomly scaled gains, on the same visible sets, and keeps the cover with the fewest viewpoints.
+6. A thorough plan (``PlanConfig.effort``) searches on from there (iterated local search, seeded): a
+   move removes a branch of the hop graph's breadth-first tree, covers the hole again by steps 3-5
+   with randomly scaled gains, and is kept when the cover is no larger.
 """
 
 from __future__ import annotations
@@ -42,12 +43,20 @@ until one keeps the hop graph connected (4 gave 59 viewpoints on the paper's cor
 the other five maps are the same)."""
 
 RESTART_NOISE = 0.3
-"""A restart of a thorough plan scales each gain the greedy compares by a random factor in [1, 1.3): its
-steps stay among the nearly best ones (a restart picks what a plain run ranks up to 30 % lower)."""
+"""A thorough plan's search covers again with each gain the greedy compares scaled by a random factor in
+[1, 1.3): its steps stay among the nearly best ones (it may pick what a plain run ranks up to 30 % lower)."""
+
+BRANCH_VIEWPOINTS = (3, 12)
+"""A move of a thorough plan's search removes a branch of this many viewpoints (at least, at most) from a
+breadth-first tree of the hop graph G_v; the rest stays connected, and the greedy covers the hole again
+from its edge. (3-10 and 3-12 were tried on the paper's maps; 3-12 found smaller covers on four.)"""
 
 ALTERNATIVE_SLACK = 1
-"""A thorough plan also orders and repairs the distinct covers of at most this many viewpoints more than
-the smallest (and the plain run's): the hop repair may add fewer Steiner scans to one of them."""
+ALTERNATIVES_MAX = 10
+"""A thorough plan also orders and repairs the first ALTERNATIVES_MAX distinct covers (fewest viewpoints
+first, then the one that sees more) of at most ALTERNATIVE_SLACK viewpoints more than the smallest, and
+the plain run's: the hop repair may add fewer Steiner scans to one of them. Each costs a tour (0.1-0.2 s
+on the paper's maps)."""
 
 VISIBLE_SET_BUDGET = 80_000_000
 """Upper bound on the stored visible-set entries (about 5 bytes each, twice): the lattice is thinned
@@ -66,7 +75,7 @@ class CoverResult:
     lower_bound: int = 0               # proven: fewer candidates cannot see as much (plan/bound.py)
     lower_bound_dual: float = 0.0
     bound_time_s: float = 0.0
-    restarts: int = 0                  # randomised restarts of a thorough plan (PlanConfig.effort)
+    moves: int = 0                     # moves of a thorough plan's search (PlanConfig.effort)
     alternatives: list = field(default_factory=list)  # thorough: other covers to order and repair ((V, 2) cells)
 
 
@@ -86,16 +95,23 @@ def candidate_lattice(region: Region, grid: GridMap, config: PlanConfig, n_offse
 
 
 def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=None) -> CoverResult:
-    """Select viewpoints. ``progress(stage, done, total)`` follows the visible sets and the restarts."""
+    """Select viewpoints. ``progress(stage, done, total)`` follows the visible sets and the search."""
     problem = CoverProblem(grid, region, config, progress)
     plain = problem.select()
     runs = [plain]
-    if config.effort == "thorough":
+    if config.effort == "thorough":  # iterated local search: cut a branch of the hop graph, cover again
         t0 = time.perf_counter()
-        for k in range(1, config.thorough_restarts + 1):
-            runs.append(problem.select(np.random.default_rng(k)))
+        rng = np.random.default_rng(0)
+        current = plain
+        for k in range(1, config.thorough_moves + 1):
+            seed = problem.without_branch(current.chosen, rng)
+            if seed is not None:
+                run = problem.select(np.random.default_rng(k), seed=seed)
+                runs.append(run)
+                if (len(run.chosen), -run.n_cov) <= (len(current.chosen), -current.n_cov):
+                    current = run  # no worse: move (sideways moves let the search cross plateaus)
             if progress is not None:
-                progress("restarts", k, config.thorough_restarts)
+                progress("search", k, config.thorough_moves)
             if time.perf_counter() - t0 > config.thorough_time_s:
                 break
     # fewest viewpoints first, then the one that sees more; the plain run first among equals
@@ -107,11 +123,12 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     alternatives, seen = [], {tuple(sorted(best.chosen.tolist()))}
     for r in runs[1:]:
         key = tuple(sorted(r.chosen.tolist()))
-        if (len(r.chosen) <= len(best.chosen) + ALTERNATIVE_SLACK or r is plain) and key not in seen:
+        near = len(r.chosen) <= len(best.chosen) + ALTERNATIVE_SLACK and len(alternatives) < ALTERNATIVES_MAX
+        if (near or r is plain) and key not in seen:
             seen.add(key)
             alternatives.append(to_cells(r))
     if len(runs) > 1:
-        log.info("thorough: %d restarts, best %d viewpoints, %d alternatives", len(runs) - 1, len(best.chosen),
+        log.info("thorough: %d moves, best %d viewpoints, %d alternatives", len(runs) - 1, len(best.chosen),
                  len(alternatives))
     h, w = grid.shape
     seeable = (np.diff(problem.seers.indptr) > 0).reshape(h, w)
@@ -121,7 +138,7 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     return CoverResult(cells=to_cells(best), seen_count=best.seen_count, n_candidates=problem.n_c,
                        lattice_stride=problem.s, stop_reason=best.stop, n_relays=best.relays, seeable=seeable,
                        lower_bound=bound, lower_bound_dual=dual, bound_time_s=time.perf_counter() - t_b,
-                       restarts=len(runs) - 1, alternatives=alternatives)
+                       moves=len(runs) - 1, alternatives=alternatives)
 
 
 @dataclass
@@ -136,7 +153,8 @@ class Selection:
 
 class CoverProblem:
     """The set cover of one map, prepared once (candidates, visible sets, who sees each cell, the hop
-    kernel) and solved by ``select``, once or, in a thorough plan, again from randomised starts."""
+    kernel) and solved by ``select``: once, or in a thorough plan again and again, each time from the
+    current cover without one branch of its hop graph."""
 
     def __init__(self, grid: GridMap, region: Region, config: PlanConfig, progress=None):
         self.grid, self.region, self.config = grid, region, config
@@ -163,7 +181,8 @@ class CoverProblem:
         # the hop region H on the lattice: candidates within max hop and in sight of a chosen viewpoint
         cand_mask = np.zeros((h, w), dtype=bool)
         cand_mask[ciy, cix] = True
-        self.hop = HopRule.of_grid(grid, config.max_hop_m).region_kernel(cand_mask)
+        self.rule = HopRule.of_grid(grid, config.max_hop_m)
+        self.hop = self.rule.region_kernel(cand_mask)
         self.cand_id = np.full(h * w, -1, dtype=np.int64)
         self.cand_id[ciy * w + cix] = np.arange(n_c)
         self.lat_shape = lat_shape = ((h + s - 1) // s, (w + s - 1) // s)
@@ -172,9 +191,35 @@ class CoverProblem:
         self.lat_cand = np.full(lat_shape, -1, dtype=np.int64)  # lattice cell -> candidate
         self.lat_cand[ciy // s, cix // s] = np.arange(n_c)
 
-    def select(self, rng: np.random.Generator | None = None) -> Selection:
-        """The greedy cover and its local search. With ``rng`` (a restart), every step compares gains
-        scaled by random factors in [1, 1 + RESTART_NOISE), so the run takes other, nearly as good steps."""
+    def without_branch(self, chosen: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
+        """The viewpoints of ``chosen`` (candidate indices) without one branch of BRANCH_VIEWPOINTS of a
+        breadth-first tree of their hop graph from a random root, in breadth-first order: each one links
+        to an earlier one. None when no branch has a size in that range."""
+        from scipy.sparse.csgraph import breadth_first_order
+
+        cells = np.stack([self.cix[chosen], self.ciy[chosen]], axis=1)
+        order, pred = breadth_first_order(self.rule.adjacency(cells), int(rng.integers(len(chosen))),
+                                          directed=False)
+        size = np.ones(len(chosen), dtype=np.int64)
+        for v in order[::-1]:
+            if pred[v] >= 0:
+                size[pred[v]] += size[v]
+        lo, hi = BRANCH_VIEWPOINTS
+        fits = np.flatnonzero((size >= lo) & (size <= hi))
+        if not len(fits):
+            return None
+        cut = np.zeros(len(chosen), dtype=bool)
+        cut[int(rng.choice(fits))] = True
+        for v in order:  # breadth-first: a parent is decided before its children
+            if pred[v] >= 0 and cut[pred[v]]:
+                cut[v] = True
+        return chosen[[v for v in order if not cut[v]]]
+
+    def select(self, rng: np.random.Generator | None = None, seed: np.ndarray | None = None) -> Selection:
+        """The greedy cover and its local search. With ``rng``, every step compares gains scaled by
+        random factors in [1, 1 + RESTART_NOISE), so the run takes other, nearly as good steps. With
+        ``seed`` (candidate indices, each linked to an earlier one), the cover starts from those
+        viewpoints and covers the rest from the edge of their hop region."""
         config, region, S, seers = self.config, self.region, self.S, self.seers
         cix, ciy, s, n_c, lat_shape = self.cix, self.ciy, self.s, self.n_c, self.lat_shape
         hop, cand_id, lat_drive, lat_cand = self.hop, self.cand_id, self.lat_drive, self.lat_cand
@@ -192,7 +237,8 @@ class CoverProblem:
         seen_count = np.zeros(S.shape[1], dtype=np.int32)
         n_cov = 0
         chosen: list[int] = []
-        k = int(np.argmax(noisy(gain)))
+        todo = [int(v) for v in seed] if seed is not None and len(seed) else [int(np.argmax(noisy(gain)))]
+        k = todo.pop(0)
         stop = "coverage target met"
         relays = 0
         given_up = np.zeros(n_c, dtype=bool)  # goals that relays cannot bring into H
@@ -222,6 +268,9 @@ class CoverProblem:
                 contour[y0:y1, x0:x1] = in_hop[y0:y1, x0:x1] & ~inner & lat_drive[y0:y1, x0:x1]
                 ids = lat_cand[y0:y1, x0:x1]
                 on_contour[ids[ids >= 0]] = contour[y0:y1, x0:x1][ids >= 0]
+            if todo:
+                k = todo.pop(0)
+                continue
             if n_cov >= need:
                 break
             worth = gain >= min_gain

@@ -27,7 +27,7 @@ def plan_scanbot(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     t_tour = time.perf_counter() - t0 - t_cover  # TSP and hop repair, of every cover compared
     kinds = ["cover" if i < roadmap.n_viewpoints else "steiner" for i in seq]
     stats = {"candidates": cover.n_candidates, "lattice_stride": cover.lattice_stride,
-             "cover_stop": cover.stop_reason, "relays": cover.n_relays, "restarts": cover.restarts,
+             "cover_stop": cover.stop_reason, "relays": cover.n_relays, "moves": cover.moves,
              "tours_compared": 1 + len(cover.alternatives), "cover_time_s": t_cover,
              "tour_time_s": t_tour, "lower_bound": cover.lower_bound, "lower_bound_dual": cover.lower_bound_dual,
              "bound_time_s": cover.bound_time_s, **rstats}
