@@ -133,9 +133,8 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     h, w = grid.shape
     seeable = (np.diff(problem.seers.indptr) > 0).reshape(h, w)
     t_b = time.perf_counter()
-    n_seen = int((best.seen_count > 0).sum())
-    bound, dual = lower_bound(problem.S, region.region_targets.ravel(), min(problem.need, n_seen), problem.seers)
-    return CoverResult(cells=to_cells(best), seen_count=best.seen_count, n_candidates=problem.n_c,
+    bound, dual = lower_bound(problem.S, region.region_targets.ravel(), min(problem.need, best.n_cov), problem.seers)
+    return CoverResult(cells=to_cells(best), seen_count=problem.seen_count(best.chosen), n_candidates=problem.n_c,
                        lattice_stride=problem.s, stop_reason=best.stop, n_relays=best.relays, seeable=seeable,
                        lower_bound=bound, lower_bound_dual=dual, bound_time_s=time.perf_counter() - t_b,
                        moves=len(runs) - 1, alternatives=alternatives)
@@ -145,8 +144,7 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
 class Selection:
     """One solution of a CoverProblem: the greedy cover after its local search."""
     chosen: np.ndarray     # candidate indices, in selection order
-    seen_count: np.ndarray  # (H*W,) int32
-    n_cov: int
+    n_cov: int             # target cells seen
     stop: str
     relays: int
 
@@ -311,7 +309,13 @@ class CoverProblem:
             chosen_arr = improve(self.grid, config, S, seers, chosen_arr, cix, ciy, region.clearance_m,
                                  seen_count, gain, n_cov - need, quiet=rng is not None)
         n_cov = int((seen_count > 0).sum())  # the columns of S are target cells only
-        return Selection(chosen_arr, seen_count, n_cov, stop, relays)
+        return Selection(chosen_arr, n_cov, stop, relays)
+
+    def seen_count(self, chosen: np.ndarray) -> np.ndarray:
+        """(H*W,) int32: how many of the candidates ``chosen`` see each cell."""
+        rows = [self.S.indices[self.S.indptr[k]:self.S.indptr[k + 1]] for k in chosen]
+        cells = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
+        return np.bincount(cells, minlength=self.S.shape[1]).astype(np.int32)
 
 
 def drive_distance(drivable: np.ndarray, ix: int, iy: int) -> np.ndarray:
