@@ -49,7 +49,8 @@ RESTART_NOISE = 0.3
 BRANCH_VIEWPOINTS = (3, 12)
 """A move of a thorough plan's search removes a branch of this many viewpoints (at least, at most) from a
 breadth-first tree of the hop graph G_v; the rest stays connected, and the greedy covers the hole again
-from its edge. (3-10 and 3-12 were tried on the paper's maps; 3-12 found smaller covers on four.)"""
+from its edge. (A budget, not a threshold on data: 3-10 was tried for 40 moves and 3-12 for 150 on the
+paper's maps, and 3-12 kept; the two were not compared at equal budgets.)"""
 
 ALTERNATIVE_SLACK = 1
 ALTERNATIVES_MAX = 10
