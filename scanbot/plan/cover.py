@@ -42,7 +42,7 @@ RELOCATE_TRIES = 8
 until one keeps the hop graph connected (4 gave 59 viewpoints on the paper's corner map, 8 gives 58;
 the other five maps are the same)."""
 
-RESTART_NOISE = 0.3
+SEARCH_NOISE = 0.3
 """A thorough plan's search covers again with each gain the greedy compares scaled by a random factor in
 [1, 1.3): its steps stay among the nearly best ones (it may pick what a plain run ranks up to 30 % lower)."""
 
@@ -216,7 +216,7 @@ class CoverProblem:
 
     def select(self, rng: np.random.Generator | None = None, seed: np.ndarray | None = None) -> Selection:
         """The greedy cover and its local search. With ``rng``, every step compares gains scaled by
-        random factors in [1, 1 + RESTART_NOISE), so the run takes other, nearly as good steps. With
+        random factors in [1, 1 + SEARCH_NOISE), so the run takes other, nearly as good steps. With
         ``seed`` (candidate indices, each linked to an earlier one), the cover starts from those
         viewpoints and covers the rest from the edge of their hop region."""
         config, region, S, seers = self.config, self.region, self.S, self.seers
@@ -225,7 +225,7 @@ class CoverProblem:
         max_s, penalty, min_gain, need = self.max_s, self.penalty, self.min_gain, self.need
 
         def noisy(g: np.ndarray) -> np.ndarray:
-            return g if rng is None else g * (1.0 + RESTART_NOISE * rng.random(len(g)))
+            return g if rng is None else g * (1.0 + SEARCH_NOISE * rng.random(len(g)))
 
         gain = self.gain0.copy()
         in_hop = np.zeros(lat_shape, dtype=bool)
