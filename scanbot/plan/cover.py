@@ -31,7 +31,7 @@ from scipy import ndimage, sparse
 from scanbot.gridmap import GridMap
 from scanbot.plan.bound import lower_bound
 from scanbot.plan.config import PlanConfig
-from scanbot.plan.hop import HopRule, within
+from scanbot.plan.hop import HopRule
 from scanbot.plan.region import EIGHT, Region
 from scanbot.plan.visibility import VisibilityKernel, add_counts, transpose_sets
 
@@ -356,7 +356,6 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
       when that sees more than the viewpoint did: the slack grows, so that a later drop fits.
     ``seen_count`` (per cell) and ``gain`` (per candidate, unseen cells it sees) are updated in place.
     """
-    n_c = S.shape[0]
     alive = [int(k) for k in chosen]
     tie = 1e-6 * clearance[ciy, cix]
 
