@@ -307,7 +307,7 @@ class CoverProblem:
                      n_cov / max(region.n_region_targets, 1), stop)
         chosen_arr = np.array(chosen, dtype=np.int64)
         if config.prune:
-            chosen_arr = improve(self.grid, config, S, seers, chosen_arr, cix, ciy, region.clearance_m,
+            chosen_arr = improve(self.rule, S, seers, chosen_arr, cix, ciy, region.clearance_m,
                                  seen_count, gain, n_cov - need, quiet=rng is not None)
         n_cov = int((seen_count > 0).sum())  # the columns of S are target cells only
         return Selection(chosen_arr, n_cov, stop, relays)
@@ -345,7 +345,7 @@ def _bfs(drivable, ix, iy):
     return dist
 
 
-def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: sparse.csr_matrix,
+def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
             chosen: np.ndarray, cix, ciy, clearance: np.ndarray, seen_count: np.ndarray,
             gain: np.ndarray, slack: int, quiet: bool = False) -> np.ndarray:
     """Local search on the greedy cover that keeps coverage >= target and G_v connected.
@@ -361,8 +361,6 @@ def improve(grid: GridMap, config: PlanConfig, S: sparse.csr_matrix, seers: spar
 
     def cells_of(k: int) -> np.ndarray:
         return S.indices[S.indptr[k]:S.indptr[k + 1]]
-
-    rule = HopRule.of_grid(grid, config.max_hop_m)
 
     def linked(a: int, others: np.ndarray) -> list[int]:
         """The candidates of ``others`` that keep the hop rule with candidate ``a``."""
