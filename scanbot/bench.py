@@ -429,9 +429,13 @@ def run_close_loop(out: Path, scenes=CLOSE_LOOP_SCENES, preset: str = "demo", ma
                  "ate_rmse_m": (rep.get("poses") or {}).get("ate_rmse_m")}
         first = rounds[0]["before"] if rounds else final
         extra = final["scans"] - first["scans"]
+        # the first round's proven lower bound on the cover scans it had to add (replan: cover_lower_bound)
+        # (None: no drivable position sees enough to reach the target, so no count of scans does)
+        bound = first["scans"] if not rounds else None if rounds[0].get("cover_meets_target") is False else \
+            first["scans"] + (rounds[0].get("cover_lower_bound") or 0)
         rows.append({"scene": name, "status": "ok", "round0": first, "final": final, "rounds": len(
             [r for r in rounds if r.get("scans_added")]), "extra_scans": extra,
-            "extra_share": extra / max(first["scans"], 1),
+            "extra_share": extra / max(first["scans"], 1), "fewest_final_scans": bound,
             "extra_scan_time_s": sum(r.get("extra_scan_time_s", 0.0) for r in rounds),
             "stopped": [r["stopped"] for r in rounds if r.get("stopped")],
             "exit_code": int(exit_code_of(rep)), "wall_s": time.perf_counter() - t0,
@@ -441,12 +445,13 @@ def run_close_loop(out: Path, scenes=CLOSE_LOOP_SCENES, preset: str = "demo", ma
     (out / "closeloop.json").write_text(json.dumps(rows, indent=1))
     pct = lambda v: "–" if v is None else f"{100 * v:.1f}"  # noqa: E731
     cm = lambda v: "–" if v is None else f"{100 * v:.2f}"  # noqa: E731
+    fewest = lambda n, n0: "none reaches the coverage target" if n is None else f"{n} (+{100 * (n / max(n0, 1) - 1):.0f} %)"  # noqa: E731
     lines = ["| scene | rounds | scans 0 → final | connected 0 → final | hop pairs rejected 0 → final "
              "| target cells reconstructed % 0 → final | whole true surface % 0 → final | ATE cm 0 → final "
-             "| extra scans | extra scan time | targets met |", "|" + "---|" * 11]
+             "| extra scans | fewest final scans (bound) | extra scan time | targets met |", "|" + "---|" * 12]
     for r in rows:
         if r["status"] != "ok":
-            lines.append(f"| {r['scene']} | – ({r['reason']}) |" + " |" * 9)
+            lines.append(f"| {r['scene']} | – ({r['reason']}) |" + " |" * 10)
             continue
         a, b = r["round0"], r["final"]
         met = (b["all_connected"] and (b["target_cells_reconstructed"] or 0) >= 0.99 and r["extra_share"] <= 0.2)
@@ -455,9 +460,13 @@ def run_close_loop(out: Path, scenes=CLOSE_LOOP_SCENES, preset: str = "demo", ma
                      f"| {pct(a['target_cells_reconstructed'])} → {pct(b['target_cells_reconstructed'])} "
                      f"| {pct(a['share_of_whole_truth'])} → {pct(b['share_of_whole_truth'])} "
                      f"| {cm(a['ate_rmse_m'])} → {cm(b['ate_rmse_m'])} | {r['extra_scans']} ({100 * r['extra_share']:.0f} %) "
+                     f"| {fewest(r['fewest_final_scans'], a['scans'])} "
                      f"| {r['extra_scan_time_s'] / 60:.1f} min | {'yes' if met else 'no'} |")
     lines.append("")
     lines.append("Targets: the final round all connected, >= 99 % of the target cells reconstructed in the mesh, "
-                 "at most 20 % more scans than round 0.")
+                 "at most 20 % more scans than round 0. Fewest final scans: round 0's scans plus the first round's "
+                 "proven lower bound on the cover scans that reach the plan's coverage target from them (links not "
+                 "counted), so no round that keeps round 0's scans ends with fewer; \"none\" when no drivable position "
+                 "sees enough of what is missing.")
     (out / "closeloop.md").write_text("\n".join(lines) + "\n")
     return rows

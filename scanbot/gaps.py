@@ -4,8 +4,10 @@ the plan promised.
 * **Registration gaps**, from the recon's final graph: scans not connected to scan 0, the components of
   scans connected among themselves but not to scan 0, and the pairs within the hop limit that failed.
 * **Coverage gaps**, from the fused mesh against the map the plan was made on: a target cell is
-  *reconstructed* when the mesh has surface over it (a vertex between the floor and ``FURNITURE_TOP_M``
-  above it: the floor, or the furniture standing there); the unreconstructed target cells form regions,
+  *reconstructed* when the mesh has surface over it (a vertex between the floor and ``CEILING_MARGIN_M``
+  under the ceiling: the floor, or the furniture standing there), or when furniture the mesh shows closes
+  it in (``closed_in``: a tall cabinet's footprint, whose top no camera below it sees); the
+  unreconstructed target cells form regions,
   and a region smaller than the plan's minimum gain is not worth a scan. A *wall hole* is a run of wall
   cells (occupied cells beside target cells) with no mesh surface at wall height beside them, longer
   than ``WALL_HOLE_MIN_M``.
@@ -17,7 +19,7 @@ the plan promised.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -45,13 +47,14 @@ WALL_BAND_M = (0.3, 1.6)
 """Heights at which a wall the map draws must have surface."""
 WALL_HOLE_MIN_M = 0.5
 """A run of wall cells without surface shorter than this is not a hole (doors are free cells, not walls)."""
+FURNITURE_RGB = (0.80, 0.68, 0.50)
 
 
 @dataclass
 class Gaps:
     grid: object                     # the working map (GridMap) the plan was made on
     targets: np.ndarray              # (H, W) bool, the plan's region target cells
-    reconstructed: np.ndarray        # (H, W) bool, target cells with mesh surface over them
+    reconstructed: np.ndarray        # (H, W) bool, target cells with mesh surface over them, or closed in
     regions: list[dict] = field(default_factory=list)      # unreconstructed target regions worth a scan
     uncovered: np.ndarray | None = None  # (H, W) bool, the cells of those regions
     wall_cells: np.ndarray | None = None
@@ -64,6 +67,7 @@ class Gaps:
     min_area_m2: float = 0.0
     ceiling_z_m: float | None = None
     obstacles: np.ndarray | None = None  # (H, W) bool, target cells the mesh shows an obstacle on
+    closed_in: np.ndarray | None = None  # (H, W) bool, target cells those obstacles close in (closed_in)
     blind: list[str] = field(default_factory=list)
     coverage_target: float = 1.0     # the plan's: the share of target cells the model must reconstruct
     scan_xy: np.ndarray | None = None  # (N, 2) where each scan was taken, as recon estimated it (poses.json)
@@ -91,7 +95,8 @@ class Gaps:
                              "target_share": self.coverage_target,
                              "unreconstructed_area_m2": round(float((self.targets & ~self.reconstructed).sum()) * a, 3),
                              "min_area_m2": self.min_area_m2, "regions": self.regions,
-                             "obstacle_cells": int(self.obstacles.sum()) if self.obstacles is not None else 0},
+                             "obstacle_cells": int(self.obstacles.sum()) if self.obstacles is not None else 0,
+                             "closed_in_cells": int(self.closed_in.sum()) if self.closed_in is not None else 0},
                 "walls": {"wall_cells": int(self.wall_cells.sum()) if self.wall_cells is not None else 0,
                           "min_length_m": WALL_HOLE_MIN_M, "holes": self.wall_holes},
                 "floor_z_m": round(self.floor_z_m, 4),
@@ -171,8 +176,9 @@ def find_gaps(plan_doc: dict, registration: dict, poses_doc: dict, mesh_vertices
     np.minimum.at(zmin, flat, z[band_o])
     np.maximum.at(zmax, flat, z[band_o])
     obstacles = ((zmax - zmin) >= OBSTACLE_SPAN_M).reshape(h, w) & targets
+    inside_furniture = closed_in(grid, targets, obstacles, config.robot_radius_m)
     # one cell of slack: a mesh vertex every 2.5 cm leaves single 5 cm cells empty at random
-    reconstructed = ndimage.binary_closing(surface, structure=np.ones((3, 3), bool)) | surface
+    reconstructed = ndimage.binary_closing(surface, structure=np.ones((3, 3), bool)) | surface | inside_furniture
     min_cells = max(1, int(np.ceil(config.min_gain_m2 / res ** 2)))
     found = _regions(grid, targets & ~reconstructed, min_cells)
     uncovered = np.zeros((h, w), dtype=bool)
@@ -207,10 +213,34 @@ def find_gaps(plan_doc: dict, registration: dict, poses_doc: dict, mesh_vertices
                              "bbox_xy_m": r["bbox_xy_m"]} for r, _ in holes], hole_cells=hole_cells,
                 components=comps, unconnected=list(verdict.get("not_connected", [])),
                 failed_hop_pairs=failed, floor_z_m=floor_z,
-                min_area_m2=config.min_gain_m2, ceiling_z_m=ceiling, obstacles=obstacles, blind=blind,
+                min_area_m2=config.min_gain_m2, ceiling_z_m=ceiling, obstacles=obstacles,
+                closed_in=inside_furniture, blind=blind,
                 coverage_target=config.coverage,
                 scan_xy=np.array([np.asarray(s["world_from_cam"], dtype=float)[:2, 3] for s in poses_doc["scans"]],
                                  dtype=float).reshape(-1, 2))
+
+
+def closed_in(grid, targets: np.ndarray, obstacles: np.ndarray, robot_radius_m: float) -> np.ndarray:
+    """(H, W) bool: the target cells that ``obstacles`` (furniture the mesh shows, which the map may not)
+    close in, the obstacle cells themselves left out (they have surface). The obstacles are grown by one
+    cell to seal, so that a side or a corner missing a vertex still closes; the grown cells count when
+    they touch no cell that is still a target (inside the furniture, not beside it). The rule is the target-cell definition itself (docs/formats.md, "Cells") on the map as
+    the reconstruction found it: a cell whose free component holds no reachable cell once the obstacles
+    are drawn in is no target there, because no robot position reaches it and none sees into it. A tall
+    cabinet's footprint is such a cell: the mesh has no surface over it (its top is above every camera),
+    and the cabinet standing there is what a scan of it would show. A room whose door furniture blocks
+    stays a target: its floor holds reachable cells."""
+    from scanbot.gridmap import OCCUPIED
+    from scanbot.plan.region import reachable_cells, target_cells
+    if not obstacles.any():
+        return np.zeros_like(targets)
+    sealed = ndimage.binary_dilation(obstacles, structure=np.ones((3, 3), bool))
+    occ = grid.occupancy.copy()
+    occ[sealed] = OCCUPIED
+    found = replace(grid, occupancy=occ)
+    still = target_cells(found, reachable_cells(found, robot_radius_m))
+    beside = ndimage.binary_dilation(still, structure=np.ones((3, 3), bool))
+    return targets & ~obstacles & ~beside
 
 
 def _floor_height(v: np.ndarray, camera_z: float) -> float:
@@ -248,9 +278,22 @@ def gaps_of_run(run: Path) -> Gaps:
                      formats.read_poses(rec / formats.POSES_JSON), verts)
 
 
+def _furniture(gaps: Gaps) -> np.ndarray:
+    """What the picture draws as furniture: the obstacles more than two cells from a wall of the map (a
+    wall's own surface stands in the cells beside it), and what they close in."""
+    out = np.zeros(gaps.targets.shape, dtype=bool)
+    if gaps.obstacles is not None:
+        near_wall = ndimage.binary_dilation(gaps.grid.occupied, structure=np.ones((3, 3), bool), iterations=2)
+        out |= gaps.obstacles & ~near_wall
+    if gaps.closed_in is not None:
+        out |= gaps.closed_in
+    return out
+
+
 def gaps_png(gaps: Gaps, poses_doc: dict | None, path: Path, title: str = "gaps") -> Path:
-    """The gaps over the map: reconstructed target cells green, unreconstructed regions red, wall holes
-    magenta, scans black (connected) or hollow red (not), failed hop pairs dashed red."""
+    """The gaps over the map: reconstructed target cells green, furniture the map does not show (and what
+    it closes in) tan, unreconstructed regions red, wall holes magenta, scans black (connected) or hollow
+    red (not), failed hop pairs dashed red."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -258,6 +301,8 @@ def gaps_png(gaps: Gaps, poses_doc: dict | None, path: Path, title: str = "gaps"
     from scanbot.plan.figure import draw_map, map_rgb
     img = map_rgb(gaps.grid)
     img[gaps.reconstructed] = (0.72, 0.90, 0.72)
+    furniture = _furniture(gaps)
+    img[furniture] = FURNITURE_RGB
     img[gaps.targets & ~gaps.reconstructed] = (1.0, 0.85, 0.85)
     if gaps.uncovered is not None:
         img[gaps.uncovered] = (0.9, 0.2, 0.2)
@@ -278,6 +323,8 @@ def gaps_png(gaps: Gaps, poses_doc: dict | None, path: Path, title: str = "gaps"
             ax.scatter(bad[:, 0], bad[:, 1], s=40, facecolors="none", edgecolors="red", lw=1.5, zorder=4,
                        label="scan not connected")
     ax.plot([], [], "s", color=(0.9, 0.2, 0.2), label="target cells the mesh does not reach")
+    if furniture.any():
+        ax.plot([], [], "s", color=FURNITURE_RGB, label="furniture the map does not show, and what it closes in")
     if gaps.wall_holes:
         ax.plot([], [], "s", color=(0.85, 0.1, 0.85), label="hole in a wall")
     ax.legend(loc="upper right", fontsize=6, framealpha=0.8)

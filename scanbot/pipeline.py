@@ -440,7 +440,9 @@ def _close_loop(run: Path, config: RunConfig, max_rounds: int, overwrite: bool, 
         info = round_plan["stats"]["round"]
         first = info["first_new"]
         record.update(scans_added=len(round_plan["viewpoints"]) - first, link_viewpoints=info["link_viewpoints"],
-                      cover_viewpoints=info["cover_viewpoints"], unfixable=info["unfixable"],
+                      cover_viewpoints=info["cover_viewpoints"], cover_lower_bound=info.get("cover_lower_bound"),
+                      cover_meets_target=info.get("cover_meets_target"),
+                      unfixable=info["unfixable"],
                       replan_s=round_plan["metrics"]["planning_time_s"],
                       extra_scan_time_s=round((len(round_plan["viewpoints"]) - first) * round_plan["params"]["capture_time_s"]
                                               + sum(leg["length_m"] for leg in round_plan["legs"][first - 1:])

@@ -147,3 +147,58 @@ def test_a_clean_run_has_no_gaps_and_no_round(tmp_path, capsys):
     assert not (tmp_path / "run" / "rounds").exists()
     assert main(["replan", str(tmp_path / "run")]) == 0
     assert "no gaps: nothing to add" in capsys.readouterr().out
+
+
+def _box_points(x0, y0, x1, y1, z1, step=0.025, top=False):
+    """Vertices on the four sides of an axis-aligned box from the floor to ``z1`` (and its top)."""
+    xs, ys, zs = np.arange(x0, x1 + 1e-9, step), np.arange(y0, y1 + 1e-9, step), np.arange(0.0, z1 + 1e-9, step)
+    sides = [np.stack(np.meshgrid(xs, [y], zs), -1).reshape(-1, 3) for y in (y0, y1)] + \
+        [np.stack(np.meshgrid([x], ys, zs), -1).reshape(-1, 3) for x in (x0, x1)]
+    if top:
+        sides.append(np.stack(np.meshgrid(xs, ys, [z1]), -1).reshape(-1, 3))
+    return np.vstack(sides)
+
+
+def test_furniture_the_map_does_not_show_closes_in_its_footprint_but_not_a_room(tmp_path):
+    """A tall cabinet seen on all four sides: the floor under it has no surface (its top is above the
+    camera), yet no robot position reaches or sees it, so it is the cabinet's, not a gap. A cabinet seen
+    on three sides leaves its open side a gap, and a closed ring of furniture around floor where a robot
+    fits closes in a target, as a room behind a blocked door is one."""
+    from scanbot.gaps import find_gaps
+    from scanbot.plan.config import PlanConfig
+    grid = box_room(6.0, 4.0, resolution_m=0.05)      # floor x 0.4..6.4, y 0.4..4.4
+    yaml_path = save_map(grid, tmp_path / "room.yaml")
+    cab = (1.0, 1.0, 2.2, 1.5)                         # seen all round
+    u = (3.0, 1.0, 4.2, 1.5)                           # its side y = 1.5 never seen
+    ring = (3.5, 2.3, 5.7, 4.1)                        # 2.2 m x 1.8 m of floor inside
+    step = 0.025
+    fx, fy = np.meshgrid(np.arange(0.4, 6.4, step), np.arange(0.4, 4.4, step))
+    floor = np.stack([fx.ravel(), fy.ravel(), np.zeros(fx.size)], 1)
+    under = lambda b, p: (p[:, 0] > b[0]) & (p[:, 0] < b[2]) & (p[:, 1] > b[1]) & (p[:, 1] < b[3])  # noqa: E731
+    floor = floor[~under(cab, floor) & ~under(u, floor) & ~under(ring, floor)]
+    walls = _box_points(0.4, 0.4, 6.4, 4.4, 2.6)
+    ceiling = np.stack([fx.ravel(), fy.ravel(), np.full(fx.size, 2.6)], 1)
+    u_pts = _box_points(*u, 1.9)
+    u_pts = u_pts[~(np.abs(u_pts[:, 1] - u[3]) < 1e-6)]
+    verts = np.vstack([floor, walls, ceiling, _box_points(*cab, 1.9), u_pts, _box_points(*ring, 1.9)])
+    plan_doc = {"map": str(yaml_path), "params": PlanConfig().to_dict()}
+    poses = {"scans": [{"id": "scan_000", "connected": True,
+                        "world_from_cam": [[1, 0, 0, 3.0], [0, 1, 0, 3.0], [0, 0, 1, 1.5], [0, 0, 0, 1]]}]}
+    gaps = find_gaps(plan_doc, {"verdict": {}, "pairs": []}, poses, verts)
+
+    def cells(b, inset=0.0):
+        ix0, iy0 = grid.world_to_cell(b[0] + inset, b[1] + inset)
+        ix1, iy1 = grid.world_to_cell(b[2] - inset, b[3] - inset)
+        m = np.zeros(grid.shape, dtype=bool)
+        m[iy0:iy1 + 1, ix0:ix1 + 1] = True
+        return m & gaps.targets
+
+    # every cell of its footprint is the cabinet's (a corner cell the sides' vertices miss has floor beside it)
+    assert cells(cab).sum() > 200 and gaps.reconstructed[cells(cab)].all() and gaps.closed_in[cells(cab, 0.05)].all()
+    inner = lambda b: cells(b, 0.1)  # noqa: E731  (off the sides' cells and the open side's rim)
+    assert not gaps.reconstructed[inner(u)].any() and not gaps.closed_in[inner(u)].any()
+    assert not gaps.reconstructed[inner(ring)].any()
+    assert {r["centre_xy_m"][0] > 3.0 for r in gaps.regions} == {True} and len(gaps.regions) == 2
+    doc = gaps.to_json()
+    assert doc["coverage"]["closed_in_cells"] == int(gaps.closed_in.sum()) > cells(cab, 0.05).sum() / 2
+    assert not (gaps.closed_in & gaps.obstacles).any()

@@ -75,10 +75,13 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
     config = PlanConfig.from_dict(plan_doc["params"])
     grid = gaps.grid
     if gaps.obstacles is not None and gaps.obstacles.any():
-        # the map as the reconstruction found it: furniture the map does not show blocks sight and driving
+        # the map as the reconstruction found it: furniture the map does not show blocks sight and driving,
+        # and what it closes in is no floor to drive on
         from scanbot.gridmap import OCCUPIED
         occ = grid.occupancy.copy()
         occ[gaps.obstacles] = OCCUPIED
+        if gaps.closed_in is not None:
+            occ[gaps.closed_in] = OCCUPIED
         grid = replace(grid, occupancy=occ)
     res = grid.resolution_m
     n_old = len(plan_doc["viewpoints"])
@@ -179,7 +182,8 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
     plan = _round_plan(grid, region, config, plan_doc, xy_old[-1], new, kinds, t0,
                        {**(plan_doc.get("stats") or {}),
                         "round": {"first_new": n_old, "link_viewpoints": len(link), "reach_m": reach,
-                                  "cover_viewpoints": len(cover), "cover_lower_bound": bound, "gap_cells": gap_cells,
+                                  "cover_viewpoints": len(cover), "cover_lower_bound": bound,
+                                  "cover_meets_target": bool(seen_new >= need - expected_before), "gap_cells": gap_cells,
                                   "expected_cells": expected, "unfixable": unfixable}})
     # the hop rule of the round: every new viewpoint linked to a registered scan or an earlier new one
     registered = old_cells[comps[0]] if comps else old_cells[:1]
