@@ -222,14 +222,16 @@ def find_gaps(plan_doc: dict, registration: dict, poses_doc: dict, mesh_vertices
 
 def closed_in(grid, targets: np.ndarray, obstacles: np.ndarray, robot_radius_m: float) -> np.ndarray:
     """(H, W) bool: the target cells that ``obstacles`` (furniture the mesh shows, which the map may not)
-    close in, the obstacle cells themselves left out (they have surface). The obstacles are grown by one
-    cell to seal, so that a side or a corner missing a vertex still closes; the grown cells count when
-    they touch no cell that is still a target (inside the furniture, not beside it). The rule is the target-cell definition itself (docs/formats.md, "Cells") on the map as
-    the reconstruction found it: a cell whose free component holds no reachable cell once the obstacles
-    are drawn in is no target there, because no robot position reaches it and none sees into it. A tall
+    close in; the obstacle cells themselves are left out (they have surface).
+
+    The rule is the target-cell definition itself (docs/formats.md, "Cells") on the map as the
+    reconstruction found it: a cell whose free component holds no reachable cell once the obstacles are
+    drawn in is no target there, because no robot position reaches it and none sees into it. A tall
     cabinet's footprint is such a cell: the mesh has no surface over it (its top is above every camera),
     and the cabinet standing there is what a scan of it would show. A room whose door furniture blocks
-    stays a target: its floor holds reachable cells."""
+    stays a target: its floor holds reachable cells. The obstacles are drawn in grown by one cell, so
+    that a side or a corner missing a vertex still seals; a cell counts when it touches no cell that is
+    still a target (it is inside the furniture, not beside it)."""
     from scanbot.gridmap import OCCUPIED
     from scanbot.plan.region import reachable_cells, target_cells
     if not obstacles.any():
