@@ -202,3 +202,39 @@ def test_furniture_the_map_does_not_show_closes_in_its_footprint_but_not_a_room(
     doc = gaps.to_json()
     assert doc["coverage"]["closed_in_cells"] == int(gaps.closed_in.sum()) > cells(cab, 0.05).sum() / 2
     assert not (gaps.closed_in & gaps.obstacles).any()
+
+
+def test_a_round_keeps_the_hop_rule_with_the_registered_scans_not_with_the_stray_ones(tmp_path):
+    """Scans beyond the corner did not register and the floor they saw is missing: the round links them
+    and covers that floor, and each new viewpoint has a registered scan or an earlier new one within the
+    hop limit and in sight (a stray scan does not count: it is not registered until the round's recon)."""
+    from scanbot.gaps import Gaps
+    from scanbot.gridmap import load_map
+    from scanbot.plan.planner import working_map
+    from scanbot.plan.region import find_region
+    grid = load_map(save_map(_l_corridor(), tmp_path / "l.yaml"))
+    p = plan(grid, CFG.plan)
+    (tmp_path / "plan").mkdir()
+    formats.write_plan(p, tmp_path / "plan")
+    doc = formats.read_plan(tmp_path / "plan")
+    work, _ = working_map(grid, CFG.plan)
+    targets = find_region(work, CFG.plan.robot_radius_m, None).region_targets
+    xy = p.xy_m
+    ids = [f"scan_{k:03d}" for k in range(len(xy))]
+    stray = [ids[k] for k in range(len(xy)) if xy[k, 1] > 3.0]       # up the y arm
+    assert 2 <= len(stray) < len(ids) - 1
+    iy, ix = np.nonzero(targets)
+    wx, wy = work.cell_to_world(ix, iy)
+    lost = np.zeros_like(targets)
+    lost[iy[wy > 2.5], ix[wy > 2.5]] = True                           # what the stray scans saw
+    gaps = Gaps(work, targets, targets & ~lost, regions=[{"cells": int(lost.sum())}], uncovered=lost,
+                components=[[i for i in ids if i not in stray], stray], unconnected=stray,
+                coverage_target=CFG.plan.coverage, scan_xy=xy, obstacles=np.zeros_like(targets))
+    rp = replan(doc, gaps, ids)
+    assert rp.link and rp.cover
+    assert rp.plan.stats["round"]["hop_violations"] == 0
+    rule = HopRule.of_grid(work, CFG.plan.max_hop_m)
+    cells = np.stack(work.world_to_cell(rp.plan.xy_m[:, 0], rp.plan.xy_m[:, 1]), axis=1)
+    registered = cells[[k for k, i in enumerate(ids) if i not in stray]]
+    for k in range(rp.n_old, len(cells)):
+        assert rule.linked_to_any(cells[k], np.vstack([registered, cells[rp.n_old:k]]))

@@ -5,7 +5,8 @@ Given the gaps of the last reconstruction (scanbot/gaps.py), propose the fewest 
 1. **link** every component of scans that is not connected to scan 0: a chain of new viewpoints from
    the registered part to the component, each hop at most half the hop limit where it can be (the
    pairs that failed were within the limit: the new pairs are closer, so they share more surface),
-   else at most the hop limit; a component joins the registered part once linked;
+   else at most the hop limit. A chain starts at a registered scan or an earlier new viewpoint, never
+   at a scan of a component this round links: those are not registered until the round's recon says so;
 2. **see** the target cells the mesh does not reach: a greedy set cover over the drivable lattice of the
    unreconstructed regions (minus what the linked scans will add), every new viewpoint linked by the
    hop rule to a registered scan or an earlier new one (relays where none is), at least the plan's
@@ -100,7 +101,8 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
     cand = np.stack([cix, ciy], axis=1).astype(np.int64)
     index = {sid: k for k, sid in enumerate(scan_ids)}
     comps = [[index[i] for i in c if i in index] for c in gaps.components]
-    anchors = list(comps[0]) if comps else [0]
+    registered = list(comps[0]) if comps else [0]
+    joined: list[int] = []   # the scans of the components this round links
     new: list[np.ndarray] = []
     link: list[int] = []
     unfixable = []
@@ -121,7 +123,7 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
                              "because geometry could not pin a direction down on blank surfaces (a corridor's axis); "
                              "closer scans would see the same: give the walls texture or targets")
             continue
-        chain = _link_chain(rule, cand, old_cells, anchors, comp, new, config.max_hop_m)
+        chain = _link_chain(rule, cand, old_cells, registered, comp, new, config.max_hop_m)
         if chain is None:
             unfixable.append(f"no chain of drivable positions links {scan_ids[comp[0]]} "
                              f"({len(comp)} scan(s)) to the registered scans")
@@ -129,15 +131,14 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
         for c in chain:
             link.append(len(new))
             new.append(c)
-        anchors += comp
+        joined += comp
 
     # 2. cover what the mesh does not reach and the linked scans will not see, with the reach the scans
     #    really had (a scanner may see less far than the plan assumed)
-    reach = effective_reach(gaps, old_cells[comps[0]] if comps else old_cells[:1], config.scan_range_m)
+    reach = effective_reach(gaps, old_cells[registered], config.scan_range_m)
     seeing = replace(config, scan_range_m=reach)
     targets = gaps.uncovered.copy()
     kernel = VisibilityKernel(grid.free, gaps.targets, seeing.scan_range_m / res)
-    joined = [k for comp in comps[1:] for k in comp if k in anchors]
     seen_later = np.zeros(targets.size, dtype=bool)
     for cells in ([old_cells[joined]] if joined else []) + ([np.array(new)] if new else []):
         seen_later[kernel.seen(cells[:, 0], cells[:, 1])] = True
@@ -157,7 +158,7 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
     need = math.ceil(config.coverage * int(gaps.targets.sum()) - 1e-9)
     expected_before = int(((gaps.reconstructed | seen_later.reshape(targets.shape)) & gaps.targets).sum())
     cover, bound = _cover(rule, grid, seeing, cand, targets,
-                          np.vstack([old_cells[anchors]] + ([np.array(new)] if new else [])), need - expected_before)
+                          np.vstack([old_cells[registered]] + ([np.array(new)] if new else [])), need - expected_before)
     first_cover = len(new)
     for c in cover:
         new.append(c)
@@ -186,9 +187,8 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
                                   "cover_meets_target": bool(seen_new >= need - expected_before), "gap_cells": gap_cells,
                                   "expected_cells": expected, "unfixable": unfixable}})
     # the hop rule of the round: every new viewpoint linked to a registered scan or an earlier new one
-    registered = old_cells[comps[0]] if comps else old_cells[:1]
     bad = [n_old + k for k in range(len(new))
-           if not rule.linked_to_any(new[k], np.vstack([registered] + ([np.array(new[:k])] if k else [])))]
+           if not rule.linked_to_any(new[k], np.vstack([old_cells[registered]] + ([np.array(new[:k])] if k else [])))]
     plan.stats["round"]["hop_violations"] = len(bad)
     return RoundPlan(plan, n_old, [n_old + k for k in link], [n_old + first_cover + k for k in range(len(cover))],
                      expected, gap_cells, unfixable, time.perf_counter() - t0)
