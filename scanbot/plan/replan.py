@@ -5,11 +5,12 @@ Given the gaps of the last reconstruction (scanbot/gaps.py), propose the fewest 
 1. **link** every component of scans that is not connected to scan 0: a chain of new viewpoints from
    the registered part to the component, each hop at most half the hop limit where it can be (the
    pairs that failed were within the limit: the new pairs are closer, so they share more surface),
-   else at most the hop limit. A chain starts at a registered scan or an earlier new viewpoint, never
-   at a scan of a component this round links: those are not registered until the round's recon says so;
+   else at most the hop limit; a component joins the registered part once linked (its scans were taken
+   earlier in the visit order, and the links register them in the round's recon: paper Eq. 5);
 2. **see** the target cells the mesh does not reach: a greedy set cover over the drivable lattice of the
    unreconstructed regions (minus what the linked scans will add), every new viewpoint linked by the
-   hop rule to a registered scan or an earlier new one (relays where none is), at least the plan's
+   hop rule to a registered scan, a linked one or an earlier new one (relays, by driving distance, where
+   none is), at least the plan's
    minimum gain each, until the plan's coverage target is reached (the rest is the plan's slack, as in
    the first plan); with a proven lower bound on the viewpoints that takes (``cover_lower_bound``).
 
@@ -102,7 +103,7 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
     index = {sid: k for k, sid in enumerate(scan_ids)}
     comps = [[index[i] for i in c if i in index] for c in gaps.components]
     registered = list(comps[0]) if comps else [0]
-    joined: list[int] = []   # the scans of the components this round links
+    anchors = list(registered)   # the registered scans and those of the components linked so far
     new: list[np.ndarray] = []
     link: list[int] = []
     unfixable = []
@@ -123,7 +124,7 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
                              "because geometry could not pin a direction down on blank surfaces (a corridor's axis); "
                              "closer scans would see the same: give the walls texture or targets")
             continue
-        chain = _link_chain(rule, cand, old_cells, registered, comp, new, config.max_hop_m)
+        chain = _link_chain(rule, cand, old_cells, anchors, comp, new, config.max_hop_m)
         if chain is None:
             unfixable.append(f"no chain of drivable positions links {scan_ids[comp[0]]} "
                              f"({len(comp)} scan(s)) to the registered scans")
@@ -131,7 +132,7 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
         for c in chain:
             link.append(len(new))
             new.append(c)
-        joined += comp
+        anchors += comp
 
     # 2. cover what the mesh does not reach and the linked scans will not see, with the reach the scans
     #    really had (a scanner may see less far than the plan assumed)
@@ -139,6 +140,7 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
     seeing = replace(config, scan_range_m=reach)
     targets = gaps.uncovered.copy()
     kernel = VisibilityKernel(grid.free, gaps.targets, seeing.scan_range_m / res)
+    joined = anchors[len(registered):]
     seen_later = np.zeros(targets.size, dtype=bool)
     for cells in ([old_cells[joined]] if joined else []) + ([np.array(new)] if new else []):
         seen_later[kernel.seen(cells[:, 0], cells[:, 1])] = True
@@ -157,8 +159,8 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
     # unreconstructed floor is the plan's slack, as in the first plan)
     need = math.ceil(config.coverage * int(gaps.targets.sum()) - 1e-9)
     expected_before = int(((gaps.reconstructed | seen_later.reshape(targets.shape)) & gaps.targets).sum())
-    cover, bound = _cover(rule, grid, seeing, cand, targets,
-                          np.vstack([old_cells[registered]] + ([np.array(new)] if new else [])), need - expected_before)
+    cover, bound = _cover(rule, grid, region.drivable, seeing, cand, targets,
+                          np.vstack([old_cells[anchors]] + ([np.array(new)] if new else [])), need - expected_before)
     first_cover = len(new)
     for c in cover:
         new.append(c)
@@ -186,9 +188,10 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
                                   "cover_viewpoints": len(cover), "cover_lower_bound": bound,
                                   "cover_meets_target": bool(seen_new >= need - expected_before), "gap_cells": gap_cells,
                                   "expected_cells": expected, "unfixable": unfixable}})
-    # the hop rule of the round: every new viewpoint linked to a registered scan or an earlier new one
+    # the hop rule of the round: every new viewpoint linked to a registered scan, a scan of a component
+    # it links, or an earlier new one
     bad = [n_old + k for k in range(len(new))
-           if not rule.linked_to_any(new[k], np.vstack([old_cells[registered]] + ([np.array(new[:k])] if k else [])))]
+           if not rule.linked_to_any(new[k], np.vstack([old_cells[anchors]] + ([np.array(new[:k])] if k else [])))]
     plan.stats["round"]["hop_violations"] = len(bad)
     return RoundPlan(plan, n_old, [n_old + k for k in link], [n_old + first_cover + k for k in range(len(cover))],
                      expected, gap_cells, unfixable, time.perf_counter() - t0)
@@ -310,14 +313,15 @@ def _link_chain(rule: HopRule, cand, old_cells, anchors, comp, new, max_hop_m) -
     return None
 
 
-def _cover(rule: HopRule, grid, config, cand: np.ndarray, targets: np.ndarray, anchors: np.ndarray,
-           enough: int) -> tuple[list[np.ndarray], int]:
+def _cover(rule: HopRule, grid, drivable: np.ndarray, config, cand: np.ndarray, targets: np.ndarray,
+           anchors: np.ndarray, enough: int) -> tuple[list[np.ndarray], int]:
     """Greedy: the candidate linked to an anchor that newly sees the most targets (at least the minimum
     gain), again and again, until ``enough`` of them are seen; when only candidates out of reach see
-    enough, the linked candidate nearest to the best of them is added as a relay (while the relays get
-    nearer to it). Returns the viewpoints and a proven lower bound on how many candidates it takes to
+    enough, the linked candidate nearest to the best of them by driving (over ``drivable``, as a relay
+    chain must go round walls) is added as a relay, while the relays get nearer to it. Returns the viewpoints and a proven lower bound on how many candidates it takes to
     see as many targets as they see (plan/bound.py: 0 when there is nothing to see)."""
     from scanbot.plan.bound import lower_bound
+    from scanbot.plan.cover import drive_distance
     from scanbot.plan.visibility import add_counts, transpose_sets
 
     res = grid.resolution_m
@@ -340,7 +344,7 @@ def _cover(rule: HopRule, grid, config, cand: np.ndarray, targets: np.ndarray, a
 
     link_to(anchors)
     chosen: list[np.ndarray] = []
-    goal, goal_d = -1, np.inf
+    goal, goal_d, to_goal = -1, np.inf, None
     n_seen = 0
     while n_seen < enough:
         worth = (gain >= min_gain) & ~used
@@ -354,7 +358,8 @@ def _cover(rule: HopRule, grid, config, cand: np.ndarray, targets: np.ndarray, a
                 break
             if goal < 0 or given_up[goal]:
                 goal, goal_d = int(np.argmax(np.where(far, gain, -1))), np.inf
-            d = np.where(linked & ~used, np.hypot(*(cand - cand[goal]).T), np.inf)
+                to_goal = drive_distance(drivable, int(cand[goal, 0]), int(cand[goal, 1]))[cand[:, 1], cand[:, 0]]
+            d = np.where(linked & ~used, to_goal, np.inf)
             k = int(np.argmin(d))
             if not d[k] < goal_d:  # no nearer: the hop rule cannot reach it
                 given_up[goal] = True
