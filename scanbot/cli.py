@@ -499,12 +499,12 @@ def cmd_recon(args) -> int:
     return 0
 
 
-def _print_run_summary(run: Path, rep: dict) -> None:
+def _print_run_summary(run: Path, rep: dict, command: str = "plan-and-scan") -> None:
     from scanbot import formats
     p, r, mq = rep.get("plan", {}), rep.get("registration", {}), rep.get("mesh_quality")
     whole = rep.get("mesh_quality_whole_truth")
     v = r.get("verdict", {})
-    lines = [f"scanbot plan-and-scan: {run}"]
+    lines = [f"scanbot {command}: {run}"]
     for st in rep.get("stages", []):
         lines.append(f"  {st['stage']:<12} {st['status']}" + (f" in {st['seconds']:.1f} s" if st.get("seconds") else "")
                      + (f": {st['why']}" if st["status"] != "reused" else ""))
@@ -558,12 +558,42 @@ def _run_pipeline(inputs, run: Path, cfg, preset: str | None, args, overwrite: b
         bars.close()
     if not args.quiet:
         _print_run_summary(run, rep)
+    return _run_exit(run, rep)
+
+
+def _run_exit(run: Path, rep: dict) -> int:
+    """A run's exit code (pipeline.exit_code_of), said on stderr when it is not 0."""
+    from scanbot.pipeline import exit_code_of
     code = exit_code_of(rep)
     if code != Exit.OK:
         what = ("the registration verdict is not clean" if code == Exit.REGISTRATION else
                 "the plan's coverage is below its target")
         print(f"scanbot: {what} (run written to {run}; exit code {int(code)})", file=sys.stderr)
     return int(code)
+
+
+def cmd_merge(args) -> int:
+    """Merge the scans taken on site for the round replan planned."""
+    from scanbot.pipeline import merge_round
+
+    run = Path(args.run)
+    if not run.is_dir():
+        raise ScanbotError(f"run folder {run} does not exist")
+    bars = _Bars(enabled=not args.quiet)
+
+    def progress(label: str, done: int, total: int) -> None:
+        if not args.quiet:
+            bars("merge", done, total)
+            bars.bars["merge"].set_postfix_str(label)
+
+    try:
+        with _executor(args) as ex:
+            rep = merge_round(run, Path(args.captures), overwrite=args.overwrite, progress=progress, executor=ex)
+    finally:
+        bars.close()
+    if not args.quiet:
+        _print_run_summary(run, rep, "merge")
+    return _run_exit(run, rep)
 
 
 def _run_settings(args, preset_default: str = "default"):
@@ -617,7 +647,7 @@ def cmd_replan(args) -> int:
 
     from scanbot import formats
     from scanbot.gaps import gaps_of_run
-    from scanbot.pipeline import ROUNDS_DIR, latest_round
+    from scanbot.pipeline import ROUNDS_DIR, capture_folder, latest_round
     from scanbot.plan.replan import replan, taken_xy, write_round
 
     run = Path(args.run)
@@ -635,7 +665,7 @@ def cmd_replan(args) -> int:
         print("  no gaps: nothing to add")
         return int(Exit.OK)
     plan_doc = formats.read_plan(cur / formats.RUN_PLAN)
-    ids = [s["id"] for s in formats.read_capture(cur / formats.RUN_CAPTURES)["scans"]]
+    ids = [s["id"] for s in formats.read_capture(capture_folder(cur))["scans"]]
     rp = replan(plan_doc, gaps, ids)
     seconds = _time.perf_counter() - t0
     if not rp.link and not rp.cover:
@@ -973,6 +1003,21 @@ def build_parser() -> argparse.ArgumentParser:
     rpl.add_argument("run", metavar="RUN", help="a run folder of plan-and-scan")
     rpl.add_argument("--overwrite", action="store_true", help="plan the next round again if it exists")
     rpl.set_defaults(func=cmd_replan)
+
+    mg = sub.add_parser("merge", help="merge the scans taken on site for the round replan planned",
+                        description="After scanbot replan RUN/ and a robot that took the round's waypoints.yaml "
+                                    "on site: merge its scans (CAPTURES, a capture folder of the new scans only, "
+                                    "one per waypoint, in that order; docs/formats.md, 'Capture folder' and "
+                                    "'Rounds') into RUN/rounds/<k>/, reconstruct again reusing every registered "
+                                    "scan's cloud and pairs (only pairs with a new scan are registered), and "
+                                    "report. Then replan RUN/ again, until nothing is left to fix. Exit code 3 or "
+                                    "4 as plan-and-scan.")
+    mg.add_argument("run", metavar="RUN", help="a run folder of plan-and-scan with a round plan from replan")
+    mg.add_argument("captures", metavar="CAPTURES", help="capture folder of the round's new scans")
+    mg.add_argument("--overwrite", action="store_true", help="merge and reconstruct the round again")
+    mg.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
+    _add_backend(mg, "processes for clouds, pairs and fusion tiles (default 1)")
+    mg.set_defaults(func=cmd_merge)
 
     bt = sub.add_parser("batch", help="plan-and-scan many sites from a SITES.yaml, with an index page",
                         description="Run plan-and-scan for every site of SITES.yaml (docs/formats.md, 'Sites file') into "

@@ -393,7 +393,7 @@ def _close_loop(run: Path, config: RunConfig, max_rounds: int, overwrite: bool, 
         rdir = run / ROUNDS_DIR / str(k)
         d_plan, d_cap, d_rec, d_rep = (rdir / formats.RUN_PLAN, rdir / formats.RUN_CAPTURES, rdir / formats.RUN_RECON,
                                        rdir / formats.RUN_REPORT)
-        prev_plan, prev_cap, prev_rec = cur / formats.RUN_PLAN, cur / formats.RUN_CAPTURES, cur / formats.RUN_RECON
+        prev_plan, prev_cap, prev_rec = cur / formats.RUN_PLAN, capture_folder(cur), cur / formats.RUN_RECON
 
         def do_plan(gaps=gaps, prev_plan=prev_plan, prev_cap=prev_cap, d_plan=d_plan):
             plan_doc = formats.read_plan(prev_plan)
@@ -438,15 +438,7 @@ def _close_loop(run: Path, config: RunConfig, max_rounds: int, overwrite: bool, 
         outcomes += more
         round_plan = formats.read_plan(d_plan)
         info = round_plan["stats"]["round"]
-        first = info["first_new"]
-        record.update(scans_added=len(round_plan["viewpoints"]) - first, link_viewpoints=info["link_viewpoints"],
-                      cover_viewpoints=info["cover_viewpoints"], cover_lower_bound=info.get("cover_lower_bound"),
-                      cover_meets_target=info.get("cover_meets_target"),
-                      unfixable=info["unfixable"],
-                      replan_s=round_plan["metrics"]["planning_time_s"],
-                      extra_scan_time_s=round((len(round_plan["viewpoints"]) - first) * round_plan["params"]["capture_time_s"]
-                                              + sum(leg["length_m"] for leg in round_plan["legs"][first - 1:])
-                                              / round_plan["params"]["speed_mps"], 1))
+        record.update(_round_record(round_plan))
         formats.write_json(run / ROUNDS_JSON, {"format": ROUNDS_FORMAT, "rounds": records})
         if record["scans_added"] == 0:
             record["stopped"] = "no new viewpoint can fix the gaps: " + "; ".join(info["unfixable"])
@@ -462,6 +454,89 @@ def _close_loop(run: Path, config: RunConfig, max_rounds: int, overwrite: bool, 
             shutil.rmtree(old, ignore_errors=True)  # rounds of an earlier run that this one did not need
     formats.write_json(run / ROUNDS_JSON, {"format": ROUNDS_FORMAT, "rounds": records, "final": str(cur)})
     return cur, records, outcomes
+
+
+def merge_round(run: Path, taken: Path, overwrite: bool = False,
+                progress: Callable[[str, int, int], None] | None = None, executor: Executor | None = None) -> dict:
+    """Merge the scans a robot took on site for the round ``scanbot replan RUN/`` planned (docs/formats.md,
+    "Rounds"): ``RUN/rounds/<k>/`` gets its capture (capture.merge_capture: the earlier scans by their path,
+    the new ones linked in), the reconstruction made again reusing every registered scan's cloud and pairs,
+    and its report; RUN/rounds.json gets the round. The close loop's stages after its capture, for scans
+    no renderer made. Returns the round's report document, with ``rounds`` and ``final``."""
+    from scanbot.capture.capture import merge_capture
+    from scanbot.gaps import gaps_of_run
+    from scanbot.recon.reconstruct import reconstruct
+    from scanbot.report.report import make_report
+
+    run, taken = Path(run), Path(taken)
+    _, config, _ = read_run_config(run)
+    cur, k = latest_round(run)
+    k += 1
+    rdir = run / ROUNDS_DIR / str(k)
+    d_plan, d_cap, d_rec, d_rep = (rdir / formats.RUN_PLAN, rdir / formats.RUN_CAPTURES, rdir / formats.RUN_RECON,
+                                   rdir / formats.RUN_REPORT)
+    if not (d_plan / formats.PLAN_JSON).is_file():
+        raise ScanbotError(f"{run} has no plan for round {k} to merge scans into: run scanbot replan {run} first")
+    prev_cap, prev_rec = capture_folder(cur), cur / formats.RUN_RECON
+    scene_ply = run / formats.RUN_SCENE / formats.SCENE_PLY
+    tick = progress or (lambda *a: None)
+    with runfolder.locked(run):
+        old = (json.loads((run / ROUNDS_JSON).read_text()).get("rounds", []) if (run / ROUNDS_JSON).is_file() else [])
+        records = [r for r in old if r.get("round", 0) < k]
+        round_plan = formats.read_plan(d_plan)
+        record = {"round": k, "before": _round_state(gaps_of_run(cur), json.loads(
+            (cur / formats.RUN_REPORT / formats.REPORT_JSON).read_text())), **_round_record(round_plan), "merged": str(taken.resolve())}
+        records.append(record)
+        first = round_plan["stats"]["round"]["first_new"]
+        plan_json = {"plan/plan.json": d_plan / formats.PLAN_JSON}
+        stages = [
+            ("capture", d_cap, True, {"round": k},
+             lambda: {**plan_json, "previous capture.json": prev_cap / formats.CAPTURE_JSON,
+                      **{f"taken/{n}": p for n, p in _capture_files(taken).items()}},
+             lambda: merge_capture(round_plan, first, taken, d_cap, prev_cap, k)),
+            ("recon", d_rec, True, config.recon.to_dict(),
+             lambda: {**plan_json, **{f"captures/{n}": p for n, p in _capture_files(d_cap).items()}},
+             lambda: reconstruct(d_cap, config.recon, d_rec, round_plan, executor=executor, previous=prev_rec,
+                                 progress=lambda stage, a, n: tick(f"round {k} recon: {stage} {a}/{n}", 1, 3))),
+            ("report", d_rep, True, {"tau_m": REPORT_TAU_M, "round": k},
+             lambda: {**plan_json, **runfolder.outputs_of(d_rec)},
+             lambda: make_report(d_rep, d_rec / formats.MESH_PLY, scene_ply if scene_ply.is_file() else None, rdir,
+                                 REPORT_TAU_M, rounds=records)),
+        ]
+        outcomes, _ = _run_stage_list(stages, rdir, overwrite, tick, {taken}, None, f"round {k} ")
+        rep = json.loads((d_rep / formats.REPORT_JSON).read_text())
+        record["after"] = _round_state(gaps_of_run(rdir), rep)
+        formats.write_json(run / ROUNDS_JSON, {"format": ROUNDS_FORMAT, "rounds": records, "final": str(rdir)})
+    rep["stages"] = [asdict(o) for o in outcomes]
+    rep["rounds"] = records
+    rep["final"] = str(rdir)
+    return rep
+
+
+def _round_record(round_plan: dict) -> dict:
+    """What a round plan adds, for the rounds table: scans, link and cover viewpoints, their bound, what
+    no viewpoint fixes, the replan's time and the scans' time (capture and driving)."""
+    info = round_plan["stats"]["round"]
+    first = info["first_new"]
+    n_new = len(round_plan["viewpoints"]) - first
+    params = round_plan["params"]
+    return {"scans_added": n_new, "link_viewpoints": info["link_viewpoints"], "cover_viewpoints": info["cover_viewpoints"],
+            "cover_lower_bound": info.get("cover_lower_bound"), "cover_meets_target": info.get("cover_meets_target"),
+            "unfixable": info["unfixable"], "replan_s": round_plan["metrics"]["planning_time_s"],
+            "extra_scan_time_s": round(n_new * params["capture_time_s"] + sum(
+                leg["length_m"] for leg in round_plan["legs"][first - 1:]) / params["speed_mps"], 1)}
+
+
+def capture_folder(folder: Path) -> Path:
+    """The capture folder of a run or round folder: its captures/, or, for a run of real scans
+    (``--captures``), the folder its config.json names."""
+    own = Path(folder) / formats.RUN_CAPTURES
+    cfg = Path(folder) / formats.RUN_CONFIG
+    if not (own / formats.CAPTURE_JSON).is_file() and cfg.is_file():
+        given = read_run_config(cfg)[0].captures
+        if given:
+            return Path(given)
+    return own
 
 
 def latest_round(run: Path) -> tuple[Path, int]:

@@ -273,3 +273,64 @@ def test_relays_of_a_round_drive_round_walls():
     assert len(chosen) <= 12 and 1 <= bound <= len(chosen)
     xy = np.stack(grid.cell_to_world(np.array(chosen)[:, 0], np.array(chosen)[:, 1]), axis=1)
     assert ((xy[:, 1] < 6.0) & (xy[:, 0] < 2.0)).sum() <= 3
+
+
+def test_scans_taken_on_site_are_merged_into_a_run_of_real_captures(tmp_path, capsys):
+    """A run of real scans (--captures, outside the run folder) with a scan missing at the corner:
+    replan plans the round; the robot's scans of it (a capture folder of only those, named as the robot
+    named them) are merged by ``scanbot merge``: the round's capture lists the earlier scans by their
+    path and the new ones in the plan's order, the recon reuses the earlier clouds and connects them all.
+    A folder with the wrong number of scans is refused in one line."""
+    from scanbot.capture.capture import capture_round
+    from scanbot.pipeline import RunInputs, run_config_doc
+    run, grid, p = _run_without(tmp_path, _l_corridor(), lambda x, y: x > 5.6 and y < 2.8)
+    site0 = tmp_path / "site" / "day1"
+    site0.parent.mkdir()
+    shutil.move(str(run / "captures"), site0)
+    formats.write_json(run / formats.RUN_CONFIG, run_config_doc(
+        RunInputs(str(tmp_path / "map" / "map.yaml"), captures=str(site0)), CFG, "perfect"))
+    shutil.rmtree(run / "recon")   # as plan-and-scan --captures makes it: from the folder given
+    reconstruct(site0, CFG.recon, run / "recon", formats.read_plan(run / "plan"))
+    make_report(run / "report", run / "recon" / formats.MESH_PLY, run / "scene" / formats.SCENE_PLY, run)
+    assert main(["replan", str(run)]) == 0
+    round_plan = formats.read_plan(run / "rounds" / "1" / "plan")
+    first = round_plan["stats"]["round"]["first_new"]
+    n_new = len(round_plan["viewpoints"]) - first
+    # the robot on site: its scans of the round's waypoints, in a folder of their own
+    rendered = tmp_path / "rendered"
+    capture_round(round_plan, first, run / "scene" / formats.SCENE_PLY, CFG.capture, rendered, site0, 1)
+    doc = formats.read_capture(rendered)
+    site1 = tmp_path / "site" / "day2"
+    for d in ("rgb", "depth"):
+        (site1 / d).mkdir(parents=True)
+    scans = []
+    for j, s in enumerate(doc["scans"][first:]):
+        e = {**s, "id": f"pano_{j}", "rgb": f"rgb/pano_{j}.png", "depth": f"depth/pano_{j}.png"}
+        for key in ("rgb", "depth"):
+            shutil.copy(rendered / s[key], site1 / e[key])
+        e.pop("round")
+        scans.append(e)
+    short = tmp_path / "site" / "short"
+    shutil.copytree(site1, short)
+    formats.write_capture(site1, {**doc, "scans": scans})
+    formats.write_capture(short, {**doc, "scans": scans[:-1]})
+    capsys.readouterr()
+    assert main(["merge", str(run), str(short), "-q"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"plans {n_new} new scan(s)" in err[0] and "Traceback" not in err[0]
+    code = main(["merge", str(run), str(site1), "-q"])
+    rep = json.loads((run / "rounds" / "1" / "report" / formats.REPORT_JSON).read_text())
+    # the exit code of plan-and-scan: here 3, as the round plan's own coverage (the corner scan is
+    # missing from it) stays below the target, while the mesh reconstructs every target cell
+    assert code == (3 if rep["plan"]["coverage"] < rep["plan"]["coverage_target"] else 0)
+    assert rep["gaps"]["clean"] and rep["gaps"]["target_cells_reconstructed"] >= 0.99
+    merged = formats.read_capture(run / "rounds" / "1" / "captures")
+    assert len(merged["scans"]) == first + n_new
+    assert [s["taken_as"] for s in merged["scans"][first:]] == [f"pano_{j}" for j in range(n_new)]
+    assert all(s["round"] == 1 for s in merged["scans"][first:]) and "round" not in merged["scans"][0]
+    reg = json.loads((run / "rounds" / "1" / "recon" / formats.REGISTRATION_JSON).read_text())
+    assert reg["verdict"]["all_connected"] and len(reg["reused_scans"]) == first
+    rounds = json.loads((run / "rounds.json").read_text())
+    assert rounds["rounds"][0]["scans_added"] == n_new and rounds["rounds"][0]["after"]["connected"] == first + n_new
+    assert (run / "rounds" / "1" / "report" / formats.REPORT_HTML).is_file()
+    assert main(["replan", str(run)]) == 0 and "no gaps" in capsys.readouterr().out  # the next round: nothing left

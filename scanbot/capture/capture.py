@@ -199,8 +199,6 @@ def capture_round(plan_doc: dict, first: int, scene: str | Path, config: Capture
     every viewpoint so far; the earlier scans are the ``previous`` capture folder's, listed in this
     capture.json by their path from ``out``. The robot drives on from its last scan, so the new priors
     continue its odometry: the last scan's prior error, then the random walk over the new legs."""
-    import os
-
     prev = formats.read_capture(previous)
     old = prev["scans"]
     if len(old) != first:
@@ -220,13 +218,7 @@ def capture_round(plan_doc: dict, first: int, scene: str | Path, config: Capture
     walk = odometry_priors([last_true] + true_all[first:], config, np.random.default_rng([config.seed, 7919, round_no]),
                            driven_lengths(plan_doc)[first - 1:])
     error = last_prior @ np.linalg.inv(last_true)  # the drift the robot has when it starts the round
-    entries = []
-    for s in old:
-        e = dict(s)
-        for key in ("rgb", "depth"):
-            if e.get(key):
-                e[key] = os.path.relpath((Path(previous).resolve() / s[key]), out)
-        entries.append(e)
+    entries = _earlier_scans(old, previous, out)
     jobs = []
     for k in range(first, len(vps)):
         e = formats.scan_entry(f"scan_{k:03d}", error @ walk[k - first + 1], true_all[k], kind=vps[k].get("kind", "cover"))
@@ -242,5 +234,74 @@ def capture_round(plan_doc: dict, first: int, scene: str | Path, config: Capture
             progress(n + 1, len(jobs))
     doc = {k: v for k, v in prev.items() if k != "scans"}
     doc["source"] = {**prev.get("source", {}), "round": round_no, "previous": str(Path(previous).resolve())}
+    doc["scans"] = entries
+    return formats.write_capture(out, doc)
+
+
+def _earlier_scans(old: list[dict], previous: Path, out: Path) -> list[dict]:
+    """The earlier scans' entries for a round's capture.json in ``out``: their files by their path from
+    there (nothing is copied)."""
+    import os
+
+    entries = []
+    for s in old:
+        e = dict(s)
+        for key in ("rgb", "depth"):
+            if e.get(key):
+                e[key] = os.path.relpath((Path(previous).resolve() / s[key]), out)
+        entries.append(e)
+    return entries
+
+
+def merge_capture(plan_doc: dict, first: int, taken: Path, out: Path, previous: Path, round_no: int) -> Path:
+    """A round's capture from scans taken on site (``scanbot merge``; docs/formats.md, "Rounds"): the
+    ``taken`` capture folder holds the new scans of a round plan (viewpoints ``first:``), in its order;
+    they become scan_<k> of this capture.json, their files linked (or copied) into ``out``, and the
+    earlier scans are the ``previous`` capture folder's, by their path from ``out``. The camera and depth
+    encoding must be the earlier scans'."""
+    import os
+    import shutil
+
+    prev = formats.read_capture(previous)
+    new = formats.read_capture(taken)
+    old = prev["scans"]
+    if len(old) != first:
+        raise ScanbotError(f"the round plan's first new viewpoint is {first}, but {previous} holds {len(old)} scans")
+    vps = plan_doc["viewpoints"]
+    if len(new["scans"]) != len(vps) - first:
+        raise ScanbotError(f"the round plans {len(vps) - first} new scan(s), but {taken} holds {len(new['scans'])}: "
+                           "take one scan per waypoint of its waypoints.yaml, in that order")
+    for key in ("camera", "depth"):
+        if new.get(key) != prev.get(key):
+            raise ScanbotError(f"{taken}: its {key} ({new.get(key)}) is not the earlier scans' ({prev.get(key)}); "
+                               "import it with the same settings")
+    out = Path(out).resolve()
+    for d in (formats.RGB_DIR, formats.DEPTH_DIR):
+        (out / d).mkdir(parents=True, exist_ok=True)
+    entries = _earlier_scans(old, previous, out)
+    far = []
+    for k, s in zip(range(first, len(vps)), new["scans"]):
+        extra = {key: v for key, v in s.items() if key not in ("id", "rgb", "depth", "world_from_cam_prior")}
+        e = formats.scan_entry(f"scan_{k:03d}", np.asarray(s["world_from_cam_prior"], dtype=float), **extra)
+        e.update(round=round_no, kind=vps[k].get("kind", "cover"), taken_as=s["id"])
+        for key in ("rgb", "depth"):
+            if s.get(key) is None:
+                e[key] = None
+                continue
+            src, dst = Path(taken).resolve() / s[key], out / e[key]
+            try:
+                os.link(src, dst)
+            except OSError:  # another file system
+                shutil.copy2(src, dst)
+        d = float(np.hypot(e["world_from_cam_prior"][0][3] - vps[k]["x"], e["world_from_cam_prior"][1][3] - vps[k]["y"]))
+        if d > plan_doc["params"]["max_hop_m"]:
+            far.append(f"scan_{k:03d} ({s['id']}) {d:.2f} m")
+        entries.append(e)
+    if far:
+        log.warning("%d merged scan(s) stand further than the hop limit from their waypoint, by their priors: %s "
+                    "(taken in another order?)", len(far), ", ".join(far))
+    doc = {key: v for key, v in prev.items() if key != "scans"}
+    doc["source"] = {**prev.get("source", {}), "round": round_no, "previous": str(Path(previous).resolve()),
+                     "taken": str(Path(taken).resolve())}
     doc["scans"] = entries
     return formats.write_capture(out, doc)
