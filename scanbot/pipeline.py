@@ -471,12 +471,16 @@ def merge_round(run: Path, taken: Path, overwrite: bool = False,
     run, taken = Path(run), Path(taken)
     _, config, _ = read_run_config(run)
     cur, k = latest_round(run)
+    if overwrite and k and (formats.read_capture(capture_folder(cur)).get("source") or {}).get("taken"):
+        k -= 1  # the last round was merged: merge it again
+        cur = run / ROUNDS_DIR / str(k) if k else run
     k += 1
     rdir = run / ROUNDS_DIR / str(k)
     d_plan, d_cap, d_rec, d_rep = (rdir / formats.RUN_PLAN, rdir / formats.RUN_CAPTURES, rdir / formats.RUN_RECON,
                                    rdir / formats.RUN_REPORT)
     if not (d_plan / formats.PLAN_JSON).is_file():
-        raise ScanbotError(f"{run} has no plan for round {k} to merge scans into: run scanbot replan {run} first")
+        raise ScanbotError(f"{run} has no plan for round {k} to merge scans into: run scanbot replan {run} first"
+                           + (f" (or merge round {k - 1} again with --overwrite)" if k > 1 else ""))
     prev_cap, prev_rec = capture_folder(cur), cur / formats.RUN_RECON
     scene_ply = run / formats.RUN_SCENE / formats.SCENE_PLY
     tick = progress or (lambda *a: None)

@@ -334,3 +334,7 @@ def test_scans_taken_on_site_are_merged_into_a_run_of_real_captures(tmp_path, ca
     assert rounds["rounds"][0]["scans_added"] == n_new and rounds["rounds"][0]["after"]["connected"] == first + n_new
     assert (run / "rounds" / "1" / "report" / formats.REPORT_HTML).is_file()
     assert main(["replan", str(run)]) == 0 and "no gaps" in capsys.readouterr().out  # the next round: nothing left
+    assert main(["merge", str(run), str(site1), "-q"]) == 2           # no round 2 was planned
+    assert "no plan for round 2" in capsys.readouterr().err
+    assert main(["merge", str(run), str(site1), "-q", "--overwrite"]) == code  # round 1 merged again
+    assert len(formats.read_capture(run / "rounds" / "1" / "captures")["scans"]) == first + n_new
