@@ -445,7 +445,10 @@ def run_close_loop(out: Path, scenes=CLOSE_LOOP_SCENES, preset: str = "demo", ma
     (out / "closeloop.json").write_text(json.dumps(rows, indent=1))
     pct = lambda v: "–" if v is None else f"{100 * v:.1f}"  # noqa: E731
     cm = lambda v: "–" if v is None else f"{100 * v:.2f}"  # noqa: E731
-    fewest = lambda n, n0: "none reaches the coverage target" if n is None else f"{n} (+{100 * (n / max(n0, 1) - 1):.0f} %)"  # noqa: E731
+
+    def fewest(n, n0):
+        return "none reaches the coverage target" if n is None else f"{n} (+{100 * (n / max(n0, 1) - 1):.0f} %)"
+
     lines = ["| scene | rounds | scans 0 → final | connected 0 → final | hop pairs rejected 0 → final "
              "| target cells reconstructed % 0 → final | whole true surface % 0 → final | ATE cm 0 → final "
              "| extra scans | fewest final scans (bound) | extra scan time | targets met |", "|" + "---|" * 12]

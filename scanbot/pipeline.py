@@ -488,8 +488,8 @@ def merge_round(run: Path, taken: Path, overwrite: bool = False,
         old = (json.loads((run / ROUNDS_JSON).read_text()).get("rounds", []) if (run / ROUNDS_JSON).is_file() else [])
         records = [r for r in old if r.get("round", 0) < k]
         round_plan = formats.read_plan(d_plan)
-        record = {"round": k, "before": _round_state(gaps_of_run(cur), json.loads(
-            (cur / formats.RUN_REPORT / formats.REPORT_JSON).read_text())), **_round_record(round_plan), "merged": str(taken.resolve())}
+        before = _round_state(gaps_of_run(cur), json.loads((cur / formats.RUN_REPORT / formats.REPORT_JSON).read_text()))
+        record = {"round": k, "before": before, **_round_record(round_plan), "merged": str(taken.resolve())}
         records.append(record)
         first = round_plan["stats"]["round"]["first_new"]
         plan_json = {"plan/plan.json": d_plan / formats.PLAN_JSON}
