@@ -71,6 +71,17 @@ class _Bars:
             bar.close()
 
 
+def _labelled_bar(bars, name: str, quiet: bool):
+    """A progress(label, done, total) that moves the bar ``name`` and shows the label beside it."""
+    def progress(label: str, done: int, total: int) -> None:
+        if not quiet:
+            bars(name, done, total)
+            bar = bars.bars.get(name)
+            if bar is not None:
+                bar.set_postfix_str(label)
+    return progress
+
+
 def _executor(args):
     """The backend of the parallel steps: ``--scheduler`` (dask) or ``--workers`` local processes."""
     from scanbot.executor import make_executor
@@ -247,14 +258,7 @@ def cmd_bench(args) -> int:
     out = Path(args.output)
     _prepare_out(out, [RESULTS_JSON, RESULTS_MD, "plans"], args.overwrite)
     bars = _Bars(enabled=not args.quiet)
-
-    def progress(label: str, done: int, total: int) -> None:
-        if not args.quiet:
-            bars("bench", done, total)
-            bar = bars.bars.get("bench")
-            if bar is not None:
-                bar.set_postfix_str(label)
-
+    progress = _labelled_bar(bars, "bench", args.quiet)
     config = _plan_config(args)
     try:
         runs = run_bench(maps, methods, out, config, args.time_limit, progress)
@@ -540,15 +544,10 @@ def _print_run_summary(run: Path, rep: dict, command: str = "plan-and-scan") -> 
 
 
 def _run_pipeline(inputs, run: Path, cfg, preset: str | None, args, overwrite: bool) -> int:
-    from scanbot.pipeline import exit_code_of, plan_and_scan
+    from scanbot.pipeline import plan_and_scan
 
     bars = _Bars(enabled=not args.quiet)
-
-    def progress(label: str, done: int, total: int) -> None:
-        if not args.quiet:
-            bars("plan-and-scan", done, total)
-            bars.bars["plan-and-scan"].set_postfix_str(label)
-
+    progress = _labelled_bar(bars, "plan-and-scan", args.quiet)
     try:
         with _executor(args) as ex:
             rep = plan_and_scan(Path(inputs.map), run, cfg, scene=inputs.scene, world=inputs.world,
@@ -580,12 +579,7 @@ def cmd_merge(args) -> int:
     if not run.is_dir():
         raise ScanbotError(f"run folder {run} does not exist")
     bars = _Bars(enabled=not args.quiet)
-
-    def progress(label: str, done: int, total: int) -> None:
-        if not args.quiet:
-            bars("merge", done, total)
-            bars.bars["merge"].set_postfix_str(label)
-
+    progress = _labelled_bar(bars, "merge", args.quiet)
     try:
         with _executor(args) as ex:
             rep = merge_round(run, Path(args.captures), overwrite=args.overwrite, progress=progress, executor=ex)
