@@ -993,7 +993,8 @@ def build_parser() -> argparse.ArgumentParser:
                                      "gaps, in a tour from the robot's last scan that keeps the hop rule with the "
                                      "registered scans: RUN/rounds/<k>/plan/ (plan.json of every viewpoint, "
                                      "waypoints.yaml of the new ones, plan.png). plan-and-scan --close-loop also "
-                                     "takes and merges them.")
+                                     "takes and merges them in its scene; scanbot merge takes in the scans a robot "
+                                     "took of them on site.")
     rpl.add_argument("run", metavar="RUN", help="a run folder of plan-and-scan")
     rpl.add_argument("--overwrite", action="store_true", help="plan the next round again if it exists")
     rpl.set_defaults(func=cmd_replan)
