@@ -10,9 +10,9 @@ Given the gaps of the last reconstruction (scanbot/gaps.py), propose the fewest 
 2. **see** the target cells the mesh does not reach: a greedy set cover over the drivable lattice of the
    unreconstructed regions (minus what the linked scans will add), every new viewpoint linked by the
    hop rule to a registered scan, a linked one or an earlier new one (relays, by driving distance, where
-   none is), at least the plan's
-   minimum gain each, until the plan's coverage target is reached (the rest is the plan's slack, as in
-   the first plan); with a proven lower bound on the viewpoints that takes (``cover_lower_bound``).
+   none is), at least the plan's minimum gain each, until the plan's coverage target is reached (the
+   rest is the plan's slack, as in the first plan); with a proven lower bound on the viewpoints that
+   takes (``cover_lower_bound``).
 
 The new viewpoints follow the tour from the robot's last position, in the order that keeps the hop rule
 with respect to the scans already registered. The result is a plan of every viewpoint so far (the old
@@ -318,8 +318,9 @@ def _cover(rule: HopRule, grid, drivable: np.ndarray, config, cand: np.ndarray, 
     """Greedy: the candidate linked to an anchor that newly sees the most targets (at least the minimum
     gain), again and again, until ``enough`` of them are seen; when only candidates out of reach see
     enough, the linked candidate nearest to the best of them by driving (over ``drivable``, as a relay
-    chain must go round walls) is added as a relay, while the relays get nearer to it. Returns the viewpoints and a proven lower bound on how many candidates it takes to
-    see as many targets as they see (plan/bound.py: 0 when there is nothing to see)."""
+    chain must go round walls) is added as a relay, while the relays get nearer to it. Returns the
+    viewpoints and a proven lower bound on how many candidates it takes to see as many targets as they
+    see (plan/bound.py: 0 when there is nothing to see)."""
     from scanbot.plan.bound import lower_bound
     from scanbot.plan.cover import drive_distance
     from scanbot.plan.visibility import add_counts, transpose_sets
