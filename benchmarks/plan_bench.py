@@ -1,6 +1,7 @@
 """Benchmark of `scanbot plan`: the paper's six Explore-Bench maps, real-robot-style maps, a large floor.
 
-    .venv/bin/python benchmarks/plan_bench.py [--maps DIR] [--no-large] [--no-real] [--no-thorough] [--seeds N]
+    .venv/bin/python benchmarks/plan_bench.py [--maps DIR] [--no-large] [--no-real] [--no-thorough]
+        [--no-tradeoff] [--seeds N]
 
 Every map runs in a fresh child process that first warms up on a small floor of rooms (numba loads its
 compiled kernels, and the libraries a plan imports when it first needs them, OR-tools for the tour, are
@@ -18,7 +19,10 @@ runs use the defaults a user gets (`PlanConfig()`: cleaning on, minimum gain 0.2
    planner did before cleaning existed (`--no-clean --min-gain 0`, labelled "uncleaned"), for the raw
    coverage it reached. Targets: scans per m2 of cleaned target within 30 % of the clean floor's,
    cleaned coverage >= 99 %, raw coverage within 5 points of the uncleaned run's, a 1,000 m2 floor at
-   0.1 m in < 20 s (aim 5 s).
+   0.1 m in < 20 s (aim 5 s). 2b: the noisy paper floors again with other glimpse shares
+   (`--clean-glimpse` 0.75 and 1, the step off): what cleaning's step 2 trades, raw coverage against
+   scans and cleaned coverage (informative; the targets are judged on the defaults; skip with
+   --no-tradeoff).
 3. A 50 m x 30 m floor at 0.05 m (600,000 cells): plan < 60 s and < 4 GB.
 """
 
@@ -167,7 +171,9 @@ def thorough_section(paper_maps: list[tuple[str, dict]], results: dict) -> bool:
     return ok
 
 
-def real_section(paper_maps: list[tuple[str, dict]], seeds: int) -> bool:
+def real_section(paper_maps: list[tuple[str, dict]], seeds: int, runs: dict) -> bool:
+    """Section 2; each noisy floor's (clean scans per m2, default run, uncleaned run) goes into ``runs``
+    by (floor, seed) (section 2b compares with them)."""
     print("## 2. Real-robot-style maps (`synthetic.robot_noise`), defaults")
     print()
     print("clean = the floor without noise; noisy = through the noise model, cleaned by default; "
@@ -202,6 +208,7 @@ def real_section(paper_maps: list[tuple[str, dict]], seeds: int) -> bool:
                 print(f"| {name} | {seed} | {r.get('error', u.get('error'))} |")
                 ok = False
                 continue
+            runs[(name, 100 + seed)] = (c_per, r, u)
             per = r["n"] / max(r["area"], 1e-9)
             seeable = r["coverage"] * r["area"] / max(r["area"] - r["unseeable_m2"], 1e-9)
             print(f"| {name} | {100 + seed} | {c_per:.3f} / {100 * clean['coverage']:.2f} | {r['area']:.1f} "
@@ -217,6 +224,42 @@ def real_section(paper_maps: list[tuple[str, dict]], seeds: int) -> bool:
     return ok
 
 
+GLIMPSE_SHARES = (0.75, 1.0)
+"""Section 2b: glimpse shares tried beside the default (0.5); 1 turns the step off."""
+
+
+def tradeoff_section(paper_maps: list[tuple[str, dict]], runs: dict) -> None:
+    """Section 2b: on the noisy floors made from the paper's maps, what the glimpse step (cleaning step
+    2) trades: raw coverage against scans and cleaned coverage. Informative: the targets are judged on
+    the defaults (section 2)."""
+    print("## 2b. The glimpse step's trade-off (`--clean-glimpse`), on the noisy paper floors of section 2")
+    print()
+    print("Share 0.5 is the default (section 2's rows); 1 keeps every glimpse. The three targets of section 2: "
+          "scans per m2 within 30 % of the clean floor's, coverage >= 99 %, raw coverage within 5 points of "
+          "the uncleaned run's.")
+    print()
+    table(["map", "seed", "glimpse share", "viewpoints", "scans/m2 vs clean", "coverage %", "raw cov. %",
+           "vs uncleaned (pts)", "three targets met"])
+    floors = [(f"{n} @ 0.1", {"base": b}) for n, b in paper_maps[:3]]
+    for name, spec in floors:
+        for (fname, seed), (c_per, default, u) in sorted(runs.items()):
+            if fname != name:
+                continue
+            rows = [(0.5, default)]
+            rows += [(share, run_child({**spec, "noise": seed, "config": {"clean_glimpse_share": share}}))
+                     for share in GLIMPSE_SHARES]
+            for share, r in rows:
+                if "error" in r:
+                    print(f"| {name} | {seed} | {share:g} | {r['error']} |")
+                    continue
+                vs = r["n"] / max(r["area"], 1e-9) / c_per - 1
+                d = 100 * (r["coverage_raw"] - u["coverage_raw"])
+                met = vs <= 0.3 and r["coverage"] >= 0.99 and d >= -5
+                print(f"| {name} | {seed} | {share:g} | {r['n']} | {100 * vs:+.0f} % | {100 * r['coverage']:.2f} "
+                      f"| {100 * r['coverage_raw']:.2f} | {d:+.1f} | {'yes' if met else 'no'} |")
+    print()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--maps", type=Path, default=DEFAULT_MAPS, help="Explore-Bench maps folder (paper/, blueprints/)")
@@ -224,6 +267,7 @@ def main() -> int:
     ap.add_argument("--no-real", action="store_true", help="skip the real-robot-style maps")
     ap.add_argument("--no-paper", action="store_true", help="skip the paper's maps")
     ap.add_argument("--no-thorough", action="store_true", help="skip the paper's maps with --effort thorough")
+    ap.add_argument("--no-tradeoff", action="store_true", help="skip section 2b (the glimpse step's trade-off)")
     ap.add_argument("--seeds", type=int, default=2, help="noise seeds per real-style floor (default 2)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -250,7 +294,10 @@ def main() -> int:
         if not args.no_thorough:
             ok &= thorough_section(paper_maps, results)
     if not args.no_real:
-        ok &= real_section(paper_maps, args.seeds)
+        runs: dict = {}
+        ok &= real_section(paper_maps, args.seeds, runs)
+        if not args.no_tradeoff:
+            tradeoff_section(paper_maps, runs)
     if not args.no_large:
         print("## 3. Large floor")
         print()

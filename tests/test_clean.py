@@ -11,6 +11,7 @@ import pytest
 
 from conftest import grid_from_rows
 from scanbot.gridmap import FREE, OCCUPIED, UNKNOWN, GridMap, save_map
+from scanbot.errors import ConfigError
 from scanbot.plan.bound import lower_bound
 from scanbot.plan.clean import clean_map, sliver_cells
 from scanbot.plan.config import PlanConfig
@@ -198,6 +199,20 @@ def test_a_spray_fan_beyond_a_door_is_a_glimpse_and_no_target():
     inside = np.zeros_like(g.free)
     inside[:, :x_wall] = True
     assert not (c.dropped & inside).sum() > 4                      # the room keeps its floor (corners aside)
+
+
+def test_the_glimpse_share_keeps_more_of_the_fan_as_it_grows_and_one_keeps_all():
+    g, x_wall = _room_with_a_fan()
+    glimpsed = {share: clean_map(g, 0.15, 0.3, 2.0, 0.3, share).glimpsed for share in (0.5, 0.75, 1.0)}
+    assert glimpsed[0.5].sum() > glimpsed[0.75].sum() > 0           # fewer directions open near the door
+    assert not (glimpsed[0.75] & ~glimpsed[0.5]).any()            # a stricter share only keeps more
+    assert not glimpsed[1.0].any()                                 # the step is off
+    beyond = np.zeros_like(g.free)
+    beyond[:, x_wall + 2:] = True
+    region = find_region(clean_map(g, 0.15, 0.3, 2.0, 0.3, 1.0).grid, 0.3, None)
+    assert (region.region_targets & beyond).sum() > 100            # the fan's core is floor again
+    with pytest.raises(ConfigError, match="clean_glimpse_share"):
+        PlanConfig(clean_glimpse_share=0.4)
 
 
 def test_a_room_behind_a_door_whose_walls_the_laser_drew_is_no_glimpse():
@@ -445,6 +460,6 @@ def test_glimpses_skip_only_cells_that_cannot_be_glimpses(seed):
     fast = glimpses(free, occ, unk, 40.0)
     wall = occ | (unk & ndimage.binary_dilation(occ, structure=np.ones((3, 3), dtype=bool)))
     ang = np.arange(GLIMPSE_RAYS) * (2 * np.pi / GLIMPSE_RAYS)
-    every = _glimpses(free, free, wall, np.cos(ang), np.sin(ang), 40.0)
+    every = _glimpses(free, free, wall, np.cos(ang), np.sin(ang), 40.0, 0.5)
     assert every.any()                                             # the floor has fans to find
     np.testing.assert_array_equal(fast, every)

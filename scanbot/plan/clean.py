@@ -18,8 +18,8 @@ Four steps, in this order (docs/formats.md, "Map cleaning"):
    alone joins two drivable regions (4-connected reachable cells) that it keeps apart. Specks a doorway
    collects (people walking through it) do not shut a room to a robot that would find the door open;
    a wall is no such piece, and an obstacle in open floor joins nothing.
-2. **Glimpses off.** A free cell from which more than half of ``GLIMPSE_RAYS`` directions run into
-   unknown space within the scan range (the first cell that is not free decides: occupied, or unknown
+2. **Glimpses off.** A free cell from which more than ``glimpse_share`` (one half by default) of
+   ``GLIMPSE_RAYS`` directions run into unknown space within the scan range (the first cell that is not free decides: occupied, or unknown
    beside an occupied cell as in a wall a probability map draws grey, is a wall; other unknown is
    open) is space the laser glimpsed through a door or glass, a spray fan, not floor: it becomes
    unknown. Floor bounded by walls keeps every cell, and so does floor beside one straight frontier
@@ -100,9 +100,10 @@ GLIMPSE_RAYS = 64
 """Directions looked along from each free cell by ``glimpses``."""
 
 
-def glimpses(free: np.ndarray, occupied: np.ndarray, unknown: np.ndarray, range_cells: float) -> np.ndarray:
-    """(H, W) bool: free cells from which more than half of ``GLIMPSE_RAYS`` directions run into unknown
-    space within ``range_cells``: space the laser glimpsed through a door or glass, not floor. Along a
+def glimpses(free: np.ndarray, occupied: np.ndarray, unknown: np.ndarray, range_cells: float,
+             share: float = 0.5) -> np.ndarray:
+    """(H, W) bool: free cells from which more than ``share`` of ``GLIMPSE_RAYS`` directions run into
+    unknown space within ``range_cells``: space the laser glimpsed through a door or glass, not floor. Along a
     ray the first cell that is not free decides: occupied, or unknown beside an occupied cell (a wall
     drawn grey with black in it, as probability maps draw walls), is a wall; other unknown is open.
     A ray that stays in free space decides nothing. Cells outside the image are open."""
@@ -116,14 +117,15 @@ def glimpses(free: np.ndarray, occupied: np.ndarray, unknown: np.ndarray, range_
     near_open = ndimage.distance_transform_edt(~ends)[1:-1, 1:-1] <= range_cells + 2.0 if ends.any() \
         else np.zeros_like(free)
     ang = np.arange(GLIMPSE_RAYS) * (2 * np.pi / GLIMPSE_RAYS)
-    return _glimpses(free & near_open, free, wall, np.cos(ang), np.sin(ang), float(range_cells))
+    return _glimpses(free & near_open, free, wall, np.cos(ang), np.sin(ang), float(range_cells), float(share))
 
 
 @nb.njit(cache=True, parallel=True)
-def _glimpses(todo, free, wall, cos, sin, range_cells):
+def _glimpses(todo, free, wall, cos, sin, range_cells, share):
     h, w = free.shape
     out = np.zeros((h, w), dtype=np.bool_)
     n_ray = cos.shape[0]
+    need = share * n_ray  # a glimpse has more open directions than this
     steps = int(range_cells * 2.0)
     for y in nb.prange(h):
         for x in range(w):
@@ -131,7 +133,7 @@ def _glimpses(todo, free, wall, cos, sin, range_cells):
                 continue
             open_ = 0
             for k in range(n_ray):
-                if 2 * open_ > n_ray or 2 * (open_ + n_ray - k) <= n_ray:
+                if open_ > need or open_ + n_ray - k <= need:
                     break  # decided either way
                 for s in range(1, steps + 1):
                     t = 0.5 * s
@@ -144,11 +146,12 @@ def _glimpses(todo, free, wall, cos, sin, range_cells):
                         if not wall[cy, cx]:
                             open_ += 1
                         break
-            out[y, x] = 2 * open_ > n_ray
+            out[y, x] = open_ > need
     return out
 
 
-def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float, robot_radius_m: float) -> Cleaning:
+def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float, robot_radius_m: float,
+              glimpse_share: float = 0.5) -> Cleaning:
     """Clean ``grid`` (see the module docstring). Deterministic; the input is not changed."""
     res = grid.resolution_m
     free = grid.free
@@ -212,7 +215,7 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float, ro
     free1 = free | made_free
 
     # 2. glimpses: free cells that look mostly into unknown space (spray fans through doors and glass)
-    glimpse = glimpses(free1, grid.occupied & ~made_free, grid.unknown & ~made_free, range_m / res)
+    glimpse = glimpses(free1, grid.occupied & ~made_free, grid.unknown & ~made_free, range_m / res, glimpse_share)
     free1 &= ~glimpse
     glimpsed = grid.free & glimpse
 

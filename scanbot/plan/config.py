@@ -19,7 +19,7 @@ class PlanConfig:
         "scan_range_m": "scan-range", "max_hop_m": "max-hop", "robot_radius_m": "robot-radius", "start_xy_m": "start",
         "capture_time_s": "capture-time", "speed_mps": "speed", "candidate_spacing_m": "candidate-spacing",
         "roadmap_max_edge_m": "roadmap-max-edge", "tsp_time_limit_s": "tsp-time", "clean_speck_m": "clean-speck",
-        "clean_sliver_m": "clean-sliver", "obstacle_length_m": "obstacle-length", "min_gain_m2": "min-gain",
+        "clean_sliver_m": "clean-sliver", "clean_glimpse_share": "clean-glimpse", "obstacle_length_m": "obstacle-length", "min_gain_m2": "min-gain",
         "grid_spacing_m": "grid-spacing", "lane_spacing_m": "lane-spacing", "gkvm_length_scale_m": "gkvm-length-scale",
         "gkvm_variance_threshold": "gkvm-threshold", "gkvm_max_viewpoints": "gkvm-budget",
         "nbv_lambda_per_m": "nbv-lambda", "thorough_time_s": "thorough-time"}
@@ -69,6 +69,10 @@ class PlanConfig:
     """Cleaning: a cluster of non-free cells that fits in a square of this side, in open floor, is speckle."""
     clean_sliver_m: float | None = None
     """Cleaning: free parts narrower than this go. None: the robot radius (at least 3 cells)."""
+    clean_glimpse_share: float = 0.5
+    """Cleaning: a free cell from which more than this share of directions run into unknown space within
+    the scan range is a glimpse through a door or glass (a spray fan), not floor, and goes. 0.5 keeps floor
+    beside one straight frontier; 1 keeps every glimpse (the step is off)."""
     obstacle_length_m: float = 1.0
     """Length scale of the obstacle term of phi (Eq. 6), exp(-d_obs / obstacle_length_m), d_obs the
     clearance in metres. 1 m: the paper's exp(-d_obs) in metres."""
@@ -107,6 +111,9 @@ class PlanConfig:
                 raise ConfigError(f"{name} must be a number >= 0, got {val!r}")
         if self.clean_sliver_m is not None and not (math.isfinite(self.clean_sliver_m) and self.clean_sliver_m >= 0):
             raise ConfigError(f"clean_sliver_m must be a number >= 0, got {self.clean_sliver_m!r}")
+        if not (0.5 <= self.clean_glimpse_share <= 1):
+            raise ConfigError(f"clean_glimpse_share must be in [0.5, 1] (below one half, floor beside a straight "
+                              f"frontier would go), got {self.clean_glimpse_share!r}")
         if self.eta is not None and not (0 <= self.eta < 1):
             raise ConfigError(f"eta must be in [0, 1), got {self.eta!r}")
         if not (math.isfinite(self.tsp_time_limit_s) and self.tsp_time_limit_s >= 0):

@@ -73,7 +73,7 @@ def working_map(grid: GridMap, config: PlanConfig) -> tuple[GridMap, Cleaning | 
     if not config.clean:
         return grid, None
     cleaning = clean_map(grid, config.clean_speck_m, config.clean_sliver_resolved_m, config.scan_range_m,
-                         config.robot_radius_m)
+                         config.robot_radius_m, config.clean_glimpse_share)
     if cleaning.cleaned_cells:
         log.info("map cleaning: %d specks made free, %d free cells dropped", int(cleaning.made_free.sum()),
                  int(cleaning.dropped.sum()))
