@@ -19,12 +19,13 @@ Four steps, in this order (docs/formats.md, "Map cleaning"):
    collects (people walking through it) do not shut a room to a robot that would find the door open;
    a wall is no such piece, and an obstacle in open floor joins nothing.
 2. **Glimpses off.** A free cell from which more than ``glimpse_share`` (one half by default) of
-   ``GLIMPSE_RAYS`` directions run into unknown space within the scan range (the first cell that is not free decides: occupied, or unknown
-   beside an occupied cell as in a wall a probability map draws grey, is a wall; other unknown is
-   open) is space the laser glimpsed through a door or glass, a spray fan, not floor: it becomes
-   unknown. Floor bounded by walls keeps every cell, and so does floor beside one straight frontier
-   (space the map never closed: at most half the directions are open there); a strip between two
-   frontiers narrower than about the scan range, or the tip of a convex corner of frontiers, goes.
+   ``GLIMPSE_RAYS`` directions run into unknown space within the scan range (the first cell that is
+   not free decides: occupied, or unknown beside an occupied cell as in a wall a probability map draws
+   grey, is a wall; other unknown is open) is space the laser glimpsed through a door or glass, a
+   spray fan, not floor: it becomes unknown. Floor bounded by walls keeps every cell, and so does floor
+   beside one straight frontier (space the map never closed: at most half the directions are open
+   there); a strip between two frontiers narrower than about the scan range, or the tip of a convex
+   corner of frontiers, goes. A larger share keeps the part of a fan nearest its door; 1 keeps all.
 3. **Slivers off.** The free space is opened (eroded, then dilated) with a disk ``sliver`` cells
    across, the largest odd number of cells not wider than ``sliver_m`` (3 at least). Free parts
    narrower than the disk go: slivers, the thin rays of spray fans, free pixels between speckle of
@@ -103,10 +104,10 @@ GLIMPSE_RAYS = 64
 def glimpses(free: np.ndarray, occupied: np.ndarray, unknown: np.ndarray, range_cells: float,
              share: float = 0.5) -> np.ndarray:
     """(H, W) bool: free cells from which more than ``share`` of ``GLIMPSE_RAYS`` directions run into
-    unknown space within ``range_cells``: space the laser glimpsed through a door or glass, not floor. Along a
-    ray the first cell that is not free decides: occupied, or unknown beside an occupied cell (a wall
-    drawn grey with black in it, as probability maps draw walls), is a wall; other unknown is open.
-    A ray that stays in free space decides nothing. Cells outside the image are open."""
+    unknown space within ``range_cells``: space the laser glimpsed through a door or glass, not floor.
+    Along a ray the first cell that is not free decides: occupied, or unknown beside an occupied cell (a
+    wall drawn grey with black in it, as probability maps draw walls), is a wall; other unknown is
+    open. A ray that stays in free space decides nothing. Cells outside the image are open."""
     wall = occupied | (unknown & ndimage.binary_dilation(occupied, structure=np.ones((3, 3), dtype=bool)))
     # a ray ends open in a cell that is neither free nor wall, or off the image, and (stepping half a
     # cell) always right after a free cell: in an 8-neighbour of a free cell. A free cell farther than

@@ -19,7 +19,8 @@ class PlanConfig:
         "scan_range_m": "scan-range", "max_hop_m": "max-hop", "robot_radius_m": "robot-radius", "start_xy_m": "start",
         "capture_time_s": "capture-time", "speed_mps": "speed", "candidate_spacing_m": "candidate-spacing",
         "roadmap_max_edge_m": "roadmap-max-edge", "tsp_time_limit_s": "tsp-time", "clean_speck_m": "clean-speck",
-        "clean_sliver_m": "clean-sliver", "clean_glimpse_share": "clean-glimpse", "obstacle_length_m": "obstacle-length", "min_gain_m2": "min-gain",
+        "clean_sliver_m": "clean-sliver", "clean_glimpse_share": "clean-glimpse",
+        "obstacle_length_m": "obstacle-length", "min_gain_m2": "min-gain",
         "grid_spacing_m": "grid-spacing", "lane_spacing_m": "lane-spacing", "gkvm_length_scale_m": "gkvm-length-scale",
         "gkvm_variance_threshold": "gkvm-threshold", "gkvm_max_viewpoints": "gkvm-budget",
         "nbv_lambda_per_m": "nbv-lambda", "thorough_time_s": "thorough-time"}
