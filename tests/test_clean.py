@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from conftest import grid_from_rows
-from scanbot.gridmap import FREE, OCCUPIED, UNKNOWN, GridMap, save_map
 from scanbot.errors import ConfigError
+from scanbot.gridmap import FREE, OCCUPIED, UNKNOWN, GridMap, save_map
 from scanbot.plan.bound import lower_bound
 from scanbot.plan.clean import clean_map, sliver_cells
 from scanbot.plan.config import PlanConfig
@@ -205,7 +205,7 @@ def test_the_glimpse_share_keeps_more_of_the_fan_as_it_grows_and_one_keeps_all()
     g, x_wall = _room_with_a_fan()
     glimpsed = {share: clean_map(g, 0.15, 0.3, 2.0, 0.3, share).glimpsed for share in (0.5, 0.75, 1.0)}
     assert glimpsed[0.5].sum() > glimpsed[0.75].sum() > 0           # fewer directions open near the door
-    assert not (glimpsed[0.75] & ~glimpsed[0.5]).any()            # a stricter share only keeps more
+    assert not (glimpsed[0.75] & ~glimpsed[0.5]).any()            # a larger share drops no cell 0.5 keeps
     assert not glimpsed[1.0].any()                                 # the step is off
     beyond = np.zeros_like(g.free)
     beyond[:, x_wall + 2:] = True
@@ -449,17 +449,17 @@ def test_a_map_that_cleaning_empties_says_so():
         plan(box_room(3.0, 0.2, 0.05), PlanConfig())
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_glimpses_skip_only_cells_that_cannot_be_glimpses(seed):
+@pytest.mark.parametrize("seed,share", [(0, 0.5), (1, 0.5), (0, 0.75)])
+def test_glimpses_skip_only_cells_that_cannot_be_glimpses(seed, share):
     # the kernel traces only free cells within range of an open cell or the image's edge; tracing every
     # free cell must give the same answer on a noisy floor (spray fans, grey walls, speckle)
     from scanbot.plan.clean import GLIMPSE_RAYS, _glimpses, glimpses
     from scipy import ndimage
     g = robot_noise(office_floor(12.0, 8.0, resolution_m=0.05, seed=seed), seed=seed)
     free, occ, unk = g.free, g.occupied, g.unknown
-    fast = glimpses(free, occ, unk, 40.0)
+    fast = glimpses(free, occ, unk, 40.0, share)
     wall = occ | (unk & ndimage.binary_dilation(occ, structure=np.ones((3, 3), dtype=bool)))
     ang = np.arange(GLIMPSE_RAYS) * (2 * np.pi / GLIMPSE_RAYS)
-    every = _glimpses(free, free, wall, np.cos(ang), np.sin(ang), 40.0, 0.5)
+    every = _glimpses(free, free, wall, np.cos(ang), np.sin(ang), 40.0, share)
     assert every.any()                                             # the floor has fans to find
     np.testing.assert_array_equal(fast, every)
