@@ -19,8 +19,10 @@ SQRT2 = math.sqrt(2.0)
 
 
 @nb.njit(cache=True)
-def _astar(drivable, sx, sy, gx, gy, g_buf, parent, stamp, run):
-    """A* from (sx, sy) to (gx, gy). Returns path length in cells (inf if none); fills ``parent``.
+def _astar(drivable, sx, sy, gx, gy, g_buf, parent, stamp, run, max_cells):
+    """A* from (sx, sy) to (gx, gy). Returns path length in cells (inf if none, or if every path is
+    longer than ``max_cells``: the search stops once no open node can lead to a shorter one); fills
+    ``parent``.
 
     g_buf, parent, stamp : (H*W,) scratch arrays reused between calls; ``run`` marks fresh entries.
     """
@@ -36,6 +38,8 @@ def _astar(drivable, sx, sy, gx, gy, g_buf, parent, stamp, run):
     dys = (0, 0, 1, -1, 1, -1, 1, -1)
     while len(heap) > 0:
         f, cur = heapq.heappop(heap)
+        if f > max_cells:
+            return np.inf  # the heuristic never overestimates: no path within the bound is left
         if stamp[cur] == closed_run:
             continue
         if cur == goal:
@@ -98,16 +102,18 @@ class PathFinder:
         self._stamp = np.zeros(n, dtype=np.int64)
         self._run = 0
 
-    def path(self, a: tuple[int, int], b: tuple[int, int]) -> np.ndarray | None:
+    def path(self, a: tuple[int, int], b: tuple[int, int], max_cells: float = math.inf) -> np.ndarray | None:
         """Shortest drivable path from cell a to cell b as a polyline of cells, (K, 2) int (ix, iy),
-        shortened by line of sight; None when b cannot be reached."""
+        shortened by line of sight; None when b cannot be reached (or only by a cell path longer than
+        ``max_cells``)."""
         (ax, ay), (bx, by) = (int(a[0]), int(a[1])), (int(b[0]), int(b[1]))
         if not (self.drivable[ay, ax] and self.drivable[by, bx]):
             return None
         if (ax, ay) == (bx, by):
             return np.array([[ax, ay], [bx, by]], dtype=np.int64)
         self._run += 1
-        length = _astar(self.drivable, ax, ay, bx, by, self._g, self._parent, self._stamp, self._run)
+        length = _astar(self.drivable, ax, ay, bx, by, self._g, self._parent, self._stamp, self._run,
+                        float(max_cells))
         if not np.isfinite(length):
             return None
         w = self.drivable.shape[1]

@@ -4,9 +4,10 @@ Shaped like networkx's TSP: shortest-path costs between stops, the order solved 
 graph (OR-Tools), each leg expanded back into its A* path later.
 
 * Path costs: exact A* lengths between each viewpoint and its near neighbours (the k nearest and
-  every one within 2 x max hop); other pairs get the shortest chain of such legs. Since chained legs
-  are real drivable paths, every cost is an upper bound on the true A* cost, and it is exact for the
-  short pairs a good tour uses.
+  every one within 2 x max hop) that the robot reaches without a detour of more than DETOUR times the
+  straight line; other pairs (two sides of a wall) get the shortest chain of such legs. Since chained
+  legs are real drivable paths, every cost is an upper bound on the true A* cost, and it is exact for
+  the short pairs a good tour uses.
 * Repair: walk the TSP order; a viewpoint with no earlier scan within max hop and in line of sight
   gets a detour from the last scan: tau_v, the shortest path in the visibility graph G_v, or tau_r,
   the shortest path in the roadmap G_r (G_v plus Delaunay edges that stay in drivable space, up to
@@ -36,6 +37,11 @@ from scanbot.plan.visibility import segments_clear
 log = logging.getLogger(__name__)
 
 K_NEAREST = 8
+DETOUR = 3.0
+"""A near pair whose drive is longer than this many times the straight line between them (plus a
+metre) goes round a wall: its A* search is cut short there, and the chain of near legs round the same
+wall gives its cost. Those searches flood whole rooms, and took nine tenths of path_costs on a 3,000 m2
+floor at 5 cm."""
 
 
 def path_costs(finder: PathFinder, cells: np.ndarray, res: float, max_hop_m: float,
@@ -55,9 +61,11 @@ def path_costs(finder: PathFinder, cells: np.ndarray, res: float, max_hop_m: flo
             pairs.add((min(i, int(j)), max(i, int(j))))
     for i, j in tree.query_pairs(2 * max_hop_m / res):
         pairs.add((min(i, j), max(i, j)))
+    slack = 1.0 / res
     for i, j in sorted(pairs):
         if (i, j) not in legs:
-            legs[(i, j)] = finder.path(tuple(cells[i]), tuple(cells[j]))
+            bound = DETOUR * math.hypot(*(cells[i] - cells[j])) + slack
+            legs[(i, j)] = finder.path(tuple(cells[i]), tuple(cells[j]), max_cells=bound)
     g = _leg_graph(legs, n, res)
     cost = dijkstra(g, directed=False)
     if not np.isfinite(cost).all():
@@ -96,6 +104,12 @@ def _link_components(finder, cells, res, legs, g) -> None:
                 break
 
 
+LOCAL_SEARCH_CAP_S = 5.0
+"""The local search to a local optimum (``tsp_time_limit_s`` 0) stops after this long. Tours of the
+paper's maps (under 100 stops) reach it in a tenth of a second. On 733 stops (a 3,000 m2 floor at 5 cm)
+OR-Tools took 15 s to reach it (1,987 m); stopped after 4 s its tour was 1 % longer, after 8 s 0.03 %."""
+
+
 def solve_open_tsp(cost_m: np.ndarray, start: int | None, time_limit_s: float) -> list[int]:
     """Order of all nodes as an open path: from ``start`` (or from anywhere when None) to anywhere.
 
@@ -123,6 +137,7 @@ def solve_open_tsp(cost_m: np.ndarray, start: int | None, time_limit_s: float) -
         params.time_limit.FromMilliseconds(int(time_limit_s * 1000))
     else:
         params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GREEDY_DESCENT
+        params.time_limit.FromMilliseconds(int(LOCAL_SEARCH_CAP_S * 1000))
     sol = routing.SolveWithParameters(params)
     if sol is None:
         raise PlanError("the TSP solver found no tour")
