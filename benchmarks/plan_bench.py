@@ -23,7 +23,8 @@ runs use the defaults a user gets (`PlanConfig()`: cleaning on, minimum gain 0.2
    (`--clean-glimpse` 0.75 and 1, the step off): what cleaning's step 2 trades, raw coverage against
    scans and cleaned coverage (informative; the targets are judged on the defaults; skip with
    --no-tradeoff).
-3. A 50 m x 30 m floor at 0.05 m (600,000 cells): plan < 60 s and < 4 GB.
+3. A 50 m x 30 m floor at 0.05 m (600,000 cells): plan < 60 s and < 4 GB. Then, with no target, a
+   100 m x 80 m floor at 0.05 m (3.2 million cells, about 1,800 scans), to show how planning scales.
 """
 
 from __future__ import annotations
@@ -302,14 +303,17 @@ def main() -> int:
         print("## 3. Large floor")
         print()
         table(["map", "cells", "coverage %", "viewpoints", "lower bound / gap", "plan s", "peak MB"])
-        r = run_child({"base": {"kind": "office", "width": 50.0, "height": 30.0, "res": 0.05}})
-        if "error" in r:
-            print(f"| office 50x30 m @ 0.05 | – | {r['error']} |")
-            ok = False
-        else:
-            print(f"| office 50x30 m @ 0.05 | {r['cells']:,} | {100 * r['coverage']:.2f} | {r['n']} "
+        for width, height, judged in ((50.0, 30.0, True), (100.0, 80.0, False)):
+            name = f"office {width:.0f}x{height:.0f} m @ 0.05" + ("" if judged else " (no target)")
+            r = run_child({"base": {"kind": "office", "width": width, "height": height, "res": 0.05}})
+            if "error" in r:
+                print(f"| {name} | – | {r['error']} |")
+                ok &= not judged
+                continue
+            print(f"| {name} | {r['cells']:,} | {100 * r['coverage']:.2f} | {r['n']} "
                   f"| {r['bound']} / {100 * r['gap']:.0f} % | {r['time']:.2f} | {r['peak_mb']:.0f} |")
-            ok &= r["coverage"] >= 0.99 and r["hops"] == 0 and r["time"] < 60 and r["peak_mb"] < 4096
+            if judged:
+                ok &= r["coverage"] >= 0.99 and r["hops"] == 0 and r["time"] < 60 and r["peak_mb"] < 4096
         print()
     print("all targets met" if ok else "some targets missed (see the tables)")
     return 0
