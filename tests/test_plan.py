@@ -237,3 +237,27 @@ def test_a_search_move_cuts_one_branch_and_leaves_a_connected_chain():
         assert run.n_cov >= problem.need
         cells = np.stack([problem.cix[run.chosen], problem.ciy[run.chosen]], axis=1)
         assert connected_components(rule.adjacency(cells), directed=False)[0] == 1
+
+
+def test_a_pair_on_two_sides_of_a_wall_costs_its_chain_and_the_bounded_search_gives_up():
+    # a wall down the middle with a gap at the far end: a and b stand 1 m apart on its two sides, the
+    # drive between them is 11 m; c and d stand beside the gap and link the two sides
+    from scanbot.plan.paths import PathFinder
+    from scanbot.plan.tour import DETOUR, path_costs
+    drivable = np.ones((60, 100), dtype=bool)
+    drivable[:, 49:51] = False
+    drivable[57:, 49:51] = True                                   # the gap, at the top
+    a, b = (45, 2), (55, 2)
+    finder = PathFinder(drivable)
+    full = finder.path(a, b)
+    assert full is not None
+    drive = float(np.hypot(*np.diff(full, axis=0).T).sum())
+    assert drive > DETOUR * 10 + 10                               # a long way round
+    assert finder.path(a, b, max_cells=DETOUR * 10 + 10) is None   # the bounded search gives up
+    # the bound is on the cell path, at most 8.3 % longer than the straightened one
+    assert finder.path(a, b, max_cells=1.09 * drive + 2) is not None  # and finds it with room for it
+    cells = np.array([a, b, (45, 58), (55, 58)])
+    cost = path_costs(PathFinder(drivable), cells, 0.1, 2.0, {})
+    chain = cost[0, 2] + cost[2, 3] + cost[3, 1]
+    assert np.isfinite(cost).all()
+    assert drive * 0.1 - 1e-6 <= cost[0, 1] <= chain + 1e-6         # an upper bound: the chain through the gap
