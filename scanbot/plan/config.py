@@ -52,8 +52,7 @@ class PlanConfig:
     roadmap_max_edge_m: float = 6.0
     """Longest Delaunay edge kept in the roadmap G_r (the 'relaxed' range); longer ones are cut."""
     tsp_time_limit_s: float = 0.0
-    """0: OR-Tools local search to a local optimum (stopped after 5 s on large tours, tour.LOCAL_SEARCH_CAP_S).
-    >0: guided local search for this long."""
+    """0: OR-Tools local search to a local optimum. >0: guided local search for this long."""
     effort: str = "fast"
     """fast: one greedy cover and its local search (about a second on a 25 m x 25 m floor at 0.1 m).
     thorough: then an iterated local search (thorough_moves moves, each cutting a branch of the hop graph

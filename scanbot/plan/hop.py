@@ -61,10 +61,17 @@ class HopRule:
 
     def linked_to(self, cell, others_ix: np.ndarray, others_iy: np.ndarray) -> np.ndarray:
         """(M,) bool: cell (ix, iy) is linked to each of the cells (others_ix, others_iy) (the local search
-        asks this thousands of times, for a handful of cells each)."""
+        asks this thousands of times, of every viewpoint of the cover: the cells farther than the hop
+        limit, plus a cell, are answered by their distance alone, and only the rest are traced)."""
         bx = np.asarray(others_ix, dtype=np.int64).ravel()
         by = np.asarray(others_iy, dtype=np.int64).ravel()
-        return self._linked(np.full(len(bx), int(cell[0]), np.int64), np.full(len(bx), int(cell[1]), np.int64), bx, by)
+        cx, cy = int(cell[0]), int(cell[1])
+        near = np.flatnonzero((bx - cx) ** 2 + (by - cy) ** 2 <= (self.radius_cells + 1.0) ** 2)
+        out = np.zeros(len(bx), dtype=bool)
+        if len(near):
+            out[near] = self._linked(np.full(len(near), cx, np.int64), np.full(len(near), cy, np.int64),
+                                     bx[near], by[near])
+        return out
 
     def _linked(self, ax, ay, bx, by) -> np.ndarray:
         kernel = _linked_threads if len(ax) >= PARALLEL_SEGMENTS else _linked_pairs

@@ -104,12 +104,6 @@ def _link_components(finder, cells, res, legs, g) -> None:
                 break
 
 
-LOCAL_SEARCH_CAP_S = 5.0
-"""The local search to a local optimum (``tsp_time_limit_s`` 0) stops after this long. Tours of the
-paper's maps (under 100 stops) reach it in a tenth of a second. On 733 stops (a 3,000 m2 floor at 5 cm)
-OR-Tools took 15 s to reach it (1,987 m); stopped after 4 s its tour was 1 % longer, after 8 s 0.03 %."""
-
-
 def solve_open_tsp(cost_m: np.ndarray, start: int | None, time_limit_s: float) -> list[int]:
     """Order of all nodes as an open path: from ``start`` (or from anywhere when None) to anywhere.
 
@@ -137,7 +131,6 @@ def solve_open_tsp(cost_m: np.ndarray, start: int | None, time_limit_s: float) -
         params.time_limit.FromMilliseconds(int(time_limit_s * 1000))
     else:
         params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GREEDY_DESCENT
-        params.time_limit.FromMilliseconds(int(LOCAL_SEARCH_CAP_S * 1000))
     sol = routing.SolveWithParameters(params)
     if sol is None:
         raise PlanError("the TSP solver found no tour")
