@@ -373,8 +373,6 @@ def _close_loop(run: Path, config: RunConfig, max_rounds: int, overwrite: bool, 
     from scanbot.capture.capture import capture_round
     from scanbot.gaps import gaps_of_run
     from scanbot.plan.replan import replan, taken_xy, write_round
-    from scanbot.recon.reconstruct import reconstruct
-    from scanbot.report.report import make_report
 
     scene_ply = run / formats.RUN_SCENE / formats.SCENE_PLY
     if not scene_ply.is_file():
@@ -391,8 +389,7 @@ def _close_loop(run: Path, config: RunConfig, max_rounds: int, overwrite: bool, 
         if gaps.clean or k > max_rounds:
             break
         rdir = run / ROUNDS_DIR / str(k)
-        d_plan, d_cap, d_rec, d_rep = (rdir / formats.RUN_PLAN, rdir / formats.RUN_CAPTURES, rdir / formats.RUN_RECON,
-                                       rdir / formats.RUN_REPORT)
+        d_plan, d_cap = rdir / formats.RUN_PLAN, rdir / formats.RUN_CAPTURES
         prev_plan, prev_cap, prev_rec = cur / formats.RUN_PLAN, capture_folder(cur), cur / formats.RUN_RECON
 
         def do_plan(gaps=gaps, prev_plan=prev_plan, prev_cap=prev_cap, d_plan=d_plan):
@@ -408,13 +405,6 @@ def _close_loop(run: Path, config: RunConfig, max_rounds: int, overwrite: bool, 
                           prev_cap, k, progress=lambda a, n: tick(f"round {k} capture {a}/{n}", 1, 4),
                           executor=executor)
 
-        def do_recon(k=k, d_plan=d_plan, d_cap=d_cap, d_rec=d_rec, prev_rec=prev_rec):
-            reconstruct(d_cap, config.recon, d_rec, formats.read_plan(d_plan), executor=executor, previous=prev_rec,
-                        progress=lambda stage, a, n: tick(f"round {k} recon: {stage} {a}/{n}", 2, 4))
-
-        def do_report(rdir=rdir, d_rec=d_rec, d_rep=d_rep):
-            make_report(d_rep, d_rec / formats.MESH_PLY, scene_ply, rdir, REPORT_TAU_M, rounds=records)
-
         plan_json = {"plan/plan.json": d_plan / formats.PLAN_JSON}
         stages = [
             ("plan", d_plan, True, {"round": k},
@@ -426,11 +416,7 @@ def _close_loop(run: Path, config: RunConfig, max_rounds: int, overwrite: bool, 
              lambda prev_cap=prev_cap, plan_json=plan_json: {
                  **plan_json, **runfolder.outputs_of(run / formats.RUN_SCENE),
                  "previous capture.json": prev_cap / formats.CAPTURE_JSON}, do_capture),
-            ("recon", d_rec, True, config.recon.to_dict(),
-             lambda d_cap=d_cap, plan_json=plan_json: {
-                 **plan_json, **{f"captures/{n}": p for n, p in _capture_files(d_cap).items()}}, do_recon),
-            ("report", d_rep, True, {"tau_m": REPORT_TAU_M, "round": k},
-             lambda d_rec=d_rec, plan_json=plan_json: {**plan_json, **runfolder.outputs_of(d_rec)}, do_report),
+            *_recon_report_stages(k, rdir, config, prev_rec, scene_ply, records, tick, 2, 4, executor),
         ]
         record = {"round": k, "before": state}
         records.append(record)
@@ -465,8 +451,6 @@ def merge_round(run: Path, taken: Path, overwrite: bool = False,
     no renderer made. Returns the round's report document, with ``rounds`` and ``final``."""
     from scanbot.capture.capture import merge_capture
     from scanbot.gaps import gaps_of_run
-    from scanbot.recon.reconstruct import reconstruct
-    from scanbot.report.report import make_report
 
     run, taken = Path(run), Path(taken)
     _, config, _ = read_run_config(run)
@@ -476,8 +460,7 @@ def merge_round(run: Path, taken: Path, overwrite: bool = False,
         cur = run / ROUNDS_DIR / str(k) if k else run
     k += 1
     rdir = run / ROUNDS_DIR / str(k)
-    d_plan, d_cap, d_rec, d_rep = (rdir / formats.RUN_PLAN, rdir / formats.RUN_CAPTURES, rdir / formats.RUN_RECON,
-                                   rdir / formats.RUN_REPORT)
+    d_plan, d_cap, d_rep = rdir / formats.RUN_PLAN, rdir / formats.RUN_CAPTURES, rdir / formats.RUN_REPORT
     if not (d_plan / formats.PLAN_JSON).is_file():
         raise ScanbotError(f"{run} has no plan for round {k} to merge scans into: run scanbot replan {run} first"
                            + (f" (or merge round {k - 1} again with --overwrite)" if k > 1 else ""))
@@ -498,14 +481,8 @@ def merge_round(run: Path, taken: Path, overwrite: bool = False,
              lambda: {**plan_json, "previous capture.json": prev_cap / formats.CAPTURE_JSON,
                       **{f"taken/{n}": p for n, p in _capture_files(taken).items()}},
              lambda: merge_capture(round_plan, first, taken, d_cap, prev_cap, k)),
-            ("recon", d_rec, True, config.recon.to_dict(),
-             lambda: {**plan_json, **{f"captures/{n}": p for n, p in _capture_files(d_cap).items()}},
-             lambda: reconstruct(d_cap, config.recon, d_rec, round_plan, executor=executor, previous=prev_rec,
-                                 progress=lambda stage, a, n: tick(f"round {k} recon: {stage} {a}/{n}", 1, 3))),
-            ("report", d_rep, True, {"tau_m": REPORT_TAU_M, "round": k},
-             lambda: {**plan_json, **runfolder.outputs_of(d_rec)},
-             lambda: make_report(d_rep, d_rec / formats.MESH_PLY, scene_ply if scene_ply.is_file() else None, rdir,
-                                 REPORT_TAU_M, rounds=records)),
+            *_recon_report_stages(k, rdir, config, prev_rec, scene_ply if scene_ply.is_file() else None, records,
+                                  tick, 1, 3, executor),
         ]
         outcomes, _ = _run_stage_list(stages, rdir, overwrite, tick, {taken}, None, f"round {k} ")
         rep = json.loads((d_rep / formats.REPORT_JSON).read_text())
@@ -515,6 +492,31 @@ def merge_round(run: Path, taken: Path, overwrite: bool = False,
     rep["rounds"] = records
     rep["final"] = str(rdir)
     return rep
+
+
+def _recon_report_stages(k: int, rdir: Path, config: RunConfig, prev_rec: Path, scene_ply: Path | None,
+                         records: list[dict], tick, step: int, steps: int, executor) -> list[tuple]:
+    """The last two stages of round ``k`` in ``rdir`` (its plan and capture made): the reconstruction made
+    again reusing every registered scan's cloud and pairs of ``prev_rec``, and the report with ``records``
+    (the rounds table). ``step`` of ``steps``: where its progress ticks stand in the round."""
+    from scanbot.recon.reconstruct import reconstruct
+    from scanbot.report.report import make_report
+
+    d_plan, d_cap, d_rec, d_rep = (rdir / formats.RUN_PLAN, rdir / formats.RUN_CAPTURES, rdir / formats.RUN_RECON,
+                                   rdir / formats.RUN_REPORT)
+    plan_json = {"plan/plan.json": d_plan / formats.PLAN_JSON}
+
+    def do_recon():
+        reconstruct(d_cap, config.recon, d_rec, formats.read_plan(d_plan), executor=executor, previous=prev_rec,
+                    progress=lambda stage, a, n: tick(f"round {k} recon: {stage} {a}/{n}", step, steps))
+
+    def do_report():
+        make_report(d_rep, d_rec / formats.MESH_PLY, scene_ply, rdir, REPORT_TAU_M, rounds=records)
+
+    return [("recon", d_rec, True, config.recon.to_dict(),
+             lambda: {**plan_json, **{f"captures/{n}": p for n, p in _capture_files(d_cap).items()}}, do_recon),
+            ("report", d_rep, True, {"tau_m": REPORT_TAU_M, "round": k},
+             lambda: {**plan_json, **runfolder.outputs_of(d_rec)}, do_report)]
 
 
 def _round_record(round_plan: dict) -> dict:
