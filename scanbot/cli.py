@@ -460,23 +460,26 @@ def _recon_config(args):
     return updated(RECON_PRESETS[args.preset], given(args, ReconConfig))
 
 
+def verdict_lines(v: dict) -> list[str]:
+    """The verdict in a few lines: connected, registered within the tolerance, the hop rule; the scans
+    that fail, each with why."""
+    clean = v.get("clean", v.get("all_connected") and v.get("hop_rule_holds"))
+    lines = [f"  verdict      {'clean' if clean else 'NOT clean'}: {v['n_connected']} of {v['n_scans']} scans connected, "
+             f"{v.get('n_registered', '?')} registered within +-{100 * v.get('tolerance_m', 0):g} cm / "
+             f"{v.get('tolerance_deg', 0):g} deg (95 %); hop rule {'holds' if v['hop_rule_holds'] else 'broken'} "
+             f"({len(v['hop_pairs_rejected'])} pairs within {v['max_hop_m']:g} m rejected)"]
+    for a in v.get("not_registered", [])[:10]:
+        lines.append(f"  unregistered {a['scan']}: {a['why']}")
+    for a in v.get("rejected_by_factor_graph", [])[:10]:
+        lines.append(f"  outlier      {a['source']}-{a['target']}: {a['reason']}")
+    return lines
+
+
 def _print_recon_summary(rec) -> None:
     v = rec.verdict
     acc = sum(r.accepted and not r.pruned for r in rec.records)
-    lines = [f"scanbot recon: {v['n_scans']} scans, {len(rec.records)} pairs tried, {acc} kept by the final pose graph",
-             f"  verdict      {'all scans connected' if v['all_connected'] else 'NOT all connected'}; "
-             f"hop rule {'holds' if v['hop_rule_holds'] else 'broken'} "
-             f"({len(v['hop_pairs_rejected'])} pairs within {v['max_hop_m']:g} m rejected)"]
-    for a in v["registered_to_no_earlier_scan"][:10]:
-        lines.append(f"  unregistered {a['scan']}: {a['why']}")
-    for a in v.get("dropped_by_pose_graph", [])[:10]:
-        lines.append(f"  dropped      {a['source']}-{a['target']}: its cycles disagree by {100 * a['residual_m']:.1f} cm "
-                     f"/ {a['residual_deg']:.2f} deg")
-    if v.get("placed_by_odometry"):
-        worst = max(a["sigma_m"] for a in v["open_axis_pairs"])
-        lines.append(f"  odometry     {len(v['open_axis_pairs'])} pair(s) measured nothing along a blank axis (a "
-                     f"corridor's; odometry sigma up to {100 * worst:.1f} cm per pair); placed along it by the "
-                     f"odometry alone: {', '.join(v['placed_by_odometry'][:20])}")
+    lines = [f"scanbot recon: {v['n_scans']} scans, {len(rec.records)} pairs tried, {acc} kept by the factor graph"]
+    lines += verdict_lines(v)
     if v["not_connected"]:
         lines.append(f"  left out of the mesh: {', '.join(v['not_connected'][:20])}")
     lines.append("  timings      " + ", ".join(f"{k[:-2]} {t:.1f} s" for k, t in rec.timings.items()))
@@ -500,7 +503,8 @@ def cmd_recon(args) -> int:
         bars.close()
     if not args.quiet:
         _print_recon_summary(rec)
-    return 0
+    from scanbot.errors import Exit
+    return int(Exit.OK if rec.verdict.get("clean") else Exit.REGISTRATION)
 
 
 def _print_run_summary(run: Path, rep: dict, command: str = "plan-and-scan") -> None:
@@ -515,9 +519,12 @@ def _print_run_summary(run: Path, rep: dict, command: str = "plan-and-scan") -> 
     lines += [f"  viewpoints   {p.get('n_viewpoints')} ({p.get('n_steiner')} Steiner), coverage "
               f"{100 * p.get('coverage', 0):.2f} % (target {100 * (p.get('coverage_target') or 0):g} %), "
               f"estimated scan time {p.get('est_scan_time_s', 0) / 60:.0f} min",
-              f"  registration {v.get('n_connected')} of {v.get('n_scans')} scans connected, hop rule "
+              f"  registration {v.get('n_connected')} of {v.get('n_scans')} scans connected, {v.get('n_registered')} "
+              f"registered within +-{100 * v.get('tolerance_m', 0):g} cm / {v.get('tolerance_deg', 0):g} deg, hop rule "
               f"{'holds' if v.get('hop_rule_holds') else 'broken'} ({r.get('n_accepted')} of {r.get('n_pairs')} pairs kept"
               f"{'' if v.get('hop_rule_holds') else ', ' + str(len(v.get('hop_pairs_rejected', []))) + ' within the hop limit rejected'})"]
+    for a in v.get("not_registered", [])[:5]:
+        lines.append(f"  unregistered {a['scan']}: {a['why']}")
     if rep.get("poses"):
         lines.append(f"  poses        ATE RMSE {100 * rep['poses']['ate_rmse_m']:.2f} cm against the truth")
     if mq:

@@ -355,7 +355,7 @@ def exit_code_of(rep: dict) -> Exit:
     COVERAGE when the plan is below its target, else OK."""
     p = rep.get("plan") or {}
     v = (rep.get("registration") or {}).get("verdict") or {}
-    if not (v.get("all_connected") and v.get("hop_rule_holds")):
+    if not v.get("clean"):
         return Exit.REGISTRATION
     if p.get("coverage_target") is not None and p.get("coverage", 0.0) < p["coverage_target"] - 1e-12:
         return Exit.COVERAGE

@@ -34,23 +34,14 @@ class ReconConfig:
     seen from the same side by both scans moves with itself, while the two faces of a thin wall,
     seen from opposite sides, move 2 x this further apart and can no longer be matched."""
     degenerate_ratio: float = 0.1
-    """A translation whose share of the matched normals (their second moment) is below this share of
-    the strongest is degenerate (a corridor's axis): geometric ICP may not move the pose that way,
-    colour ICP may."""
-    degenerate_probe_m: float = 0.05
-    """A pair with degenerate directions is accepted only if colour ICP, started this far off along
-    each of them, comes back (to within a third of it): then texture, not the prior, placed it."""
-    blank_colour_std: float = 0.02
-    """Colour ICP is not tried on a pair with degenerate directions when the target's colours vary less
-    than this (0..1 scale): blank walls leave those directions to the odometry (``open_axes_from_odometry``)."""
+    """A translation whose information is below this share of the strongest is counted as degenerate (a
+    corridor's axis; reported, the factor graph weighs it by its information)."""
+    icp_effective_points: float = 50.0
+    """The pair information counts this many independent point-to-plane matches over the pair's noise
+    variance (register.pair_information; measured on real pairs: docs/formats.md, "Registration
+    thresholds")."""
     colored_icp: bool = True
-    """Refine with colour-assisted ICP (robust Tukey kernel) at the finest scale; it also tests the
-    directions neither geometry nor verified features pin down."""
-    open_axes_from_odometry: bool = True
-    """A pair whose degenerate directions neither verified features nor colour ICP place (blank walls
-    along a corridor) is kept for what its geometry measured, and the pose graph takes those directions
-    from the tour's odometry, with the drift of the legs between the two scans (False: such pairs are
-    rejected). Only for a pair started from the odometry."""
+    """Refine with colour-assisted ICP (robust Tukey kernel) at the finest scale."""
     colored_icp_max_distance_m: float = 0.04
     colored_icp_iterations: int = 10
     tukey_k: float = 0.05
@@ -70,18 +61,26 @@ class ReconConfig:
     rather than lie in front of it (register.free_space)."""
     max_rmse_m: float = 0.03
     """Inlier RMSE limit for clean depth; overlap_tau_m, max_rmse_m, the finest ICP distance, the colour
-    ICP distance, feature_tol_m and residual_limit_m all grow with the pair's depth noise
+    ICP distance, feature_tol_m all grow with the pair's depth noise
     (register.pair_gates)."""
     gate_translation_m: float = 0.5
     gate_rotation_deg: float = 10.0
     """The least gate: a result further than this from its start is rejected. The gate of a pair grows
     by 3 sigma of the start's uncertainty (prior drift over the legs no registered pair spans)."""
-    prior_drift_m_per_m: float = 0.02
-    prior_drift_deg_per_m: float = 0.3
-    """The priors' drift (sigma per sqrt(metre driven)) when capture.json does not state it."""
+    prior_sigma_m: float = 0.3
+    prior_sigma_deg: float = 8.0
+    """Sigma (per axis) of the priors' motion from one scan to the next when capture.json states no drift
+    model (imported scans: poses from a floor plan, a tape or another tool; ``--prior-sigma M,DEG``)."""
     registered_sigma_m: float = 0.01
     registered_sigma_deg: float = 0.2
-    """The uncertainty a registered pair leaves in the composed poses."""
+    """The uncertainty a registered pair leaves in the composed poses, for the gates of later pairs."""
+    gnc_inlier_probability: float = 0.999
+    """A pair factor is an inlier of the factor graph while its chi-square is under this quantile of the
+    chi-square distribution of 6 degrees of freedom (GNC with a truncated least squares loss)."""
+    tolerance_m: float = 0.03
+    tolerance_deg: float = 1.0
+    """A scan is registered when the 95 % bounds of its marginal (relative to scan 0 and to each hop
+    neighbour) are within these (``--tolerance M,DEG``)."""
     loop_rounds: int = 3
     """Loop-closure rounds after the chain: each picks and starts its pairs from the composed poses."""
     pair_radius_m: float | None = None
@@ -91,10 +90,6 @@ class ReconConfig:
     global_fallback: bool = True
     """Retry poor consecutive pairs and pairs within the hop limit with FPFH + RANSAC (the pairs the
     overlap verdict needs; long loop-closure candidates are simply rejected)."""
-    residual_limit_m: float = 0.03
-    residual_limit_deg: float = 1.0
-    """After optimising, pairs that disagree with the graph (its cycles) by more than this are dropped,
-    the worst first, and the graph is optimised again."""
     fpfh_voxel_m: float = 0.1
     ransac_iterations: int = 100000
     visual_check: bool = True
@@ -124,8 +119,6 @@ class ReconConfig:
     tsdf_depth_max_m: float = 6.0
     tsdf_weight_threshold: float = 0.5
     """Keep voxels whose weight is above this (Open3D's default 3 drops surfaces seen by few scans)."""
-    preference_loop_closure: float = 1.0
-    edge_prune_threshold: float = 0.25
     tile_m: float = 8.0
     """Fusion works on square tiles of the floor about this wide (whole voxel blocks), one job each."""
     cache_clouds: int = 12
@@ -133,7 +126,8 @@ class ReconConfig:
 
     def __post_init__(self) -> None:
         for name in ("cloud_voxel_m", "normal_radius_m", "max_range_m", "overlap_tau_m", "max_rmse_m",
-                     "gate_translation_m", "gate_rotation_deg", "fpfh_voxel_m", "tsdf_voxel_m", "tsdf_trunc_m",
+                     "gate_translation_m", "gate_rotation_deg", "fpfh_voxel_m",
+                     "icp_effective_points", "prior_sigma_m", "prior_sigma_deg", "tolerance_m", "tolerance_deg", "tsdf_voxel_m", "tsdf_trunc_m",
                      "tsdf_depth_max_m", "colored_icp_max_distance_m", "tukey_k", "tile_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -142,6 +136,8 @@ class ReconConfig:
             raise ConfigError("icp_voxels_m, icp_max_distances_m and icp_iterations need the same length")
         if list(self.icp_voxels_m) != sorted(self.icp_voxels_m, reverse=True):
             raise ConfigError("icp_voxels_m must decrease")
+        if not 0.5 < self.gnc_inlier_probability < 1:
+            raise ConfigError(f"gnc_inlier_probability must be in (0.5, 1), got {self.gnc_inlier_probability!r}")
         if not 0 <= self.min_overlap <= 1:
             raise ConfigError(f"min_overlap must be in [0, 1], got {self.min_overlap!r}")
         if self.priors not in ("capture", "visual"):

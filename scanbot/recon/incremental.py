@@ -4,16 +4,15 @@ from the edges the final graph keeps.
 
 1. Chain: each scan against its tour predecessor, started from the priors' relative motion (one leg of
    drift), gated by that leg's uncertainty.
-2. Compose: the pose graph over the registered pairs, with prior edges where the chain has no registered
-   pair (``posegraph``), gives every scan a composed pose.
+2. Compose: the factor graph over the registered pairs and the odometry (``posegraph``: GNC rejects the
+   pairs that disagree with the rest) gives every scan a composed pose.
 3. Loop closures: every pair of scans within the pair radius and in line of sight in the composed poses
    that is not registered yet, started from the composed poses and gated by their uncertainty: the drift
    of the legs that no registered pair spans between the two scans (shortest path over the graph), plus
    the least gate. Then compose again; a pair tried before is retried when its start moved by more than
    half its gate. Pairs run in parallel within a round; rounds repeat while the graph changes.
-4. Final graph: the scans connected to scan 0 through kept pairs, optimised over those pairs alone
-   (and the odometry along the open axes of pairs that nothing else placed there; cycle check again);
-   the verdict is computed from these edges.
+4. Final graph: the same factor graph, solved with its marginals; the verdict is computed from its kept
+   pair factors and every scan's bounds.
 """
 
 from __future__ import annotations
@@ -27,7 +26,7 @@ import numpy as np
 from scanbot.geometry import invert
 from scanbot.plan import hop
 from scanbot.recon.config import ReconConfig
-from scanbot.recon.posegraph import optimise, prior_information
+from scanbot.recon.posegraph import Odometry, Solution, solve
 from scanbot.recon.register import PairRecord
 
 log = logging.getLogger(__name__)
@@ -35,15 +34,20 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Drift:
-    """Sigma of the priors' relative motion per sqrt(metre driven)."""
+    """Sigma of the priors' motion over a leg of d metres: sqrt(leg^2 + per_m^2 d) (a random walk per
+    sqrt(metre driven) for a robot's odometry, a constant per leg for imported poses)."""
     m_per_m: float
     deg_per_m: float
+    leg_m: float = 0.0
+    leg_deg: float = 0.0
 
     @classmethod
     def of_capture(cls, cap: dict, config: ReconConfig) -> "Drift":
-        d = cap.get("prior_drift") or {}
-        return cls(float(d.get("translation_m_per_m", config.prior_drift_m_per_m)),
-                   float(d.get("yaw_deg_per_m", config.prior_drift_deg_per_m)))
+        """capture.json's drift model, else the config's prior sigma per leg (imported scans)."""
+        d = cap.get("prior_drift")
+        if d:
+            return cls(float(d.get("translation_m_per_m", 0.0)), float(d.get("yaw_deg_per_m", 0.0)))
+        return cls(0.0, 0.0, config.prior_sigma_m, config.prior_sigma_deg)
 
 
 def driven_lengths(priors: list[np.ndarray], plan_doc: dict | None) -> list[float]:
@@ -65,8 +69,10 @@ class Registration:
         self.gravity = gravity or {}  # scan index -> (up in its camera frame, sigma deg): posegraph
         self.graph_stats: dict = {}  # the last optimisation's information scale and gravity edges
         self.n = len(ids)
-        self.leg_var_m = [drift.m_per_m ** 2 * max(d, 0.0) for d in driven_m]
-        self.leg_var_deg = [drift.deg_per_m ** 2 * max(d, 0.0) for d in driven_m]
+        self.leg_var_m = [drift.leg_m ** 2 + drift.m_per_m ** 2 * max(d, 0.0) for d in driven_m]
+        self.leg_var_deg = [drift.leg_deg ** 2 + drift.deg_per_m ** 2 * max(d, 0.0) for d in driven_m]
+        self.odometry_factors = True  # False for --priors visual: the priors are not a measurement
+        self.solution: Solution | None = None
         self.records: dict[tuple[int, int], PairRecord] = {}
         self.starts: dict[tuple[int, int], np.ndarray] = {}
         self.poses = self._chained()
@@ -94,9 +100,8 @@ class Registration:
 
         c = self.config
         edges = {(k, k - 1): (self.leg_var_m[k - 1] + 1e-12, self.leg_var_deg[k - 1] + 1e-12) for k in range(1, self.n)}
-        for r in self.kept():  # a registered pair replaces its leg; along open axes it knows what its start did
-            open_var = (r.start_sigma_m or 0.0) ** 2 if r.open_axes else 0.0
-            edges[(r.source_idx, r.target_idx)] = (c.registered_sigma_m ** 2 + open_var, c.registered_sigma_deg ** 2)
+        for r in self.kept():  # a registered pair replaces its leg
+            edges[(r.source_idx, r.target_idx)] = (c.registered_sigma_m ** 2, c.registered_sigma_deg ** 2)
         keys = list(edges)
         rows, cols = [k[0] for k in keys], [k[1] for k in keys]
         out = []
@@ -119,38 +124,43 @@ class Registration:
 
     # ---------------------------------------------------------------- the graph
 
-    def limit_of(self, r: PairRecord) -> tuple[float, float]:
-        return self.config.residual_limit_m * r.noise_scale, self.config.residual_limit_deg * r.noise_scale
+    def odometry(self) -> list[Odometry]:
+        """The odometry factors: the priors' motion between consecutive scans, each with its leg's sigma."""
+        if not self.odometry_factors:
+            return []
+        return [Odometry(k, k - 1, invert(self.priors[k - 1]) @ self.priors[k], float(np.sqrt(self.leg_var_m[k - 1])),
+                         float(np.sqrt(self.leg_var_deg[k - 1]))) for k in range(1, self.n)]
+
+    def _solve(self, marginals: bool) -> tuple[Solution, list[int]]:
+        """The factor graph over every scan it holds together: all of them with odometry factors, else
+        those the kept pairs join to scan 0 (the rest keep their composed poses)."""
+        while True:
+            nodes = list(range(self.n)) if self.odometry_factors else self.connected()
+            n_kept = len(self.kept())
+            init = self.poses if self.solution is not None else self._chained()
+            sol = solve(init, nodes, list(self.records.values()), self.odometry(), self.gravity,
+                        self.config.gnc_inlier_probability, marginals=marginals)
+            if self.odometry_factors or len(self.kept()) == n_kept:
+                break  # without odometry, a rejected pair may leave scans out: solve again over the rest
+        self.solution = sol
+        self.graph_stats = sol.stats
+        self.poses = {**self.poses, **sol.poses} if self.poses else dict(sol.poses)
+        return sol, nodes
 
     def compose(self) -> dict[int, np.ndarray]:
-        """Optimise every scan over the kept pairs and prior edges where the chain is not registered; the
-        cycle check prunes pairs that disagree. Sets and returns the composed poses."""
-        chained = self._chained()
-        prior_edges = []
-        for k in range(1, self.n):
-            r = self.records.get((k, k - 1))
-            if r is None or not r.accepted or r.pruned:
-                sm = np.sqrt(self.leg_var_m[k - 1]) + self.config.registered_sigma_m
-                sd = np.sqrt(self.leg_var_deg[k - 1]) + self.config.registered_sigma_deg
-                prior_edges.append((k, k - 1, invert(self.priors[k - 1]) @ self.priors[k], prior_information(sm, sd)))
-        self.poses = optimise(chained, list(range(self.n)), list(self.records.values()), prior_edges,
-                              self.config, self.limit_of, self.gravity, self.graph_stats)
+        """Optimise every scan over the kept pairs and the odometry; GNC rejects the pairs that disagree.
+        Sets and returns the composed poses."""
+        self._solve(marginals=False)
         return self.poses
 
     def connected(self) -> list[int]:
         """The scans connected to scan 0 through kept pairs."""
         return reached(self.n, self.kept())
 
-    def final(self) -> tuple[dict[int, np.ndarray], list[int]]:
-        """The final graph: the connected scans over their kept pairs alone, until the cycle check
-        prunes nothing more. Returns their poses and the connected scans."""
-        while True:
-            nodes = self.connected()
-            n_kept = len(self.kept())
-            poses = optimise(self.poses, nodes, list(self.records.values()), [], self.config, self.limit_of,
-                             self.gravity, self.graph_stats)
-            if len(self.kept()) == n_kept:
-                return poses, nodes
+    def final(self) -> tuple[Solution, list[int]]:
+        """The final graph with its marginals, and the scans connected to scan 0 through kept pairs."""
+        sol, _ = self._solve(marginals=True)
+        return sol, self.connected()
 
 
 def reached(n: int, pairs: list[PairRecord]) -> list[int]:
@@ -176,6 +186,7 @@ def register_all(ids: list[str], priors: list[np.ndarray], driven_m: list[float]
     pairs registered before (an earlier round's, between the same clouds): kept as they are, never
     registered again. ``gravity``: scan index -> (measured up in its camera frame, sigma deg)."""
     reg = Registration(ids, priors, driven_m, drift, config, gravity)
+    reg.odometry_factors = trust_priors
     n = len(ids)
     for r in known:
         reg.records[(r.source_idx, r.target_idx)] = r
@@ -192,8 +203,6 @@ def register_all(ids: list[str], priors: list[np.ndarray], driven_m: list[float]
                          prior_distance_m=float(np.linalg.norm(start[:3, 3])),
                          line_of_sight=line_of_sight(priors[k][:2, 3], priors[k - 1][:2, 3]), round=0)
         gate = reg.gate(k, k - 1, var_m, var_deg, reg.poses) if trust_priors else None
-        if trust_priors:
-            rec.start_sigma_m = reg.start_sigma(k, k - 1, var_m, var_deg, reg.poses)[0]
         jobs.append((rec, start, gate, True))
     _run(reg, jobs, run_pairs)
     reg.compose()
@@ -222,9 +231,7 @@ def register_all(ids: list[str], priors: list[np.ndarray], driven_m: list[float]
                     continue
                 d = float(np.linalg.norm(pos[s] - pos[t]))
                 rec = PairRecord(s, t, ids[s], ids[t], consecutive=(s - t == 1), prior_distance_m=d,
-                                 line_of_sight=los, round=rnd,
-                                 start_sigma_m=reg.start_sigma(s, t, var_m, var_deg, reg.poses)[0] if trust_priors
-                                 else None)
+                                 line_of_sight=los, round=rnd)
                 jobs.append((rec, start, gate, bool(hop.within(np.linalg.norm(pos[s, :2] - pos[t, :2]), max_hop_m))))
         if not jobs:
             break

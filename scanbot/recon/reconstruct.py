@@ -27,8 +27,8 @@ from scanbot.executor import Executor, LocalExecutor
 from scanbot.plan import hop
 from scanbot.recon.clouds import CloudStore, cloud_from_images
 from scanbot.recon.config import ReconConfig
-from scanbot.recon.incremental import reached
 from scanbot.recon.register import PairRecord, register_pair
+from scanbot.recon.verdict import verdict_of
 
 log = logging.getLogger(__name__)
 
@@ -105,62 +105,6 @@ def plan_hop_pairs(plan_doc: dict | None, n: int, rule) -> dict[tuple[int, int],
     if len(vps) != n or rule is None:
         return {}
     return rule.pairs_xy(np.array([[v["x"], v["y"]] for v in vps], dtype=float))
-
-
-def verdict_of(records: list[PairRecord], ids: list[str], max_hop_m: float, connected: list[int],
-               poses: dict[int, np.ndarray], plan_pairs: dict[tuple[int, int], float] | None = None,
-               rounds: bool = False) -> dict:
-    """The overlap check on the final graph: every pair within the hop limit (in the final poses; the
-    start's distance for scans left out; and every hop pair of the plan, tried or not) and in sight
-    must be kept, every scan must keep a pair with an earlier one, and every scan must be connected to
-    scan 0 by kept pairs. With ``rounds`` (a close-loop round's capture: scans taken later to link the
-    earlier ones) a scan may hang on a later scan: connected to scan 0 is what counts."""
-    n = len(ids)
-    kept = [r for r in records if r.accepted and not r.pruned]
-
-    def distance(r) -> float:  # in the map plane, as the hop rule measures
-        if r.source_idx in poses and r.target_idx in poses:
-            return float(np.linalg.norm(poses[r.source_idx][:2, 3] - poses[r.target_idx][:2, 3]))
-        return r.prior_distance_m
-
-    by_key = {(r.source_idx, r.target_idx): r for r in records}
-    failed = {(r.source_idx, r.target_idx): (distance(r), r.reason) for r in records
-              if hop.within(distance(r), max_hop_m) and r.line_of_sight is not False and not (r.accepted and not r.pruned)}
-    for key, d in (plan_pairs or {}).items():
-        r = by_key.get(key)
-        if r is None:
-            failed[key] = (d, "not tried: out of sight or range in the composed poses")
-        elif not (r.accepted and not r.pruned):
-            failed.setdefault(key, (d, r.reason))
-    earlier = {k: [] for k in range(n)}
-    for r in kept:
-        earlier[max(r.source_idx, r.target_idx)].append(min(r.source_idx, r.target_idx))
-    alone = []
-    for k in range(1, n):
-        if not earlier[k]:
-            tried = [r for r in records if k in (r.source_idx, r.target_idx) and min(r.source_idx, r.target_idx) < k]
-            why = "; ".join(f"{ids[min(r.source_idx, r.target_idx)]}: {r.reason}" for r in tried[:3]) or \
-                "no earlier scan was close enough to try"
-            alone.append({"scan": ids[k], "why": why})
-    seen = set(connected)
-    pinned = set(reached(n, [r for r in kept if not r.open_axes]))
-    return {
-        "all_connected": len(connected) == n and (rounds or not alone),
-        "hop_rule_holds": not failed,
-        "n_scans": n, "n_connected": len(connected),
-        "not_connected": [ids[k] for k in range(n) if k not in seen],
-        "registered_to_no_earlier_scan": alone,
-        "hop_pairs_rejected": [{"source": ids[s], "target": ids[t], "distance_m": round(d, 4), "reason": why}
-                               for (s, t), (d, why) in sorted(failed.items())],
-        "dropped_by_pose_graph": [{"source": r.source_id, "target": r.target_id, "residual_m": r.residual_m,
-                                   "residual_deg": r.residual_deg} for r in records if r.pruned],
-        "n_pairs_kept": len(kept),
-        "open_axis_pairs": [{"source": r.source_id, "target": r.target_id, "axes": len(r.open_axes),
-                             "sigma_m": round(float(r.start_sigma_m or 0.0), 4)} for r in kept if r.open_axes],
-        "placed_by_odometry": [ids[k] for k in sorted(seen - pinned)],
-        "max_hop_m": max_hop_m,
-        "from": "the final pose graph",
-    }
 
 
 @dataclass
@@ -318,12 +262,13 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
     timings["registration_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    poses, connected = reg.final()
+    solution, connected = reg.final()
+    poses = {k: solution.poses[k] for k in connected}
     records = sorted(reg.records.values(), key=lambda r: (r.source_idx, r.target_idx))
-    verdict = verdict_of(records, ids, max_hop, connected, poses, plan_hop_pairs(plan_doc, len(ids), rule),
-                         rounds=any(s.get("round") for s in scans))
+    verdict = verdict_of(records, ids, max_hop, connected, solution, plan_hop_pairs(plan_doc, len(ids), rule),
+                         rounds=any(s.get("round") for s in scans), tolerance=(config.tolerance_m, config.tolerance_deg))
     if colour_only:  # scans recon could not use are scans the model lacks
-        verdict.update(colour_only=colour_only, all_connected=False)
+        verdict.update(colour_only=colour_only, all_connected=False, clean=False)
     timings["pose_graph_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

@@ -36,8 +36,7 @@ class PairRecord:
     accepted: bool = False
     reason: str = ""
     method: str = ""
-    """The start ("icp": the prior, "features+icp", "fpfh+icp"), then what placed the degenerate directions:
-    "+features", "+colour", or "+odometry" (nothing did: ``open_axes``)."""
+    """The start: "icp" (the prior), "features+icp" or "fpfh+icp"."""
     deviation_from_prior_m: float = 0.0
     deviation_from_prior_deg: float = 0.0
     free_space: float = 0.0
@@ -47,18 +46,15 @@ class PairRecord:
     """Verified SIFT matches: lifted by depth, they agree on one rigid motion (None: no features)."""
     visual_explained: int | None = None
     """How many of those the accepted transform explains."""
-    pruned: bool = False       # accepted, then dropped by the pose graph as inconsistent
+    pruned: bool = False       # accepted, then rejected by the factor graph (GNC) as an outlier
     residual_m: float | None = None
     residual_deg: float | None = None
     """Disagreement with the final pose graph (accepted pairs)."""
-    degenerate_directions: int = 0  # motions the geometry could not pin down (kept from the prior)
-    open_axes: list = field(default_factory=list)
-    """Unit translation directions (rows, in the target's camera frame) that nothing in the two scans
-    placed (blank surfaces, the same all along them): the pair keeps the start's motion along them and
-    the pose graph takes them from the tour's odometry (``start_sigma_m``), not from ICP."""
-    start_sigma_m: float | None = None
-    """Sigma of the start's translation: the drift of the tour's legs and the kept pairs between the two
-    scans (None: the start is not the odometry's, e.g. visual priors, and no direction may be left to it)."""
+    degenerate_directions: int = 0
+    """Translations the pair's information holds only weakly (a corridor's axis): the factor graph takes
+    them from the other factors (``degenerate_directions``)."""
+    weakest_sigma_m: float | None = None
+    """1 sigma of the pair's translation along its weakest direction, from its information alone."""
     noise_scale: float = 1.0
     """How much the pair's tolerances grew with its depth noise (register.pair_gates)."""
     time_s: float = 0.0
@@ -72,6 +68,50 @@ def _deviation(t: np.ndarray, prior: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(d[:3, 3])), rotation_angle_deg(d[:3, :3])
 
 
+def adjoint(t: np.ndarray) -> np.ndarray:
+    """6 x 6 adjoint of a rigid motion in GTSAM's tangent order (rotation, translation)."""
+    r, p = t[:3, :3], t[:3, 3]
+    skew = np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+    return np.block([[r, np.zeros((3, 3))], [skew @ r, r]])
+
+
+def pair_information(source: dict, target: dict, target_tree, t: np.ndarray, max_dist_m: float, sigma_m: float,
+                     effective_points: float) -> np.ndarray:
+    """The information (6 x 6, GTSAM order, the pair factor's residual in the source frame) of a point-to-plane
+    alignment: the Hessian of the residuals n . (q - q_target) over the matched points, per match, times
+    ``effective_points`` over the pair's noise variance. Its shape is what the surfaces measure (a
+    corridor's walls nothing along its axis); its scale counts ``effective_points`` independent matches
+    (the matches of one pair share their errors: calibration, depth quantisation, the surfaces' shape), not
+    every point, measured on real pairs (docs/formats.md, "Registration thresholds")."""
+    from scanbot.geometry import transform_points
+
+    q = transform_points(t, source["points"].astype(np.float64))
+    d, i = target_tree.query(q, distance_upper_bound=max_dist_m)
+    ok = np.isfinite(d)
+    if ok.sum() < 6:
+        return np.eye(6) * 1e-8
+    q, n = q[ok], target["normals"][i[ok]].astype(np.float64)
+    jac = np.hstack([np.cross(q, n), n])                 # d residual / d (rotation, translation), target frame
+    info_target = jac.T @ jac / len(jac) * effective_points / max(sigma_m, 0.005) ** 2
+    ad = adjoint(t)                                      # xi_target = Ad(t) xi_source
+    return ad.T @ info_target @ ad
+
+
+def feature_information(points_source: np.ndarray, t: np.ndarray, sigma_m: float) -> np.ndarray:
+    """The information (as ``pair_information``) of lifted feature matches, point to point, each match
+    an independent measurement of sigma per axis."""
+    from scanbot.geometry import transform_points
+
+    q = transform_points(t, np.asarray(points_source, dtype=np.float64))
+    info_target = np.zeros((6, 6))
+    for qi in q:
+        skew = np.array([[0.0, -qi[2], qi[1]], [qi[2], 0.0, -qi[0]], [-qi[1], qi[0], 0.0]])
+        jac = np.hstack([-skew, np.eye(3)])
+        info_target += jac.T @ jac
+    ad = adjoint(t)
+    return ad.T @ info_target @ ad / sigma_m ** 2
+
+
 @dataclass(frozen=True)
 class PairGates:
     """The tolerances of one pair, from the depth quality of its two scans (docs/formats.md,
@@ -83,7 +123,6 @@ class PairGates:
     icp_max_distances_m: tuple[float, ...]
     colored_max_m: float
     feature_tol_m: float
-    residual_m: float
 
 
 def pair_gates(source: dict, target: dict, config: ReconConfig, step_m: float = 0.001) -> PairGates:
@@ -95,7 +134,7 @@ def pair_gates(source: dict, target: dict, config: ReconConfig, step_m: float = 
     k = max(1.0, 3.0 * sigma / config.overlap_tau_m)
     return PairGates(sigma, k, k * config.overlap_tau_m, k * config.max_rmse_m,
                      tuple(max(d, k * config.icp_max_distances_m[-1]) for d in config.icp_max_distances_m),
-                     k * config.colored_icp_max_distance_m, k * config.feature_tol_m, k * config.residual_limit_m)
+                     k * config.colored_icp_max_distance_m, k * config.feature_tol_m)
 
 
 def free_space(source: dict, target: dict, target_from_source: np.ndarray, tol_m: float) -> tuple[int, int, int]:
@@ -153,66 +192,17 @@ def overlap_measures(source: dict, target: dict, trees: Trees, t: np.ndarray, ta
     return overlap, fitness, rmse
 
 
-def keep_constrained(t: np.ndarray, prior: np.ndarray, source: dict, target: dict, max_dist: float,
-                     ratio: float, tree=None) -> tuple[np.ndarray, int]:
-    """Degeneracy-aware ICP (after Zhang et al. 2016): the normals of the matched target points say
-    which translations the geometry pins down (their 3 x 3 second moment); along the others (a
-    corridor's axis, where walls slide on walls) the step from the prior is undone. Returns the
-    corrected target_from_source and the degenerate translation directions, (k, 3) unit rows."""
-    from scipy.spatial import cKDTree
-
-    from scanbot.geometry import transform_points
-    q = transform_points(t, source["points"].astype(np.float64))
-    d, i = (tree or cKDTree(target["points"])).query(q, distance_upper_bound=max_dist)
-    ok = np.isfinite(d)
-    if ok.sum() < 20:
-        return t, np.zeros((0, 3))
-    n = target["normals"][i[ok]].astype(np.float64)
-    ev, vec = np.linalg.eigh(n.T @ n / ok.sum())
-    good = ev > ratio * ev.max()
-    if good.all():
-        return t, np.zeros((0, 3))
-    axes = vec[:, ~good].T
-    return along_start(t, prior, axes), axes
-
-
-def axes_of(record: PairRecord) -> np.ndarray:
-    """The pair's open axes, (k, 3) unit rows in the target frame."""
-    return np.asarray(record.open_axes, dtype=float).reshape(-1, 3)
-
-
-def source_axes(target_from_source, axes: np.ndarray) -> np.ndarray:
-    """Directions given in the target frame, in the source's (where the pose graph's residual is)."""
-    return axes @ np.asarray(target_from_source, dtype=float)[:3, :3]
-
-
-def open_axes_removed(info: np.ndarray, target_from_source, axes: np.ndarray) -> np.ndarray:
-    """A pair's 6 x 6 information (rotation, then translation, the residual in the source frame) that
-    says nothing about translation along ``axes`` (target frame)."""
-    if not len(axes):
-        return info
-    p = np.eye(6)
-    for a in source_axes(target_from_source, axes):
-        u = np.concatenate([np.zeros(3), a])
-        p -= np.outer(u, u)
-    return p @ info @ p
-
-
-def along_start(t: np.ndarray, start: np.ndarray, axes: np.ndarray) -> np.ndarray:
-    """``t`` (target_from_source) with its translation along ``axes`` (unit rows, target frame) put back
-    where ``start`` had it, for the rotation of ``t``."""
-    out = t.copy()
-    step = t[:3, 3] - (t[:3, :3] @ np.linalg.inv(start[:3, :3]) @ start[:3, 3])   # translation moved since start
-    out[:3, 3] -= axes.T @ (axes @ step)
-    return out
+def degenerate_directions(info: np.ndarray, ratio: float) -> int:
+    """How many translations a pair's information holds less than ``ratio`` of its strongest (a
+    corridor's axis: its walls slide on each other)."""
+    ev = np.linalg.eigvalsh(0.5 * (info[3:, 3:] + info[3:, 3:].T))
+    return int((ev < ratio * ev.max()).sum())
 
 
 def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, gates: PairGates,
-         source: dict | None = None, target: dict | None = None, stats: dict | None = None,
-         tree=None) -> np.ndarray:
-    """Multi-scale point-to-plane ICP on the normal-offset clouds, the degenerate directions reset to
-    the start (``stats["degenerate_axes"]``: features or texture must place the pair along them), then
-    colour ICP on the clouds (it sharpens the directions geometry holds only weakly)."""
+         stats: dict | None = None) -> np.ndarray:
+    """Multi-scale point-to-plane ICP on the normal-offset clouds, then colour ICP on the clouds (it
+    sharpens the directions geometry holds only weakly)."""
     import open3d as o3d
 
     reg = o3d.t.pipelines.registration
@@ -227,11 +217,6 @@ def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, gate
             stats["icp_failed"] = str(exc).splitlines()[0][-120:]
         return init
     t = res.transformation.numpy()
-    if source is not None:
-        t, axes = keep_constrained(t, init, source, target, gates.icp_max_distances_m[-1], config.degenerate_ratio,
-                                   tree)
-        if stats is not None:
-            stats["degenerate_axes"] = axes
     return _colour_icp(src, tgt, t, config, gates.colored_max_m)
 
 
@@ -250,21 +235,6 @@ def _colour_icp(src, tgt, t: np.ndarray, config: ReconConfig, max_distance_m: fl
         return res.transformation.numpy() if float(res.fitness) > 0 else t
     except RuntimeError:
         return t  # too few correspondences for colour ICP: keep the geometric result
-
-
-def texture_pins(src, tgt, t: np.ndarray, axes: np.ndarray, config: ReconConfig, gates: PairGates) -> bool:
-    """Along degenerate axes only colour can place the pair: it does when colour ICP started
-    ``degenerate_probe_m`` to either side comes back to the same place."""
-    if not config.colored_icp:
-        return False
-    for axis in axes:
-        for sign in (-1.0, 1.0):
-            start = t.copy()
-            start[:3, 3] += sign * config.degenerate_probe_m * axis
-            back = _colour_icp(src, tgt, start, config, gates.colored_max_m)
-            if abs(float(axis @ (back[:3, 3] - t[:3, 3]))) > config.degenerate_probe_m / 3:
-                return False
-    return True
 
 
 def _global(src_legacy, tgt_legacy, prior: np.ndarray, config: ReconConfig, seed: int) -> np.ndarray | None:
@@ -300,11 +270,6 @@ def _thinned(cloud: dict, n: int, rng: np.random.Generator) -> dict:
         return cloud
     pick = np.sort(rng.choice(m, n, replace=False))
     return {k: (v[pick] if isinstance(v, np.ndarray) and v.ndim and len(v) == m else v) for k, v in cloud.items()}
-
-
-def blank(cloud: dict, config: ReconConfig) -> bool:
-    """True when a cloud's colours hardly vary (blank walls): colour ICP then has nothing to hold on to."""
-    return float(np.asarray(cloud["colors"]).std(axis=0).max()) < config.blank_colour_std
 
 
 def _legacy(cloud: dict):
@@ -354,7 +319,6 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
     thin_t = _thinned(target, config.icp_max_points, rng)  # overlap and RMSE are measured on samples
     src_icp = to_tensor_cloud(thin)
     src_off, tgt_off = to_tensor_cloud(thin, config.normal_offset_m), to_tensor_cloud(target, config.normal_offset_m)
-    reg = o3d.t.pipelines.registration
     pa = pb = np.zeros((0, 3))
     t_feat, n_feat = None, 0
     if features is not None:
@@ -386,78 +350,44 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
                            f"{rotation_angle_deg(e[:3, :3]):.1f} deg away"), m
         return True, "", m
 
-    stats: dict = {}
-    t = _icp(src_icp, tgt, src_off, tgt_off, init, config, gates, thin, target, stats, trees.target)
-    axes = stats.get("degenerate_axes", np.zeros((0, 3)))
-    ok, why, m = judge(t)
-    method = "icp"
-    if not ok and fallback:
-        starts = []
-        if feature_vote:
-            starts.append(("features+icp", t_feat))
-        if config.global_fallback and trust_init:
-            g = _global(_legacy(source), _legacy(target), init, config, seed)
-            if g is not None:
-                starts.append(("fpfh+icp", g))
-        tried = []
-        for name, start in starts:
-            st: dict = {}
-            t2 = _icp(src_icp, tgt, src_off, tgt_off, start, config, gates, thin, target, st, trees.target)
-            ok2, why2, m2 = judge(t2)
-            if ok2:
-                t, ok, why, m, method, axes = t2, True, "", m2, name, st.get("degenerate_axes", np.zeros((0, 3)))
-                break
-            tried.append(f"{name}: {why2}")
-        if not ok and tried:
-            why = f"{why} (retried {'; '.join(tried)})"
-    if ok and len(axes):
-        # along the directions geometry leaves open, the verified matches place the pair (the median of
-        # their residuals along them, the rotation kept from ICP), else colour ICP when it comes back to
-        # the same place from either side; when both can and disagree beyond the cycle limit, colour holds
-        textured = not blank(target, config)
-        colour = textured and texture_pins(src_icp, tgt, t, axes, config, gates)
-        explained = visual.agreement(t, pa, pb, gates.feature_tol_m)
-        shift = None
-        if feature_vote and explained.sum() >= config.visual_min_share * n_feat:
-            shift = np.median((pb[explained] - (pa[explained] @ t[:3, :3].T + t[:3, 3])) @ axes.T, axis=0)
-        if shift is not None and colour and float(np.abs(shift).max()) > gates.residual_m:
-            # two measurements disagree beyond the cycle limit: the one of every textured pixel, which
-            # came back to its place from both sides, holds (the matches are a few dozen keypoints, and
-            # a keypoint on a depth edge is lifted onto the wrong surface)
-            method += f"+colour (features {100 * float(np.abs(shift).max()):.1f} cm off)"
-        elif shift is not None:
-            t = t.copy()
-            t[:3, 3] += axes.T @ shift
-            ok, why, m = judge(t)
-            method += "+features"
-        elif colour:
-            method += "+colour"
-        elif config.open_axes_from_odometry and method == "icp" and record.start_sigma_m is not None:
-            # nothing in the two scans says where along these directions they lie: the surfaces are the
-            # same all along them, so the model does not depend on it; the pair keeps what it measured
-            # and the odometry it started from places it along them (posegraph: an edge along them alone)
-            t = along_start(t, init, axes)
-            ok, why, m = judge(t)
-            if ok:
-                record.open_axes = axes.tolist()
-                method += "+odometry"
-        elif not textured:
-            ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s) and the surfaces are blank "
-                              "(no texture for colour ICP, no verified features)")
-        else:
-            ok, why = False, (f"geometry cannot pin down {len(axes)} direction(s), verified features do not "
-                              f"either, and colour ICP does not come back from {100 * config.degenerate_probe_m:g} "
-                              "cm off along it")
+    # the starts, in order: the verified features' motion where they vote (they measure what blank or
+    # repeating geometry cannot, e.g. along a corridor), the prior; then, when neither holds and
+    # ``fallback``, FPFH + RANSAC. The first result that passes the gates is the pair's.
+    starts = ([("features+icp", t_feat)] if feature_vote else []) + [("icp", init)]
+    if fallback and config.global_fallback and trust_init:
+        starts.append(("fpfh+icp", None))
+    tried, ok, t, m, method = [], False, init, None, "icp"
+    for name, start in starts:
+        if start is None:
+            start = _global(_legacy(source), _legacy(target), init, config, seed)
+            if start is None:
+                continue
+        t2 = _icp(src_icp, tgt, src_off, tgt_off, start, config, gates)
+        ok2, why2, m2 = judge(t2)
+        if m is None or ok2:
+            t, m, method = t2, m2, name
+        if ok2:
+            ok = True
+            break
+        tried.append((name, why2))
+        if not fallback and name == "icp":
+            break
+    why = "" if ok else tried[0][1] + (f" (retried {'; '.join(f'{n}: {w}' for n, w in tried[1:])})"
+                                      if len(tried) > 1 else "")
     record.target_from_source = t.tolist()
     record.overlap, record.fitness, record.inlier_rmse_m = m["overlap"], m["fitness"], m["rmse"]
     record.deviation_from_prior_m, record.deviation_from_prior_deg = m["dm"], m["dd"]
     record.free_space = m["free_space"]
     record.visual_explained = m["explained"] if features is not None else None
-    record.degenerate_directions = int(len(axes))
     record.accepted, record.reason, record.method = ok, why, method
     if ok:
-        # J^T J of the correspondences over the noise variance: an information comparable with the priors'
-        info = reg.get_information_matrix(src, tgt, gates.icp_max_distances_m[-1], o3d.core.Tensor(t)).numpy()
-        record.information = open_axes_removed(info / max(gates.sigma_m, 0.005) ** 2, t, axes_of(record)).tolist()
+        info = pair_information(thin, target, trees.target, t, gates.icp_max_distances_m[-1], gates.sigma_m,
+                                config.icp_effective_points)
+        if feature_vote:  # the verified matches the result explains are a second measurement of the pair
+            explained = visual.agreement(t, pa, pb, gates.feature_tol_m)
+            info = info + feature_information(pa[explained], t, gates.feature_tol_m)
+        record.information = info.tolist()
+        record.degenerate_directions = degenerate_directions(info, config.degenerate_ratio)
+        record.weakest_sigma_m = float(np.sqrt(np.linalg.eigvalsh(np.linalg.inv(info + 1e-8 * np.eye(6))[3:, 3:])[-1]))
     record.time_s = time.perf_counter() - t0
     return record

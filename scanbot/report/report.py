@@ -269,26 +269,32 @@ def to_html(doc: dict, images: dict[str, str]) -> str:
     r = doc.get("registration")
     if r:
         v = r["verdict"]
-        cls = "ok" if v["all_connected"] and v["hop_rule_holds"] else "bad"
+        clean = bool(v.get("clean"))
         parts.append("<h2>Registration</h2>")
-        parts.append(f"<p class='{cls}'><b>{'All scans connected' if v['all_connected'] else 'Not all scans connected'}"
-                     f"; the hop rule {'holds' if v['hop_rule_holds'] else 'is broken'}</b> "
-                     f"({v['n_connected']} of {v['n_scans']} scans; {r['n_accepted']} of {r['n_pairs']} pairs "
-                     f"accepted; max hop {v['max_hop_m']:g} m).</p>")
-        if v["registered_to_no_earlier_scan"]:
-            parts.append("<p>Scans that registered to no earlier scan:</p><ul>" + "".join(
-                f"<li>{html.escape(a['scan'])}: {html.escape(a['why'])}</li>" for a in v["registered_to_no_earlier_scan"]) + "</ul>")
-        if v.get("dropped_by_pose_graph"):
-            parts.append("<p>Pairs dropped by the pose graph (their cycles disagree with the other pairs):</p><ul>"
-                         + "".join(f"<li>{html.escape(a['source'])} – {html.escape(a['target'])}: residual "
-                                   f"{100 * a['residual_m']:.1f} cm / {a['residual_deg']:.2f} deg</li>"
-                                   for a in v["dropped_by_pose_graph"]) + "</ul>")
-        if v.get("placed_by_odometry"):
-            parts.append("<p>Scans placed by the odometry alone along a direction no pair measured (blank "
-                         "surfaces, the same all along it: a corridor's axis): "
-                         + html.escape(", ".join(v["placed_by_odometry"])) + ". Pairs: " + ", ".join(
-                             f"{html.escape(a['source'])} – {html.escape(a['target'])} ({a['axes']} direction(s), "
-                             f"odometry sigma {100 * a['sigma_m']:.1f} cm)" for a in v["open_axis_pairs"]) + ".</p>")
+        parts.append(f"<p class='{'ok' if clean else 'bad'}'><b>{'The verdict is clean' if clean else 'The verdict is not clean'}"
+                     f"</b>: {v['n_connected']} of {v['n_scans']} scans connected, {v.get('n_registered')} registered "
+                     f"within ±{100 * v.get('tolerance_m', 0):g} cm / {v.get('tolerance_deg', 0):g}° (the 95 % bound of "
+                     f"each scan's marginal, relative to scan 0 and to its hop neighbours); the hop rule "
+                     f"{'holds' if v['hop_rule_holds'] else 'is broken'} ({r['n_accepted']} of {r['n_pairs']} pairs "
+                     f"kept; max hop {v['max_hop_m']:g} m).</p>")
+        if v.get("not_registered"):
+            parts.append("<p>Scans not registered within the tolerance:</p><ul>" + "".join(
+                f"<li>{html.escape(a['scan'])}: {html.escape(a['why'])}</li>" for a in v["not_registered"]) + "</ul>")
+        if v.get("rejected_by_factor_graph"):
+            parts.append("<p>Pairs the factor graph rejected as outliers (GNC):</p><ul>"
+                         + "".join(f"<li>{html.escape(a['source'])} – {html.escape(a['target'])}: "
+                                   f"{html.escape(a['reason'])}</li>" for a in v["rejected_by_factor_graph"]) + "</ul>")
+        if v.get("scans"):
+            parts.append("<details><summary>Every scan's bounds (95 %)</summary><table><tr><th>scan</th><th>registered</th>"
+                         "<th>position (cm)</th><th>along</th><th>rotation (°)</th><th>worst hop neighbour</th>"
+                         "<th>relative (cm / °)</th></tr>" + "".join(
+                             f"<tr><td>{html.escape(e['id'])}</td><td>{'yes' if e['registered'] else 'no'}</td>"
+                             f"<td>{100 * e.get('bound_m', float('nan')):.2f}</td>"
+                             f"<td>{html.escape(str(e.get('bound_axis', '')))}</td>"
+                             f"<td>{e.get('bound_deg', float('nan')):.3f}</td><td>{html.escape(e.get('worst_neighbour', ''))}</td>"
+                             f"<td>{100 * e.get('neighbour_bound_m', float('nan')):.2f} / "
+                             f"{e.get('neighbour_bound_deg', float('nan')):.3f}</td></tr>" for e in v["scans"])
+                         + "</table></details>")
         if v["hop_pairs_rejected"]:
             parts.append("<p>Pairs within the hop limit that did not register:</p><ul>" + "".join(
                 f"<li>{html.escape(a['source'])} – {html.escape(a['target'])} ({a['distance_m']:.2f} m): "

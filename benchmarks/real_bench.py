@@ -1,0 +1,206 @@
+"""Registration on real Matterport Pro panoramas, judged against Matterport's own alignment.
+
+Data: house 17DRP5sb8fy of Matterport3D, as the public repository lpercc/HA3D_simulator holds it (48
+viewpoints: ``matterport_panorama_images/<id>.jpg``, 4096 x 1024 colour over +-45 deg of the horizon;
+``matterport_panorama_depth/<id>.png``, 2048 x 512, range in 6.4 cm steps (uint8 = MatterSim's 0.25 mm
+uint16 / 256); poses in ``connectivity/17DRP5sb8fy_connectivity.json``). Matterport3D's terms allow
+research use only: the files stay out of this repository. Put them (the scan folder and the
+connectivity file) in ``.data/ha3d/`` of the checkout (git-ignored) or point ``SCANBOT_HA3D`` at such a
+folder; without them this script says so in one line and exits 0.
+
+Ten viewpoints are held out for an independent check (``HELD_OUT``) and are never used here; the other
+38 are the development set. The panoramas are converted to scanbot's generic layout (2048 x 1024,
+rows outside +-45 deg empty; the centre column turned to scanbot's forward, measured against the
+skyboxes: 256 columns) and imported with ``scanbot capture import generic``; the scans are visited in a
+nearest-neighbour walk from the first viewpoint (a surveyor's order).
+
+Cases (defaults of ``scanbot recon``, 2 workers):
+* ``priors 0.15 m / 5 deg``: every prior moved by a random 0.15 m in the plane and turned by 5 deg (seeded);
+* ``priors visual``: no priors at all (``--priors visual``).
+
+Per case: scans, registered (the verdict), each scan's 95 % bound, ATE against Matterport's alignment
+(after a rigid fit and after a similarity fit), pairs kept / rejected with reasons, seconds.
+
+    .venv/bin/python benchmarks/real_bench.py [--case offset|visual|all] [--keep DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+HOUSE = "17DRP5sb8fy"
+HELD_OUT = ("0f37bd07", "e34dcf54", "50c24145", "6800f98e", "10c252c9", "8ccf449f", "cb66d426", "1e869688",
+            "8a0f2f1a", "51857544")
+"""First 8 hex digits of the viewpoints reserved for an independent check: never read here."""
+COLUMN_SHIFT = -256
+"""scanbot_pano = roll(ha3d_pano, COLUMN_SHIFT) at 2048 columns: measured by matching the panoramas
+against the skyboxes turned into scanbot's equirectangular frame (capture/importers/matterport.py)."""
+DEPTH_STEP_M = 0.064
+
+
+def data_folder() -> Path | None:
+    """The folder holding ``17DRP5sb8fy/`` and ``17DRP5sb8fy_connectivity.json``, or None."""
+    for cand in [os.environ.get("SCANBOT_HA3D"), ROOT / ".data" / "ha3d"]:
+        if cand and (Path(cand) / HOUSE / "matterport_panorama_depth").is_dir():
+            return Path(cand)
+    return None
+
+
+def development_set(folder: Path) -> dict[str, np.ndarray]:
+    """Viewpoint id -> world_from_cam (scanbot's camera frame) of the 38 development viewpoints."""
+    from scanbot.capture.importers.matterport import read_connectivity
+    conn = folder / f"{HOUSE}_connectivity.json"
+    if not conn.is_file():
+        conn = folder / "connectivity" / f"{HOUSE}_connectivity.json"
+    poses = read_connectivity(conn)
+    have = {p.stem for p in (folder / HOUSE / "matterport_panorama_depth").glob("*.png")}
+    return {k: v for k, v in poses.items() if k in have and not k.startswith(HELD_OUT)}
+
+
+def walk(poses: dict[str, np.ndarray]) -> list[str]:
+    """A nearest-neighbour walk through the viewpoints from the first one (sorted ids)."""
+    ids = sorted(poses)
+    order, left = [ids[0]], set(ids[1:])
+    while left:
+        here = poses[order[-1]][:3, 3]
+        nxt = min(left, key=lambda i: (float(np.linalg.norm(poses[i][:3, 3] - here)), i))
+        order.append(nxt)
+        left.remove(nxt)
+    return order
+
+
+def offset_priors(truth: dict[str, np.ndarray], metres: float, degrees: float, seed: int) -> dict[str, np.ndarray]:
+    """Each pose moved by ``metres`` in a random direction of the plane and turned by +-``degrees`` about z."""
+    from scanbot.geometry import rot_z
+    rng = np.random.default_rng(seed)
+    out = {}
+    for i in sorted(truth):
+        a = rng.uniform(0, 2 * np.pi)
+        p = truth[i].copy()
+        p[:3, 3] += metres * np.array([np.cos(a), np.sin(a), 0.0])
+        p[:3, :3] = rot_z(np.radians(degrees) * rng.choice([-1.0, 1.0])) @ p[:3, :3]
+        out[i] = p
+    return out
+
+
+def write_generic(folder: Path, out: Path, priors: dict[str, np.ndarray] | None) -> None:
+    """The panoramas of ``priors`` (or of the development set) as a generic folder: rgb/, depth/ (mm),
+    poses.json (the priors) and order.txt (the walk)."""
+    import cv2
+    from PIL import Image
+
+    (out / "rgb").mkdir(parents=True, exist_ok=True)
+    (out / "depth").mkdir(parents=True, exist_ok=True)
+    src = folder / HOUSE
+    for i in priors:
+        rgb = cv2.resize(np.asarray(Image.open(src / "matterport_panorama_images" / f"{i}.jpg").convert("RGB")),
+                         (2048, 512), interpolation=cv2.INTER_AREA)
+        raw = np.asarray(Image.open(src / "matterport_panorama_depth" / f"{i}.png"))
+        raw = raw[..., 0] if raw.ndim == 3 else raw
+        depth = np.zeros((1024, 2048), np.uint16)
+        depth[256:768] = np.roll(raw.astype(np.uint16) * int(round(DEPTH_STEP_M * 1000)), COLUMN_SHIFT, axis=1)
+        colour = np.zeros((1024, 2048, 3), np.uint8)
+        colour[256:768] = np.roll(rgb, COLUMN_SHIFT, axis=1)
+        Image.fromarray(colour).save(out / "rgb" / f"{i}.jpg", quality=95)
+        Image.fromarray(depth).save(out / "depth" / f"{i}.png")
+    (out / "poses.json").write_text(json.dumps({i: np.round(p, 9).tolist() for i, p in priors.items()}))
+    (out / "order.txt").write_text("\n".join(walk(priors)) + "\n")
+
+
+def ate(est: dict[str, np.ndarray], truth: dict[str, np.ndarray], scale: bool) -> tuple[float, float]:
+    """(RMSE, max) of the positions after the best rigid (or similarity) fit (Umeyama)."""
+    ids = sorted(est)
+    a = np.array([est[i][:3, 3] for i in ids])
+    b = np.array([truth[i][:3, 3] for i in ids])
+    ma, mb = a.mean(0), b.mean(0)
+    u, s, vt = np.linalg.svd((b - mb).T @ (a - ma))
+    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    r = u @ d @ vt
+    c = float(np.trace(np.diag(s) @ d) / ((a - ma) ** 2).sum()) if scale else 1.0
+    e = np.linalg.norm((c * (a - ma) @ r.T + mb) - b, axis=1)
+    return float(np.sqrt(np.mean(e ** 2))), float(e.max())
+
+
+def run_case(name: str, folder: Path, truth: dict[str, np.ndarray], work: Path, extra: list[str]) -> dict:
+    priors = offset_priors(truth, 0.15, 5.0, seed=1) if name == "offset" else truth
+    gen, cap, rec = work / f"{name}-generic", work / f"{name}-capture", work / f"{name}-recon"
+    for p in (gen, cap, rec):
+        shutil.rmtree(p, ignore_errors=True)
+    write_generic(folder, gen, priors)
+    exe = [str(Path(sys.executable).parent / "scanbot")]
+    subprocess.run(exe + ["capture", "import", "generic", str(gen), "-o", str(cap), "--depth-unit", "0.001",
+                          "--order", str(gen / "order.txt")], check=True, stdout=subprocess.DEVNULL)
+    t0 = time.perf_counter()
+    done = subprocess.run(exe + ["recon", str(cap), "-o", str(rec), "--workers", "2", "-q"] + extra)
+    total = time.perf_counter() - t0
+    reg = json.loads((rec / "registration.json").read_text())
+    poses = {s["id"]: np.asarray(s["world_from_cam"]) for s in json.loads((rec / "poses.json").read_text())["scans"]
+             if s["connected"]}
+    v = reg["verdict"]
+    pairs = reg["pairs"]
+    reasons = Counter(_reason_kind(p["reason"]) for p in pairs if not p["accepted"] or p["pruned"])
+    err = {i: float(np.linalg.norm(poses[i][:3, 3] - truth[i][:3, 3])) for i in poses}
+    return {"case": name, "scans": v["n_scans"], "connected": v["n_connected"], "registered": v["n_registered"],
+            "clean": v["clean"], "exit": done.returncode,
+            "ate_rigid": ate(poses, truth, False) if len(poses) >= 3 else (float("nan"),) * 2,
+            "ate_sim": ate(poses, truth, True) if len(poses) >= 3 else (float("nan"),) * 2,
+            "kept": sum(p["accepted"] and not p["pruned"] for p in pairs), "pairs": len(pairs), "reasons": reasons,
+            "registration_s": reg["timings_s"]["registration_s"], "total_s": total,
+            "bounds": [(e["id"][:8], e.get("bound_m"), e.get("bound_deg"), e["registered"]) for e in v["scans"]],
+            "anchor_err": err}
+
+
+def _reason_kind(reason: str) -> str:
+    for key in ("overlap", "free-space", "RMSE", "features contradict", "from its start", "factor graph",
+                "too few", "little overlap"):
+        if key in reason:
+            return key
+    return reason[:40]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--case", choices=("offset", "visual", "all"), default="all")
+    ap.add_argument("--keep", type=Path, help="write the folders here and keep them")
+    args = ap.parse_args()
+    folder = data_folder()
+    if folder is None:
+        print("real_bench: skipped: no Matterport data (put HA3D's 17DRP5sb8fy in .data/ha3d/ or set SCANBOT_HA3D)")
+        return 0
+    truth = development_set(folder)
+    work = args.keep or Path(tempfile.mkdtemp(prefix="real_bench_"))
+    cases = ["offset", "visual"] if args.case == "all" else [args.case]
+    rows = [run_case(c, folder, truth, work, ["--priors", "visual"] if c == "visual" else []) for c in cases]
+    print(f"\nreal_bench: {len(truth)} real Matterport Pro viewpoints of {HOUSE} (ten held out), "
+          f"recon defaults, {os.cpu_count()} cores\n")
+    print("| case | scans | connected | registered (verdict) | ATE rigid cm (max) | ATE similarity cm (max) "
+          "| pairs kept / tried | rejected by | registration s | total s | exit |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['case']} | {r['scans']} | {r['connected']} | {r['registered']} | "
+              f"{100 * r['ate_rigid'][0]:.2f} ({100 * r['ate_rigid'][1]:.2f}) | {100 * r['ate_sim'][0]:.2f} "
+              f"({100 * r['ate_sim'][1]:.2f}) | {r['kept']} / {r['pairs']} | "
+              f"{', '.join(f'{k} {n}' for k, n in r['reasons'].most_common())} | {r['registration_s']:.1f} | "
+              f"{r['total_s']:.1f} | {r['exit']} |")
+    for r in rows:
+        print(f"\n{r['case']}: each scan's 95 % bound (cm / deg; * = registered)")
+        print("  " + "  ".join(f"{i} {100 * (m or 0):.1f}/{(d or 0):.2f}{'*' if ok else ''}" for i, m, d, ok in r["bounds"]))
+    if not args.keep:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
