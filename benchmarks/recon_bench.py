@@ -18,10 +18,10 @@ Every case plans with scanbot's defaults, renders the plan with a capture preset
 The room and office cases use the demo preset, as the end-to-end bench and the demo do, to keep 70-130
 scans within minutes on 2 cores. Printed: one row per run (scans, pairs tried and kept, kept pairs more
 than 5 cm from the true relative pose, hop pairs rejected, ATE of the priors and of the result, the
-recon's wall time) and whether each target is met. A pair is "off" by how far it is from the true
-relative pose in the directions it measured: along its open axes (blank walls along a corridor) it holds
-the odometry's motion, which it does not claim and the pose graph gives no weight; how far those pairs
-are off along them is printed apart.
+recon's wall time) and whether each target is met. A kept pair is "off" by how far its motion is from
+the true relative pose, in any direction (a corridor pair too: its information says how little it
+knows along the corridor, but the bench counts what it holds); "registered" is the verdict's (every
+scan's 95 % bound within the tolerance).
 """
 
 from __future__ import annotations
@@ -109,23 +109,17 @@ def run_one(name, map_src, world, cap_cfg, rec_cfg, first, workers: int, tmp: Pa
     anchor = true[0] @ invert(rec.poses[0]) if 0 in rec.poses else np.eye(4)
     after = pose_errors([true[k] for k in sorted(rec.poses)], [anchor @ rec.poses[k] for k in sorted(rec.poses)])
     kept = [r for r in rec.records if r.accepted and not r.pruned]
-    wrong, open_off = [], []
+    wrong = []
     for r in kept:
-        # off in what the pair measured: along its open axes it holds the odometry's motion, which it does
-        # not claim (no information there; the graph places them by the odometry edge and the other pairs)
-        measured_m = residual(r, {r.source_idx: true[r.source_idx], r.target_idx: true[r.target_idx]})[0]
-        if measured_m > 0.05:
-            wrong.append(f"{r.source_id}-{r.target_id} {measured_m:.2f} m")
-        if r.open_axes:
-            e = invert(invert(true[r.target_idx]) @ true[r.source_idx]) @ np.asarray(r.target_from_source)
-            open_off.append(float(np.linalg.norm(e[:3, 3])))
+        off_m = residual(r, {r.source_idx: true[r.source_idx], r.target_idx: true[r.target_idx]})[0]
+        if off_m > 0.05:
+            wrong.append(f"{r.source_id}-{r.target_id} {off_m:.2f} m")
     v = rec.verdict
     return {"name": name, "scans": len(scans), "width": cap_cfg.width, "pairs": len(rec.records), "kept": len(kept),
             "wrong": wrong, "hop_rejected": len(v["hop_pairs_rejected"]), "connected": v["n_connected"],
             "all_connected": v["all_connected"], "prior_ate": before["ate_rmse_m"], "ate": after["ate_rmse_m"],
             "max_err": after["max_translation_m"], "seconds": seconds, "timings": rec.timings,
-            "dropped": len(v.get("dropped_by_pose_graph", [])), "open_off": open_off,
-            "placed_by_odometry": len(v.get("placed_by_odometry", []))}
+            "dropped": len(v.get("rejected_by_factor_graph", [])), "registered": v["n_registered"]}
 
 
 def main() -> int:
@@ -138,9 +132,9 @@ def main() -> int:
     print(f"# recon benchmark: {os.cpu_count()} cores, {args.workers} workers; plan, capture and recon at their "
           "defaults (capture preset per case, default drift)")
     print()
-    print("| case | run | scans | px | pairs tried | kept | kept > 5 cm off | hop pairs rejected | dropped by graph "
-          "| connected | ATE priors (m) | ATE (cm) | max (cm) | recon (s) | must | aim |")
-    print("|" + "---|" * 16)
+    print("| case | run | scans | px | pairs tried | kept | kept > 5 cm off | hop pairs rejected | rejected by GNC "
+          "| connected | registered | ATE priors (m) | ATE (cm) | max (cm) | recon (s) | must | aim |")
+    print("|" + "---|" * 17)
     ok_all = True
     with (nullcontext(str(args.keep)) if args.keep else tempfile.TemporaryDirectory()) as tmp:
         for case in args.case:
@@ -158,15 +152,11 @@ def main() -> int:
                 aim = must and r["ate"] < aim_ate and (must_s is None or r["seconds"] < must_s / 2)
                 ok_all &= must
                 print(f"| {case} | {name} | {r['scans']} | {r['width']} | {r['pairs']} | {r['kept']} | {len(r['wrong'])} | "
-                      f"{r['hop_rejected']} | {r['dropped']} | {r['connected']}/{r['scans']} | {r['prior_ate']:.3f} | "
+                      f"{r['hop_rejected']} | {r['dropped']} | {r['connected']}/{r['scans']} | {r['registered']} | {r['prior_ate']:.3f} | "
                       f"{100 * r['ate']:.2f} | {100 * r['max_err']:.2f} | {r['seconds']:.1f} | "
                       f"{'meets' if must else 'MISSES'} | {'meets' if aim else 'misses'} |", flush=True)
                 if r["wrong"]:
                     print(f"|  | kept pairs off: {', '.join(r['wrong'][:6])} |" + " |" * 14)
-                if r["open_off"]:
-                    print(f"|  | {len(r['open_off'])} kept pair(s) left an axis to the odometry (off along it by up to "
-                          f"{100 * max(r['open_off']):.1f} cm, not counted above); {r['placed_by_odometry']} scan(s) "
-                          "placed along it by the odometry alone |" + " |" * 14)
                 print(f"|  | stage seconds: " + ", ".join(f"{k[:-2]} {v:.1f}" for k, v in r["timings"].items())
                       + " |" + " |" * 14, flush=True)
     return 0 if ok_all else 1

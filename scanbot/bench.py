@@ -339,8 +339,8 @@ CLOSE_LOOP_SCENES = ("plain-corridor", "cabinets", "short-reach")
 """The scenes of ``scanbot bench --close-loop``, each made so that the first plan must fail:
 
 * ``plain-corridor``: a straight corridor 23 m x 1.6 m without doors, extruded with flat colours: blank
-  walls leave its axis to nothing but the odometry (recon's ``open_axes_from_odometry``; without it the
-  chain falls apart, and closer scans would be as blind along the axis);
+  walls leave its axis to nothing but the odometry (the pairs' information says nothing along it, so
+  the factor graph's bounds along it are the odometry's, and closer scans would be as blind);
 * ``cabinets``: the bundled office map, but the scene holds eight cabinets 1.9 m tall the map does not
   show (map and 3D disagree: views blocked, scans planned where a cabinet stands or behind two that close
   a corridor and a doorway: the robot stops short of them, capture.robot_poses);

@@ -1,6 +1,6 @@
 """Gravity from the scene's structure, against known truth: a tilted scan measures its own tilt from its
 floors and walls, structure that leaves up open is said to, and the pose graph holds a long chain's tilt
-to those measurements once the pairs' over-certain ICP information is scaled by their cycles."""
+to those measurements (attitude factors in the factor graph)."""
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -10,7 +10,6 @@ from scanbot.geometry import invert, level_pose, pose_matrix
 from scanbot.recon.clouds import PLUMB_DEG, cloud_from_images, up_direction
 from scanbot.recon.config import ReconConfig
 from scanbot.recon.incremental import Drift, Registration
-from scanbot.recon.posegraph import level
 from scanbot.recon.register import PairRecord
 from test_recon import H, W, room_scene
 
@@ -30,10 +29,6 @@ def test_a_tilted_scan_measures_its_tilt_from_its_floors_and_walls():
     up_true = true[:3, :3].T @ [0.0, 0.0, 1.0]
     assert np.degrees(np.arccos(np.clip(up @ up_true, -1, 1))) < 0.05
     assert PLUMB_DEG <= sigma < 0.5
-    # and its level prior turned by it leans as the truth does
-    prior = level_pose(2.0, 1.6, 1.4, 0.7)
-    turned = level(prior, up)
-    assert np.degrees(np.arccos(np.clip(turned[2, :3] @ true[2, :3], -1, 1))) < 0.05
 
 
 def test_two_parallel_walls_and_nothing_else_leave_up_open():
@@ -51,7 +46,7 @@ def test_two_parallel_walls_and_nothing_else_leave_up_open():
 def _chain(n: int, gravity: bool):
     """A level tour of n scans in a line, each pair to the two scans before it; every pair's measured
     motion tilts by a random 0.02 deg (sigma, seeded) and states ICP's usual over-certain information
-    (sigma 0.0006 deg, 0.01 mm); every scan measures up exactly, with PLUMB_DEG's sigma."""
+    and states it (sigma 0.02 deg, 1 mm); every scan measures up exactly, with PLUMB_DEG's sigma."""
     true = [level_pose(1.5 * k, 0.2 * np.sin(k), 1.5, 0.3 * np.sin(0.5 * k)) for k in range(n)]
     ids = [f"scan_{k:03d}" for k in range(n)]
     reg = Registration(ids, true, [1.5] * (n - 1), Drift(0.02, 0.3), ReconConfig(),
@@ -65,20 +60,18 @@ def _chain(n: int, gravity: bool):
             r = PairRecord(s, t, ids[s], ids[t], s - t == 1, 1.5 * (s - t), True)
             r.target_from_source = (invert(true[t]) @ true[s] @ pose_matrix(tilt, [0, 0, 0])).tolist()
             r.accepted = True
-            r.information = np.diag([1e10] * 3 + [1e10] * 3).tolist()
+            r.information = np.diag([1 / np.radians(0.02) ** 2] * 3 + [1e6] * 3).tolist()
             reg.records[(s, t)] = r
     reg.compose()
-    poses, _ = reg.final()
-    return reg, poses, true
+    solution, _ = reg.final()
+    return reg, solution.poses, true
 
 
-def test_gravity_holds_a_long_chains_tilt_and_the_pairs_weigh_what_their_cycles_show():
+def test_gravity_holds_a_long_chains_tilt():
     rms = lambda poses: float(np.sqrt(np.mean([_tilt_deg(p) ** 2 for p in poses.values()])))  # noqa: E731
     _, poses, _ = _chain(60, gravity=False)
     without = rms(poses)
     reg, poses, _ = _chain(60, gravity=True)
     with_gravity = rms(poses)
-    assert with_gravity < 0.6 * without, (without, with_gravity)  # 0.073 -> 0.035 deg when written
-    # the cycles say the pairs are far less certain than their information claims (0.0006 deg against
-    # 0.02: a factor of about 1,000 in information)
-    assert reg.graph_stats["information_scale"]["rotation"] < 0.01 and reg.graph_stats["gravity_edges"] == 59
+    assert with_gravity < 0.6 * without, (without, with_gravity)
+    assert reg.graph_stats["gravity_factors"] == 60 and reg.graph_stats["rejected_by_gnc"] == 0

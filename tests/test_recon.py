@@ -161,76 +161,41 @@ def test_recon_cli(room_capture, tmp_path, capsys):
     assert main(["recon", str(tmp_path / "nothing"), "-o", str(tmp_path / "r2")]) == 2
 
 
-def test_a_blank_corridor_is_rejected_not_accepted_wrongly(tmp_path):
-    # a plain corridor whose ends lie beyond the clouds' range: walls slide on walls along its axis and
-    # there is no texture to stop them (a shorter one is fine: its end walls pin the axis)
+def test_a_blank_corridor_pair_measures_nothing_along_its_axis_and_the_bound_says_so(tmp_path):
+    """A plain corridor whose ends lie beyond the clouds' range: the walls slide on the walls along its
+    axis. The pair's factor holds across the corridor, in height and in rotation, and next to nothing
+    along x; in the factor graph the odometry places scan 1 along x, and its bound says so: about 1.96 x
+    the odometry's 5 cm along (1, 0, 0), so it is not registered within 3 cm."""
+    from scanbot.recon.incremental import Drift, Registration
+    from scanbot.recon.verdict import verdict_of
     quads = box_quads([20.0, 0.75, 1.3], [40.0, 1.5, 2.6], np.eye(3), top=True, bottom=True)
     scene = scene_from_quads(quads, seed=0, plain=True, px_per_m=5)
     true = [level_pose(19.0, 0.75, 1.5), level_pose(20.5, 0.75, 1.5)]
-    prior = [true[0], true[1] @ np.array([[1, 0, 0, 0.15], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])]
+    prior = [true[0], true[1] @ np.array([[1, 0, 0, 0.05], [0, 1, 0, -0.04], [0, 0, 1, 0.03], [0, 0, 0, 1.0]])]
     folder = write_capture(tmp_path / "cap", scene, true, prior)
     scans = formats.read_capture(folder)["scans"]
     a, b = prepare_cloud(folder, scans[1], CFG), prepare_cloud(folder, scans[0], CFG)
     rec = register_pair(a, b, invert(prior[0]) @ prior[1], PairRecord(1, 0, "a", "b", True, 1.5, True), CFG)
-    assert not rec.accepted and "blank" in rec.reason   # a start not from odometry: nothing to leave the axis to
-    assert rec.degenerate_directions >= 1
-
-
-def test_a_blank_corridor_pair_leaves_its_axis_to_the_odometry(tmp_path):
-    """Started from odometry (a known sigma), the same pair is kept for what its walls measure: across
-    the corridor, height and rotation as the truth; along the axis, exactly the odometry's 15 cm error,
-    which its information says nothing about and its residual leaves out."""
-    from scanbot.recon.posegraph import residual
-    from scanbot.recon.register import axes_of, open_axes_removed
-    quads = box_quads([20.0, 0.75, 1.3], [40.0, 1.5, 2.6], np.eye(3), top=True, bottom=True)
-    scene = scene_from_quads(quads, seed=0, plain=True, px_per_m=5)
-    true = [level_pose(19.0, 0.75, 1.5), level_pose(20.5, 0.75, 1.5)]
-    prior = [true[0], true[1] @ np.array([[1, 0, 0, 0.15], [0, 1, 0, -0.04], [0, 0, 1, 0.03], [0, 0, 0, 1.0]])]
-    folder = write_capture(tmp_path / "cap", scene, true, prior)
-    scans = formats.read_capture(folder)["scans"]
-    a, b = prepare_cloud(folder, scans[1], CFG), prepare_cloud(folder, scans[0], CFG)
-    rec = register_pair(a, b, invert(prior[0]) @ prior[1],
-                        PairRecord(1, 0, "a", "b", True, 1.5, True, start_sigma_m=0.05), CFG)
-    assert rec.accepted and rec.method.endswith("+odometry"), rec.reason
-    axes = axes_of(rec)
-    assert len(axes) == 1 and abs(axes[0][0]) > 0.99          # the corridor's axis, x
-    err = np.asarray(rec.target_from_source)[:3, 3] - (invert(true[0]) @ true[1])[:3, 3]
-    assert abs(err[0] - 0.15) < 0.005                        # along it: the odometry's, untouched
-    assert abs(err[1]) < 0.01 and abs(err[2]) < 0.01         # across it and in height: measured
+    assert rec.accepted, rec.reason
+    assert rec.degenerate_directions == 1
     info = np.asarray(rec.information)
-    u = np.concatenate([np.zeros(3), axes[0]])
-    assert abs(u @ info @ u) < 1e-6 * np.trace(info)
-    np.testing.assert_allclose(open_axes_removed(info, rec.target_from_source, axes), info, atol=1e-9)
-    poses = {0: true[0], 1: true[1]}                          # the truth: 15 cm off the pair, along the axis only
-    assert residual(rec, poses)[0] < 0.01
-
-
-def test_the_pose_graph_takes_open_axes_from_the_odometry():
-    """A chain of three scans along x: the pairs measure y, z and rotation, not x. The graph places x
-    by the odometry edges (the pairs' motion along it, at its sigma) and y by the pairs, whatever the start."""
-    from scanbot.recon.config import ReconConfig
-    from scanbot.recon.posegraph import optimise
-
-    def pose(x, y):
-        p = np.eye(4)
-        p[:3, 3] = [x, y, 1.5]
-        return p
-
-    truth = {0: pose(0, 0), 1: pose(2.0, 0.1), 2: pose(4.0, 0.0)}
-    info = np.diag([1e6] * 3 + [1e6, 1e6, 1e6])
-    info[3, 3] = 0.0                                           # nothing along x
-    records = []
-    for s, t, odo_x in ((1, 0, 2.05), (2, 1, 1.9)):
-        rel = invert(truth[t]) @ truth[s]
-        rel[0, 3] = odo_x                                      # along x the pair has the odometry's motion
-        records.append(PairRecord(s, t, f"s{s}", f"s{t}", True, 2.0, True, target_from_source=rel.tolist(),
-                                  information=info.tolist(), accepted=True, open_axes=[[1.0, 0.0, 0.0]],
-                                  start_sigma_m=0.05))
-    start = {0: pose(0, 0), 1: pose(2.3, 0.4), 2: pose(3.5, -0.3)}
-    out = optimise(start, [0, 1, 2], records, [], ReconConfig(), lambda r: (0.03, 1.0))
-    assert abs(out[1][0, 3] - 2.05) < 1e-3 and abs(out[2][0, 3] - 3.95) < 1e-3
-    assert abs(out[1][1, 3] - 0.1) < 1e-3 and abs(out[2][1, 3]) < 1e-3
-    assert not any(r.pruned for r in records)
+    cov = np.linalg.inv(info + 1e-8 * np.eye(6))[3:, 3:]
+    ev, vec = np.linalg.eigh(cov)
+    assert abs(vec[0, -1]) > 0.99                                # the weakest direction: the corridor's x
+    assert np.sqrt(ev[-1]) > 0.5 and np.sqrt(ev[1]) < 0.01       # metres along it, millimetres across
+    err = np.asarray(rec.target_from_source)[:3, 3] - (invert(true[0]) @ true[1])[:3, 3]
+    assert abs(err[1]) < 0.01 and abs(err[2]) < 0.01             # across it and in height: measured
+    reg = Registration(["a", "b"], prior, [1.5], Drift(0.0, 0.0, 0.05, 0.5), CFG)
+    rec.source_idx, rec.target_idx = 1, 0
+    reg.records[(1, 0)] = rec
+    reg.compose()
+    solution, connected = reg.final()
+    bound = solution.bound(1)
+    assert abs(bound["axis"][0]) > 0.99 and 0.08 < bound["position_m"] < 0.11   # 1.96 x 5 cm along x
+    v = verdict_of([rec], ["a", "b"], 2.0, connected, solution, tolerance=(0.03, 1.0))
+    assert not v["clean"] and v["not_registered"][0]["scan"] == "b"
+    assert "along (1.00, 0.00, 0.00)" in v["not_registered"][0]["why"] or \
+        "along (-1.00, 0.00, 0.00)" in v["not_registered"][0]["why"]
 
 
 def test_tiled_fusion_stitches_into_the_same_mesh_as_one_volume(room_capture, tmp_path):

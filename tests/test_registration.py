@@ -126,16 +126,17 @@ def test_verified_features_reject_a_planted_wrong_icp_result(tmp_path, monkeypat
     assert not rec.accepted and "verified features contradict" in rec.reason, rec.reason
 
 
-def _record(s, t, rel, accepted=True, consecutive=None):
+def _record(s, t, rel, accepted=True, consecutive=None, sigma_m=0.003, sigma_deg=0.05):
+    """A registered pair whose information states sigma (the pairs here are exact or planted wrong)."""
     r = PairRecord(s, t, f"scan_{s:03d}", f"scan_{t:03d}", consecutive if consecutive is not None else s - t == 1,
                    1.5, True)
     r.target_from_source = rel.tolist()
-    r.accepted = accepted
-    r.information = np.diag([1e4] * 3 + [1e4] * 3).tolist()
+    r.accepted = True if accepted else False
+    r.information = np.diag([1 / np.radians(sigma_deg) ** 2] * 3 + [1 / sigma_m ** 2] * 3).tolist()
     return r
 
 
-def test_the_cycle_check_drops_the_pair_that_disagrees_and_the_verdict_says_so():
+def test_the_factor_graph_rejects_the_pair_that_disagrees_and_the_verdict_says_so():
     true = [level_pose(1.5 * k, 0.3 * k, 1.5, 0.1 * k) for k in range(4)]
     rel = lambda s, t: invert(true[t]) @ true[s]               # noqa: E731
     off = pose_matrix(np.eye(3), [0.3, 0.0, 0.0])
@@ -144,82 +145,75 @@ def test_the_cycle_check_drops_the_pair_that_disagrees_and_the_verdict_says_so()
               _record(3, 0, rel(3, 0)), _record(2, 0, rel(2, 0) @ off)):
         reg.records[(r.source_idx, r.target_idx)] = r
     reg.compose()
-    poses, connected = reg.final()
+    solution, connected = reg.final()
     bad = reg.records[(2, 0)]
-    assert bad.pruned and "cycles disagree" in bad.reason and bad.residual_m > 0.1
+    assert bad.pruned and "factor graph (GNC" in bad.reason and bad.residual_m > 0.1
     assert all(not r.pruned for k, r in reg.records.items() if k != (2, 0))
     assert connected == [0, 1, 2, 3]
-    assert max(np.linalg.norm((invert(true[k]) @ poses[k])[:3, 3]) for k in range(4)) < 1e-3
-    v = verdict_of(list(reg.records.values()), reg.ids, 2.0, connected, poses)
-    assert v["dropped_by_pose_graph"][0]["source"] == "scan_002" and v["dropped_by_pose_graph"][0]["residual_m"] > 0.1
+    assert max(np.linalg.norm((invert(true[k]) @ solution.poses[k])[:3, 3]) for k in range(4)) < 1e-3
+    v = verdict_of(list(reg.records.values()), reg.ids, 2.0, connected, solution)
+    assert v["rejected_by_factor_graph"][0]["source"] == "scan_002"
+    assert v["rejected_by_factor_graph"][0]["residual_m"] > 0.1
+    assert v["clean"] and v["n_registered"] == 4
 
 
-def test_of_two_pairs_in_series_whose_cycle_disagrees_the_one_with_less_overlap_goes():
-    # scans 0-4 tied by a ladder of good pairs; scan 5 by two pairs only, one of them 5 cm wrong and
-    # claiming three times the information: the graph puts most of the error on the right pair (3.75 cm,
-    # over the 3 cm limit), and cycles cannot tell two pairs in series apart (their normalised residuals
-    # are equal): the one with less overlap goes, whichever the test names
-    true = [level_pose(1.5 * k, 0.4 * (k % 2), 1.5, 0.1 * k) for k in range(6)]
+def test_a_wrong_pair_on_a_bridge_is_caught_by_the_odometry():
+    """Scans 0-2 and 3-5 are two ladders of pairs; only one pair, 30 cm wrong, joins them (a bridge: no
+    cycle of pairs checks it). The odometry between scans 2 and 3 (sigma 2 cm per axis) disagrees with
+    it, so GNC rejects it, and the two halves are then held together by the odometry alone: scans 3-5
+    are connected to nothing, and are not called registered."""
+    true = [level_pose(1.5 * k, 0.2 * (k % 2), 1.5, 0.1 * k) for k in range(6)]
     rel = lambda s, t: invert(true[t]) @ true[s]               # noqa: E731
-    off = pose_matrix(np.eye(3), [0.05, 0.0, 0.0])
-    reg = Registration([f"scan_{k:03d}" for k in range(6)], true, [1.5] * 5, Drift(0.02, 0.3), CFG)
-    good = [_record(s, t, rel(s, t)) for s, t in ((1, 0), (2, 1), (3, 2), (4, 3), (2, 0), (3, 1), (4, 2))]
-    strong, weak = _record(5, 4, rel(5, 4)), _record(5, 3, rel(5, 3) @ off)
-    for r in good:
-        r.overlap = 0.7
-    strong.overlap, weak.overlap = 0.8, 0.35
-    weak.information = (3 * np.asarray(weak.information)).tolist()
-    for r in good + [strong, weak]:
+    reg = Registration([f"scan_{k:03d}" for k in range(6)], true, [1.0] * 5, Drift(0.02, 0.3), CFG)
+    pairs = [_record(s, t, rel(s, t)) for s, t in ((1, 0), (2, 1), (2, 0), (4, 3), (5, 4), (5, 3))]
+    bridge = _record(3, 2, rel(3, 2) @ pose_matrix(np.eye(3), [0.0, 0.3, 0.0]))
+    for r in pairs + [bridge]:
         reg.records[(r.source_idx, r.target_idx)] = r
     reg.compose()
-    poses, connected = reg.final()
-    assert weak.pruned and "dropped by the pose graph" in weak.reason, weak.reason
-    assert not strong.pruned and not any(r.pruned for r in good)
-    assert connected == list(range(6))
-    assert max(np.linalg.norm((invert(true[k]) @ poses[k])[:3, 3]) for k in range(6)) < 1e-3
+    solution, connected = reg.final()
+    assert bridge.pruned and not any(r.pruned for r in pairs), bridge.reason
+    assert connected == [0, 1, 2]
+    v = verdict_of(list(reg.records.values()), reg.ids, 2.0, connected, solution)
+    assert {a["scan"] for a in v["not_registered"]} == {"scan_003", "scan_004", "scan_005"}
+    assert not v["clean"]
 
 
-def test_a_wrong_pair_that_hides_in_its_cycles_is_found_with_its_pull_on_the_graph_taken_out():
-    # scan 3 of a ladder has four pairs; one is 4 cm wrong and claims five times the information, so it
-    # pulls scan 3 most of the way: its residual in the graph (0.7 cm) stays far under the 3 cm limit,
-    # and the right pairs beside it show more
-    true = [level_pose(1.5 * (k // 2), 1.2 * (k % 2), 1.5, 0.05 * k) for k in range(6)]
+def test_five_planted_outliers_in_a_loop_are_rejected():
+    rng = np.random.default_rng(3)
+    n = 24
+    true = [level_pose(4.0 * np.cos(2 * np.pi * k / n), 4.0 * np.sin(2 * np.pi * k / n), 1.5, 2 * np.pi * k / n)
+            for k in range(n)]
     rel = lambda s, t: invert(true[t]) @ true[s]               # noqa: E731
-    off = pose_matrix(np.eye(3), [0.0, 0.04, 0.0])
-    reg = Registration([f"scan_{k:03d}" for k in range(6)], true, [1.5] * 5, Drift(0.02, 0.3), CFG)
-    pairs = [(1, 0), (2, 0), (3, 1), (3, 2), (4, 2), (5, 3), (5, 4), (2, 1), (4, 3)]
-    recs = {p: _record(*p, rel(*p)) for p in pairs}
-    for r in recs.values():
-        r.overlap = 0.6
-    wrong = recs[(3, 2)]
-    wrong.target_from_source = (rel(3, 2) @ off).tolist()
-    wrong.information = (5 * np.asarray(wrong.information)).tolist()
-    for r in recs.values():
-        reg.records[(r.source_idx, r.target_idx)] = r
+    reg = Registration([f"scan_{k:03d}" for k in range(n)], true, [1.05] * (n - 1), Drift(0.02, 0.3), CFG)
+    keys = [(s, s - d) for s in range(1, n) for d in (1, 2) if s - d >= 0] + [(n - 1, 0), (n - 2, 0), (n - 1, 1)]
+    wrong = {keys[i] for i in rng.choice(len(keys), 5, replace=False)}
+    for key in keys:
+        t = rel(*key)
+        if key in wrong:
+            t = t @ pose_matrix(rot_z(rng.uniform(-0.2, 0.2)), [*rng.uniform(-0.3, 0.3, 2), 0.0])
+        reg.records[key] = _record(*key, t)
     reg.compose()
-    poses, connected = reg.final()
-    assert wrong.pruned and "pull on the graph taken out" in wrong.reason, wrong.reason
-    assert sum(r.pruned for r in recs.values()) == 1
-    assert max(np.linalg.norm((invert(true[k]) @ poses[k])[:3, 3]) for k in range(6)) < 1e-3
+    solution, connected = reg.final()
+    assert {k for k, r in reg.records.items() if r.pruned} == wrong
+    assert max(np.linalg.norm((invert(true[k]) @ solution.poses[k])[:3, 3]) for k in range(n)) < 0.01
 
 
-def test_a_dropped_loop_closure_that_was_a_scans_only_link_makes_the_verdict_say_so():
+def test_a_rejected_loop_closure_that_was_a_scans_only_link_makes_the_verdict_say_so():
     true = [level_pose(1.5 * k, 0.0, 1.5) for k in range(3)]
     rel = lambda s, t: invert(true[t]) @ true[s]               # noqa: E731
     reg = Registration(["scan_000", "scan_001", "scan_002"], true, [1.5] * 2, Drift(0.02, 0.3), CFG)
     failed = _record(2, 1, rel(2, 1), accepted=False)
     failed.reason = "overlap 0.10 < 0.3"
-    loop = _record(2, 0, rel(2, 0))
-    loop.pruned, loop.residual_m, loop.residual_deg = True, 0.2, 1.0
-    loop.reason = "dropped by the pose graph: its cycles disagree with the other pairs by 20.0 cm / 1.00 deg"
+    loop = _record(2, 0, rel(2, 0) @ pose_matrix(np.eye(3), [0.0, 0.5, 0.0]))
     for r in (_record(1, 0, rel(1, 0)), failed, loop):
         reg.records[(r.source_idx, r.target_idx)] = r
-    poses, connected = reg.final()
-    assert connected == [0, 1] and sorted(poses) == [0, 1]
-    v = verdict_of(list(reg.records.values()), reg.ids, 2.0, connected, poses)
+    solution, connected = reg.final()
+    assert loop.pruned and connected == [0, 1]
+    v = verdict_of(list(reg.records.values()), reg.ids, 2.0, connected, solution)
     assert not v["all_connected"] and v["not_connected"] == ["scan_002"]
-    assert "dropped by the pose graph" in v["registered_to_no_earlier_scan"][0]["why"]
+    assert "factor graph" in v["registered_to_no_earlier_scan"][0]["why"]
     assert not v["hop_rule_holds"]                             # the failed chain pair is a hop pair
+    assert [a["scan"] for a in v["not_registered"]] == ["scan_002"]
 
 
 def corridor_of_identical_rooms(n_rooms: int = 6, room_m: float = 2.4, res: float = 0.05) -> GridMap:
