@@ -34,7 +34,7 @@ def test_tiny_run_reports_known_truth(perfect_run):
     assert rep["mesh_quality"]["accuracy_median_m"] < 0.01
     assert rep["mesh_statistics"]["triangles"] > 1000
     page = (run / formats.RUN_REPORT / formats.REPORT_HTML).read_text()
-    assert "data:image/png;base64," in page and "F-score" in page and "All scans connected" in page
+    assert "data:image/png;base64," in page and "F-score" in page and "The verdict is clean" in page
 
 
 def test_rerun_skips_finished_stages(perfect_run):

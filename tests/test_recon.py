@@ -156,7 +156,7 @@ def test_recon_cli(room_capture, tmp_path, capsys):
     folder, _ = room_capture
     assert main(["recon", str(folder), "-o", str(tmp_path / "r"), "--no-visual", "--voxel", "0.04"]) == 0
     out = capsys.readouterr().out
-    assert "all scans connected" in out and "hop rule holds" in out
+    assert "verdict      clean" in out and "hop rule holds" in out
     assert main(["recon", str(folder), "-o", str(tmp_path / "r"), "--no-visual"]) == 2   # no overwrite
     assert main(["recon", str(tmp_path / "nothing"), "-o", str(tmp_path / "r2")]) == 2
 
@@ -196,6 +196,11 @@ def test_a_blank_corridor_pair_measures_nothing_along_its_axis_and_the_bound_say
     assert not v["clean"] and v["not_registered"][0]["scan"] == "b"
     assert "along (1.00, 0.00, 0.00)" in v["not_registered"][0]["why"] or \
         "along (-1.00, 0.00, 0.00)" in v["not_registered"][0]["why"]
+    # the command says so too: the verdict is not clean, exit code 4 (the import's default prior sigma)
+    from scanbot.cli import main
+    assert main(["recon", str(folder), "-o", str(tmp_path / "rec"), "--no-visual", "-q"]) == 4
+    doc = json.loads((tmp_path / "rec" / "registration.json").read_text())
+    assert not doc["verdict"]["clean"] and doc["verdict"]["not_registered"][0]["scan"] == "scan_001"
 
 
 def test_tiled_fusion_stitches_into_the_same_mesh_as_one_volume(room_capture, tmp_path):

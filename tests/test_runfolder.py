@@ -194,12 +194,15 @@ def test_a_site_takes_every_setting_by_field_name(tmp_path):
 
 def test_exit_codes_mean_one_thing():
     clean = {"plan": {"coverage": 0.995, "coverage_target": 0.99},
-             "registration": {"verdict": {"all_connected": True, "hop_rule_holds": True}}}
+             "registration": {"verdict": {"clean": True, "all_connected": True, "hop_rule_holds": True}}}
     assert exit_code_of(clean) == Exit.OK
     low = {**clean, "plan": {"coverage": 0.95, "coverage_target": 0.99}}
     assert exit_code_of(low) == Exit.COVERAGE
-    broken = {**low, "registration": {"verdict": {"all_connected": True, "hop_rule_holds": False}}}
+    broken = {**low, "registration": {"verdict": {"clean": False, "all_connected": True, "hop_rule_holds": False}}}
     assert exit_code_of(broken) == Exit.REGISTRATION
+    vague = {**clean, "registration": {"verdict": {"clean": False, "all_connected": True, "hop_rule_holds": True,
+                                                   "all_registered": False}}}
+    assert exit_code_of(vague) == Exit.REGISTRATION             # a scan known only to +-X cm is not registered
     assert worst([Exit.OK, Exit.COVERAGE, Exit.REGISTRATION]) == Exit.REGISTRATION
     assert worst([Exit.COVERAGE, Exit.FAILED]) == Exit.FAILED and worst([]) == Exit.OK
 

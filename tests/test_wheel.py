@@ -41,6 +41,20 @@ def test_the_wheel_installs_and_runs_the_tiny_demo(tmp_path):
     # a finished run: its exit code says what it met (0, or 3 / 4 when the tiny preset misses a target)
     assert r.returncode in (Exit.OK, Exit.COVERAGE, Exit.REGISTRATION), r.stderr[-2000:]
     rep = json.loads((work / "demo" / "report" / "report.json").read_text())
+    # the verdict is true: every scan it calls registered is within 2x its stated 95 % bound of the truth,
+    # every scan further off than the tolerance is named, and the exit code is 4 exactly when it is not clean
+    v = json.loads((work / "demo" / "recon" / "registration.json").read_text())["verdict"]
+    truth = {s["id"]: s["world_from_cam_true"] for s in
+             json.loads((work / "demo" / "captures" / "capture.json").read_text())["scans"]}
+    poses = {s["id"]: s["world_from_cam"] for s in json.loads((work / "demo" / "recon" / "poses.json").read_text())["scans"]}
+    named = {a["scan"] for a in v["not_registered"]}
+    for e in v["scans"]:
+        err = sum((poses[e["id"]][i][3] - truth[e["id"]][i][3]) ** 2 for i in range(3)) ** 0.5
+        if e["registered"]:
+            assert err <= max(2 * e["bound_m"], 0.001), (e, err)
+        if err > v["tolerance_m"]:
+            assert e["id"] in named, (e, err)
+    assert (r.returncode == Exit.REGISTRATION) == (not v["clean"]), r.returncode
     assert rep["plan"]["n_viewpoints"] > 10 and (work / "demo" / "report" / "report.html").is_file()
     cfg = json.loads((work / "demo" / "config.json").read_text())
     assert cfg["map"].startswith(str(site)) and cfg["preset"] == "tiny"

@@ -13,7 +13,8 @@ from scanbot.errors import ConfigError
 class ReconConfig:
     FLAGS: ClassVar[dict] = {"tsdf_voxel_m": "voxel", "tsdf_trunc_m": "trunc", "tile_m": "tile",
                              "min_overlap": "min-overlap", "pair_radius_m": "pair-radius", "max_hop_m": "max-hop",
-                             "visual_check": "visual", "max_range_m": "cloud-max-range"}
+                             "visual_check": "visual", "max_range_m": "cloud-max-range",
+                             "prior_sigma_m": "prior-sigma", "tolerance_m": "tolerance"}
     """Command-line spelling of the fields (scanbot/options.py); the rest are the field names with dashes."""
     CHOICES: ClassVar[dict] = {"priors": ("capture", "visual")}
 
@@ -34,8 +35,8 @@ class ReconConfig:
     seen from the same side by both scans moves with itself, while the two faces of a thin wall,
     seen from opposite sides, move 2 x this further apart and can no longer be matched."""
     degenerate_ratio: float = 0.1
-    """A translation whose information is below this share of the strongest is counted as degenerate (a
-    corridor's axis; reported, the factor graph weighs it by its information)."""
+    """A translation whose point-to-plane information is below this share of the strongest is one the
+    surfaces do not measure (a corridor's axis): the pair's information leaves it out (Zhang et al. 2016)."""
     icp_effective_points: float = 50.0
     """The pair information counts this many independent point-to-plane matches over the pair's noise
     variance (register.pair_information; measured on real pairs: docs/formats.md, "Registration
@@ -68,9 +69,10 @@ class ReconConfig:
     """The least gate: a result further than this from its start is rejected. The gate of a pair grows
     by 3 sigma of the start's uncertainty (prior drift over the legs no registered pair spans)."""
     prior_sigma_m: float = 0.3
+    """Sigma (per axis, metres) of the priors' motion from one scan to the next when capture.json states no
+    drift model (imported scans: poses from a floor plan, a tape or another tool)."""
     prior_sigma_deg: float = 8.0
-    """Sigma (per axis) of the priors' motion from one scan to the next when capture.json states no drift
-    model (imported scans: poses from a floor plan, a tape or another tool; ``--prior-sigma M,DEG``)."""
+    """The same for rotation (degrees)."""
     registered_sigma_m: float = 0.01
     registered_sigma_deg: float = 0.2
     """The uncertainty a registered pair leaves in the composed poses, for the gates of later pairs."""
@@ -78,9 +80,10 @@ class ReconConfig:
     """A pair factor is an inlier of the factor graph while its chi-square is under this quantile of the
     chi-square distribution of 6 degrees of freedom (GNC with a truncated least squares loss)."""
     tolerance_m: float = 0.03
+    """A scan is registered when the 95 % bound of its position (relative to scan 0 and to each hop
+    neighbour, along the worst direction) is within this (metres) ..."""
     tolerance_deg: float = 1.0
-    """A scan is registered when the 95 % bounds of its marginal (relative to scan 0 and to each hop
-    neighbour) are within these (``--tolerance M,DEG``)."""
+    """... and the 95 % bound of its rotation within this (degrees)."""
     loop_rounds: int = 3
     """Loop-closure rounds after the chain: each picks and starts its pairs from the composed poses."""
     pair_radius_m: float | None = None

@@ -103,10 +103,20 @@ def bound_of_covariance(cov: np.ndarray, world_from_frame: np.ndarray) -> dict:
             "rotation_deg": float(np.degrees(Z95 * np.sqrt(max(er[-1], 0.0))))}
 
 
+ODOMETRY_FLOOR_M = 1e-3
+ODOMETRY_FLOOR_DEG = 1e-2
+"""The least sigma of an odometry factor (priors without drift, as a perfect render's, would otherwise make
+the system too stiff to solve beside the pairs)."""
+
+UNCONSTRAINED_SIGMA = (np.pi, 1e3)
+"""Where the marginals find a scan that no factor holds (rad, m): it gets this weak prior, and its bounds
+say it is not known."""
+
+
 def odometry_noise(o: Odometry):
     import gtsam
-    return gtsam.noiseModel.Diagonal.Sigmas(np.array([np.radians(max(o.sigma_deg, 1e-4))] * 3
-                                                     + [max(o.sigma_m, 1e-6)] * 3))
+    return gtsam.noiseModel.Diagonal.Sigmas(np.array([np.radians(max(o.sigma_deg, ODOMETRY_FLOOR_DEG))] * 3
+                                                     + [max(o.sigma_m, ODOMETRY_FLOOR_M)] * 3))
 
 
 def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: list[Odometry],
@@ -114,7 +124,7 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
     """Optimise ``nodes`` from ``init`` over the accepted pair records between them (``information``: 6 x 6,
     GTSAM order, source frame), the odometry factors and the gravity factors (node -> (up in its camera
     frame, sigma deg)); GNC-TLS rejects the pair factors its chi-square test rejects (``record.pruned``,
-    the reason says by how much). Returns the poses and, with ``marginals``, their covariances."""
+    the reason says by how much; every accepted pair is judged again, whatever an earlier solve said). Returns the poses and, with ``marginals``, their covariances."""
     import gtsam
 
     inside = set(nodes)
@@ -136,7 +146,11 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
         graph.add(gtsam.AttitudeFactorPose3(key(n), up, gtsam.noiseModel.Isotropic.Sigma(2, np.radians(sigma_deg)),
                                             gtsam.Unit3(np.asarray(up_cam, dtype=float))))
     known = list(range(graph.size()))
-    live = [r for r in pairs if r.accepted and not r.pruned and r.source_idx in inside and r.target_idx in inside]
+    # every accepted pair is judged again at every solve: a pair GNC rejected in a sparse early graph may
+    # agree with the larger one
+    live = [r for r in pairs if r.accepted and r.source_idx in inside and r.target_idx in inside]
+    for r in live:
+        r.pruned, r.reason = False, ""
     first_pair = graph.size()
     for r in live:
         info = np.asarray(r.information, dtype=float) + FLOOR_VARIANCE * np.eye(6)
@@ -145,20 +159,8 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
                                            gtsam.noiseModel.Gaussian.Information(0.5 * (info + info.T))))
     threshold = 0.5 * _chi2_quantile(inlier_probability, 6)
     if live and len(nodes) > 1:
-        params = gtsam.GncLMParams()
-        params.setLossType(gtsam.GncLossType.TLS)
-        params.setKnownInliers(known)
-        # warm-started, each step of GNC's schedule needs a few LM iterations, not a converged solve, and
-        # the control parameter may grow by 2 a step instead of 1.4: on the 1,000-scan benchmark graph the
-        # same outliers go, in a third of the time (benchmarks/graph_bench.py)
-        base = params.baseOptimizerParams
-        base.setMaxIterations(GNC_INNER_ITERATIONS)
-        params.baseOptimizerParams = base
-        params.setLambdaStep(GNC_MU_STEP)
-        opt = gtsam.GncLMOptimizer(graph, values, params)
-        opt.setInlierCostThresholdsAtProbability(inlier_probability)
-        result = opt.optimize()
-        weights = np.asarray(opt.getWeights())
+        result, inlier = _tls_local_search(graph, first_pair, values, threshold, inlier_probability)
+        weights = inlier.astype(float)
     else:
         result = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize() if len(nodes) > 1 else values
         weights = np.ones(graph.size())
@@ -180,8 +182,6 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
                             f"{2.0 * threshold:.1f} of 6 degrees of freedom")
                 continue
         inliers.add(f)
-    if weights[first_pair:].min(initial=1.0) < 0.5:  # the inliers alone, from GNC's answer
-        result = gtsam.LevenbergMarquardtOptimizer(inliers, result).optimize()
     solution.poses = {n: result.atPose3(key(n)).matrix() for n in nodes}
     for r in live:
         if not r.pruned:
@@ -191,10 +191,93 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
                       "odometry_factors": sum(1 for o in odometry if o.source_idx in inside and o.target_idx in inside),
                       "gravity_factors": len(gravity), "chi2_limit": round(2.0 * threshold, 3)}
     if marginals:
-        m = gtsam.Marginals(inliers, result)
+        try:
+            m = gtsam.Marginals(inliers, result)
+        except RuntimeError:  # an indeterminate system: a scan that nothing holds
+            weak = gtsam.noiseModel.Diagonal.Sigmas(np.array([UNCONSTRAINED_SIGMA[0]] * 3 + [UNCONSTRAINED_SIGMA[1]] * 3))
+            for n in nodes:
+                inliers.add(gtsam.PriorFactorPose3(key(n), result.atPose3(key(n)), weak))
+            m = gtsam.Marginals(inliers, result)
         solution.marginals = m
         solution.covariance = {n: np.asarray(m.marginalCovariance(key(n))) for n in nodes}
     return solution
+
+
+LOCAL_SEARCH_CANDIDATES = 2
+LOCAL_SEARCH_PASSES = 3
+
+
+def _trimmed(graph, first_pair: int, result, forced: set[int], threshold: float, rounds: int = 10):
+    """Truncated least squares refined from ``result``: the pair factors under the threshold (and the
+    ``forced`` ones) are inliers, LM over them, again until the inlier set stays. Returns the result,
+    the inlier mask over all factors and the TLS cost (known factors' error plus each pair's error,
+    truncated at the threshold)."""
+    import gtsam
+
+    n = graph.size()
+    inlier = None
+    for _ in range(rounds):
+        err = np.array([graph.at(k).error(result) for k in range(n)])
+        now = np.ones(n, bool)
+        now[first_pair:] = err[first_pair:] < threshold
+        for k in forced:
+            now[k] = True
+        if inlier is not None and (now == inlier).all():
+            break
+        inlier = now
+        sub = gtsam.NonlinearFactorGraph()
+        for k in np.flatnonzero(inlier):
+            sub.add(graph.at(int(k)))
+        result = gtsam.LevenbergMarquardtOptimizer(sub, result).optimize()
+    err = np.array([graph.at(k).error(result) for k in range(n)])
+    inlier = np.ones(n, bool)
+    inlier[first_pair:] = err[first_pair:] < threshold
+    return result, inlier, float(err[:first_pair].sum() + np.minimum(err[first_pair:], threshold).sum())
+
+
+def _gnc(graph, values, known: list[int], inlier_probability: float):
+    """GNC with a truncated least squares loss (module docstring); returns the result and the weights."""
+    import gtsam
+
+    params = gtsam.GncLMParams()
+    params.setLossType(gtsam.GncLossType.TLS)
+    params.setKnownInliers(known)
+    # warm-started, each step of GNC's schedule needs a few LM iterations, not a converged solve, and
+    # the control parameter may grow by 2 a step instead of 1.4: on the 1,000-scan benchmark graph the
+    # same outliers go, in a third of the time (benchmarks/graph_bench.py)
+    base = params.baseOptimizerParams
+    base.setMaxIterations(GNC_INNER_ITERATIONS)
+    params.baseOptimizerParams = base
+    params.setLambdaStep(GNC_MU_STEP)
+    opt = gtsam.GncLMOptimizer(graph, values, params)
+    opt.setInlierCostThresholdsAtProbability(inlier_probability)
+    result = opt.optimize()
+    return result, np.asarray(opt.getWeights()) >= 0.5
+
+
+def _tls_local_search(graph, first_pair: int, values, threshold: float, inlier_probability: float):
+    """GNC, then a local search on the same truncated least squares cost. GNC finds a good optimum, not
+    always the best: pairs that are wrong in the same way (ICP matched the two faces of one wall in two
+    pairs of one scan) can outvote fewer, weaker right pairs in its convex first steps. So each of the
+    ``LOCAL_SEARCH_CANDIDATES`` rejected pairs nearest to the threshold is made a known inlier and GNC run
+    again; a result of lower cost is kept (up to ``LOCAL_SEARCH_PASSES`` times). Returns the result and
+    the inlier mask over all factors."""
+    known = list(range(first_pair))
+    result, _ = _gnc(graph, values, known, inlier_probability)
+    best = _trimmed(graph, first_pair, result, set(), threshold)
+    for _ in range(LOCAL_SEARCH_PASSES):
+        err = np.array([graph.at(k).error(best[0]) for k in range(first_pair, graph.size())])
+        rejected = [first_pair + int(k) for k in np.argsort(err, kind="stable") if not best[1][first_pair + int(k)]]
+        moved = False
+        for k in rejected[:LOCAL_SEARCH_CANDIDATES]:
+            trial, _ = _gnc(graph, best[0], known + [k], inlier_probability)
+            trial = _trimmed(graph, first_pair, trial, set(), threshold)
+            if trial[2] < best[2] - 1e-6:
+                best, moved = trial, True
+                break
+        if not moved:
+            break
+    return best[0], best[1]
 
 
 def residual(r, poses: dict[int, np.ndarray]) -> tuple[float, float]:

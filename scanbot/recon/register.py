@@ -52,7 +52,7 @@ class PairRecord:
     """Disagreement with the final pose graph (accepted pairs)."""
     degenerate_directions: int = 0
     """Translations the pair's information holds only weakly (a corridor's axis): the factor graph takes
-    them from the other factors (``degenerate_directions``)."""
+    them from the other factors (``pair_information``)."""
     weakest_sigma_m: float | None = None
     """1 sigma of the pair's translation along its weakest direction, from its information alone."""
     noise_scale: float = 1.0
@@ -75,26 +75,48 @@ def adjoint(t: np.ndarray) -> np.ndarray:
     return np.block([[r, np.zeros((3, 3))], [skew @ r, r]])
 
 
-def pair_information(source: dict, target: dict, target_tree, t: np.ndarray, max_dist_m: float, sigma_m: float,
-                     effective_points: float) -> np.ndarray:
-    """The information (6 x 6, GTSAM order, the pair factor's residual in the source frame) of a point-to-plane
-    alignment: the Hessian of the residuals n . (q - q_target) over the matched points, per match, times
-    ``effective_points`` over the pair's noise variance. Its shape is what the surfaces measure (a
-    corridor's walls nothing along its axis); its scale counts ``effective_points`` independent matches
-    (the matches of one pair share their errors: calibration, depth quantisation, the surfaces' shape), not
-    every point, measured on real pairs (docs/formats.md, "Registration thresholds")."""
+def point_to_plane_hessian(source: dict, target: dict, target_tree, t: np.ndarray,
+                           max_dist_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The point-to-plane Hessian per match (6 x 6, target frame, rotation then translation) of the source
+    points moved by ``t`` against the target's planes: J = [q x n, n] per match within ``max_dist_m``; and
+    its weak translations, (3, k) unit columns in the target frame (below ``degenerate_ratio`` of the
+    strongest: see ``weak_translations``). None when fewer than 6 points match."""
     from scanbot.geometry import transform_points
 
     q = transform_points(t, source["points"].astype(np.float64))
     d, i = target_tree.query(q, distance_upper_bound=max_dist_m)
     ok = np.isfinite(d)
     if ok.sum() < 6:
-        return np.eye(6) * 1e-8
+        return None
     q, n = q[ok], target["normals"][i[ok]].astype(np.float64)
     jac = np.hstack([np.cross(q, n), n])                 # d residual / d (rotation, translation), target frame
-    info_target = jac.T @ jac / len(jac) * effective_points / max(sigma_m, 0.005) ** 2
+    return jac.T @ jac / len(jac)
+
+
+def weak_translations(hessian: np.ndarray, ratio: float) -> np.ndarray:
+    """Translations (3, k unit columns, the Hessian's frame) whose information is below ``ratio`` of the
+    strongest: the ones the surfaces do not measure (a corridor's axis; Zhang et al. 2016). What the
+    Hessian holds there is the noise of the estimated normals, not the surfaces."""
+    ev, vec = np.linalg.eigh(0.5 * (hessian[3:, 3:] + hessian[3:, 3:].T))
+    return vec[:, ev < ratio * ev.max()]
+
+
+def pair_information(hessian: np.ndarray | None, t: np.ndarray, sigma_m: float, effective_points: float,
+                     ratio: float) -> tuple[np.ndarray, int]:
+    """The information (6 x 6, GTSAM order, the pair factor's residual in the source frame) of a point-to-plane
+    alignment: the Hessian per match times ``effective_points`` over the pair's noise variance, its weak
+    translations taken out. Its shape is what the surfaces measure (a corridor's walls nothing along its
+    axis); its scale counts ``effective_points`` independent matches (the matches of one pair share their
+    errors: calibration, depth quantisation, the surfaces' shape), not every point (docs/formats.md,
+    "Registration thresholds"). Returns the information and the number of weak translations."""
+    if hessian is None:
+        return np.zeros((6, 6)), 3
+    weak = weak_translations(hessian, ratio)
+    keep = np.eye(6)
+    keep[3:, 3:] -= weak @ weak.T
     ad = adjoint(t)                                      # xi_target = Ad(t) xi_source
-    return ad.T @ info_target @ ad
+    info_target = keep @ hessian @ keep * effective_points / max(sigma_m, 0.005) ** 2
+    return ad.T @ info_target @ ad, int(weak.shape[1])
 
 
 def feature_information(points_source: np.ndarray, t: np.ndarray, sigma_m: float) -> np.ndarray:
@@ -192,11 +214,13 @@ def overlap_measures(source: dict, target: dict, trees: Trees, t: np.ndarray, ta
     return overlap, fitness, rmse
 
 
-def degenerate_directions(info: np.ndarray, ratio: float) -> int:
-    """How many translations a pair's information holds less than ``ratio`` of its strongest (a
-    corridor's axis: its walls slide on each other)."""
-    ev = np.linalg.eigvalsh(0.5 * (info[3:, 3:] + info[3:, 3:].T))
-    return int((ev < ratio * ev.max()).sum())
+def along_start(t: np.ndarray, start: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """``t`` (target_from_source) with its translation along ``axes`` (unit rows, target frame) put back
+    where ``start`` had it, for the rotation of ``t``."""
+    out = t.copy()
+    step = t[:3, 3] - (t[:3, :3] @ np.linalg.inv(start[:3, :3]) @ start[:3, 3])   # translation moved since start
+    out[:3, 3] -= axes.T @ (axes @ step)
+    return out
 
 
 def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, gates: PairGates,
@@ -280,6 +304,90 @@ def _legacy(cloud: dict):
     return pc
 
 
+class Pair:
+    """Two prepared clouds (camera frames) made ready to register: samples, trees, tensor clouds, the
+    pair's gates and its verified feature matches. ``icp(start)`` refines a start, ``measure(t, start)``
+    gives the statistics the gates judge (``judge``); benchmarks/gate_bench.py measures the same on real
+    pairs."""
+
+    def __init__(self, source: dict, target: dict, config: ReconConfig, step_m: float = 0.001,
+                 features: tuple[dict, dict] | None = None, seed: int = 0):
+        from scanbot.recon import visual
+
+        self.source, self.target, self.config = source, target, config
+        self.gates = pair_gates(source, target, config, step_m)
+        self.rng = np.random.default_rng(seed)
+        self.trees = Trees(source, target)
+        self.thin = _thinned(source, config.icp_max_points, self.rng)   # ICP moves a sample of the source
+        self.thin_t = _thinned(target, config.icp_max_points, self.rng)  # overlap and RMSE are measured on samples
+        self.src_icp, self.tgt = to_tensor_cloud(self.thin), to_tensor_cloud(target)
+        self.src_off = to_tensor_cloud(self.thin, config.normal_offset_m)
+        self.tgt_off = to_tensor_cloud(target, config.normal_offset_m)
+        self.pa = self.pb = np.zeros((0, 3))
+        self.t_feat, self.n_feat, self.has_features = None, 0, features is not None
+        if features is not None:
+            self.pa, self.pb = visual.lifted_matches(*(visual.strongest(f, config.visual_pair_features)
+                                                       for f in features))
+            self.t_feat, inl = visual.feature_fit(self.pa, self.pb, self.gates.feature_tol_m, self.rng)
+            self.n_feat = int(inl.sum()) if self.t_feat is not None else 0
+        self.feature_vote = self.t_feat is not None and self.n_feat >= config.visual_min_matches
+
+    def hessian(self, t: np.ndarray) -> np.ndarray | None:
+        return point_to_plane_hessian(self.thin, self.target, self.trees.target, t, self.gates.icp_max_distances_m[-1])
+
+    def icp(self, start: np.ndarray) -> np.ndarray:
+        """ICP from ``start``; along the translations the surfaces do not measure the result keeps the
+        start's (degeneracy-aware ICP's solution remapping, Zhang et al. 2016): sliding there would carry
+        the pair into another basin, and its information says nothing there either."""
+        t = _icp(self.src_icp, self.tgt, self.src_off, self.tgt_off, start, self.config, self.gates)
+        h = self.hessian(t)
+        if h is None:
+            return t
+        weak = weak_translations(h, self.config.degenerate_ratio)
+        return along_start(t, start, weak.T) if weak.shape[1] else t
+
+    def explained(self, t: np.ndarray) -> np.ndarray:
+        from scanbot.recon import visual
+        return visual.agreement(t, self.pa, self.pb, self.gates.feature_tol_m)
+
+    def measure(self, t: np.ndarray, start: np.ndarray) -> dict:
+        """overlap, fitness, rmse (m), free_space (agreement share), dm / dd (from ``start``), explained."""
+        ov, fit, rmse = overlap_measures(self.thin, self.thin_t, self.trees, t, self.gates.tau_m)
+        fs, _ = free_space_both(self.source, self.target, t, self.gates.tau_m)
+        dm, dd = _deviation(t, start)
+        return dict(overlap=ov, fitness=fit, rmse=rmse, dm=dm, dd=dd, free_space=fs,
+                    explained=int(self.explained(t).sum()))
+
+    def judge(self, t: np.ndarray, m: dict, gate: tuple[float, float] | None) -> str:
+        """Why the result ``t`` (measured ``m``) fails the gates, or "" when it passes."""
+        config, gates = self.config, self.gates
+        if gate is not None and (m["dm"] > gate[0] or m["dd"] > gate[1]):
+            return f"{m['dm']:.2f} m / {m['dd']:.1f} deg from its start (gate {gate[0]:.2f} m / {gate[1]:.1f} deg)"
+        if m["overlap"] < config.min_overlap:
+            return f"overlap {m['overlap']:.2f} < {config.min_overlap:g}"
+        if m["rmse"] > gates.max_rmse_m:
+            return f"inlier RMSE {100 * m['rmse']:.1f} cm > {100 * gates.max_rmse_m:.1f} cm"
+        if m["free_space"] < config.min_free_space:
+            return (f"free-space test: {100 * (1 - m['free_space']):.0f} % of the matched points lie in space the "
+                    f"other scan saw through (limit {100 * (1 - config.min_free_space):.0f} %)")
+        if self.feature_vote and m["explained"] < config.visual_min_share * self.n_feat:
+            e = invert(self.t_feat) @ t
+            return (f"verified features contradict it: it explains {m['explained']} of the {self.n_feat} "
+                    f"matches that agree on one motion, {np.linalg.norm(e[:3, 3]):.2f} m / "
+                    f"{rotation_angle_deg(e[:3, :3]):.1f} deg away")
+        return ""
+
+    def information(self, t: np.ndarray) -> tuple[np.ndarray, int]:
+        """The pair factor's information at ``t`` (the point-to-plane Hessian's, plus the verified matches'
+        that ``t`` explains) and how many translations the surfaces left unmeasured."""
+        gates = self.gates
+        info, weak = pair_information(self.hessian(t), t, gates.sigma_m, self.config.icp_effective_points,
+                                      self.config.degenerate_ratio)
+        if self.feature_vote:
+            info = info + feature_information(self.pa[self.explained(t)], t, gates.feature_tol_m)
+        return info, weak
+
+
 def register_pair(source: dict, target: dict, init: np.ndarray, record: PairRecord, config: ReconConfig,
                   seed: int = 0, fallback: bool = True, gate: tuple[float, float] | None = None,
                   trust_init: bool = True, features: tuple[dict, dict] | None = None,
@@ -288,11 +396,10 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
     ``init`` (target_from_source). The result must lie within ``gate`` (metres, degrees; default the
     config's floor) of the start unless ``trust_init`` is False; it is judged by overlap, RMSE, the
     free-space test and, with ``features`` (the two scans' lifted SIFT features), by the verified
-    matches. When the start fails and ``fallback``, the pair is retried from the features' motion and
-    from FPFH + RANSAC."""
+    matches. Its starts, in order: the verified features' motion where they vote (they measure what
+    blank or repeating geometry cannot, e.g. along a corridor), ``init``; then, when neither passes and
+    ``fallback``, FPFH + RANSAC. The first result that passes the gates is the pair's."""
     import open3d as o3d
-
-    from scanbot.recon import visual
 
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     t0 = time.perf_counter()
@@ -312,48 +419,10 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
         record.overlap = rough
         record.time_s = time.perf_counter() - t0
         return record
-    rng = np.random.default_rng(seed)
-    src, tgt = to_tensor_cloud(source), to_tensor_cloud(target)
-    trees = Trees(source, target)
-    thin = _thinned(source, config.icp_max_points, rng)   # ICP moves a sample of the source
-    thin_t = _thinned(target, config.icp_max_points, rng)  # overlap and RMSE are measured on samples
-    src_icp = to_tensor_cloud(thin)
-    src_off, tgt_off = to_tensor_cloud(thin, config.normal_offset_m), to_tensor_cloud(target, config.normal_offset_m)
-    pa = pb = np.zeros((0, 3))
-    t_feat, n_feat = None, 0
+    pair = Pair(source, target, config, step_m, features, seed)
     if features is not None:
-        pa, pb = visual.lifted_matches(*(visual.strongest(f, config.visual_pair_features) for f in features))
-        t_feat, inl = visual.feature_fit(pa, pb, gates.feature_tol_m, rng)
-        n_feat = int(inl.sum()) if t_feat is not None else 0
-        record.visual_matches = n_feat
-    feature_vote = t_feat is not None and n_feat >= config.visual_min_matches
-
-    def judge(t: np.ndarray) -> tuple[bool, str, dict]:
-        ov, fit, rmse = overlap_measures(thin, thin_t, trees, t, gates.tau_m)
-        fs, _ = free_space_both(source, target, t, gates.tau_m)
-        dm, dd = _deviation(t, init)
-        m = dict(overlap=ov, fitness=fit, rmse=rmse, dm=dm, dd=dd, free_space=fs,
-                 explained=int(visual.agreement(t, pa, pb, gates.feature_tol_m).sum()))
-        if gate is not None and (dm > gate[0] or dd > gate[1]):
-            return False, f"{dm:.2f} m / {dd:.1f} deg from its start (gate {gate[0]:.2f} m / {gate[1]:.1f} deg)", m
-        if ov < config.min_overlap:
-            return False, f"overlap {ov:.2f} < {config.min_overlap:g}", m
-        if rmse > gates.max_rmse_m:
-            return False, f"inlier RMSE {100 * rmse:.1f} cm > {100 * gates.max_rmse_m:.1f} cm", m
-        if fs < config.min_free_space:
-            return False, (f"free-space test: {100 * (1 - fs):.0f} % of the matched points lie in space the "
-                           f"other scan saw through (limit {100 * (1 - config.min_free_space):.0f} %)"), m
-        if feature_vote and m["explained"] < config.visual_min_share * n_feat:
-            e = invert(t_feat) @ t
-            return False, (f"verified features contradict it: it explains {m['explained']} of the {n_feat} "
-                           f"matches that agree on one motion, {np.linalg.norm(e[:3, 3]):.2f} m / "
-                           f"{rotation_angle_deg(e[:3, :3]):.1f} deg away"), m
-        return True, "", m
-
-    # the starts, in order: the verified features' motion where they vote (they measure what blank or
-    # repeating geometry cannot, e.g. along a corridor), the prior; then, when neither holds and
-    # ``fallback``, FPFH + RANSAC. The first result that passes the gates is the pair's.
-    starts = ([("features+icp", t_feat)] if feature_vote else []) + [("icp", init)]
+        record.visual_matches = pair.n_feat
+    starts = ([("features+icp", pair.t_feat)] if pair.feature_vote else []) + [("icp", init)]
     if fallback and config.global_fallback and trust_init:
         starts.append(("fpfh+icp", None))
     tried, ok, t, m, method = [], False, init, None, "icp"
@@ -362,11 +431,12 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
             start = _global(_legacy(source), _legacy(target), init, config, seed)
             if start is None:
                 continue
-        t2 = _icp(src_icp, tgt, src_off, tgt_off, start, config, gates)
-        ok2, why2, m2 = judge(t2)
-        if m is None or ok2:
+        t2 = pair.icp(start)
+        m2 = pair.measure(t2, init)
+        why2 = pair.judge(t2, m2, gate)
+        if m is None or not why2:
             t, m, method = t2, m2, name
-        if ok2:
+        if not why2:
             ok = True
             break
         tried.append((name, why2))
@@ -381,13 +451,8 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
     record.visual_explained = m["explained"] if features is not None else None
     record.accepted, record.reason, record.method = ok, why, method
     if ok:
-        info = pair_information(thin, target, trees.target, t, gates.icp_max_distances_m[-1], gates.sigma_m,
-                                config.icp_effective_points)
-        if feature_vote:  # the verified matches the result explains are a second measurement of the pair
-            explained = visual.agreement(t, pa, pb, gates.feature_tol_m)
-            info = info + feature_information(pa[explained], t, gates.feature_tol_m)
+        info, record.degenerate_directions = pair.information(t)
         record.information = info.tolist()
-        record.degenerate_directions = degenerate_directions(info, config.degenerate_ratio)
         record.weakest_sigma_m = float(np.sqrt(np.linalg.eigvalsh(np.linalg.inv(info + 1e-8 * np.eye(6))[3:, 3:])[-1]))
     record.time_s = time.perf_counter() - t0
     return record

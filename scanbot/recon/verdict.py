@@ -1,7 +1,8 @@
 """The registration verdict: a statement about uncertainty, from the final factor graph.
 
 * A scan is **registered** when kept pair factors join it to scan 0 and the 95 % bounds of its marginal,
-  relative to scan 0 and relative to each hop neighbour it keeps a pair with, are within the tolerance
+  relative to scan 0 and relative to each earlier hop neighbour it keeps a pair with (Eq. 5's
+  neighbours), are within the tolerance
   (``ReconConfig.tolerance_m`` / ``tolerance_deg``). A scan placed along some direction by the odometry
   alone is "registered to +-X cm along (axis)" and fails when X is over the tolerance.
 * The **hop rule holds** when every pair within the hop limit and in sight (in the final poses, and every
@@ -74,12 +75,11 @@ def verdict_of(records: list, ids: list[str], max_hop_m: float, connected: list[
 
     tol_m, tol_deg = tolerance
     seen = set(connected)
-    neighbour = {k: [] for k in range(n)}  # (other scan, bound) of each kept pair within the hop limit
+    neighbour = {k: [] for k in range(n)}  # (earlier scan, bound) of each kept pair within the hop limit
     for r in kept:
         if r.source_idx in poses and r.target_idx in poses and hop.within(distance(r), max_hop_m):
-            b = pair_bound(r, solution, tolerance)
-            neighbour[r.source_idx].append((r.target_idx, b))
-            neighbour[r.target_idx].append((r.source_idx, b))
+            later, earlier_scan = max(r.source_idx, r.target_idx), min(r.source_idx, r.target_idx)
+            neighbour[later].append((earlier_scan, pair_bound(r, solution, tolerance)))
     scans, not_registered = [], []
     for k in range(n):
         entry = {"id": ids[k], "connected": k in seen}

@@ -66,15 +66,23 @@ def _load(scan: RawScan):
         return exc
 
 
+def range_step_m(range_m: np.ndarray) -> float:
+    """The quantisation step of a range image: the median gap between its distinct positive values (a
+    Matterport Pro's 6.4 cm, a 16-bit millimetre image's 1 mm; 0 for fewer than three distinct values)."""
+    v = np.unique(range_m[range_m > 0])
+    return float(np.median(np.diff(v))) if len(v) >= 3 else 0.0
+
+
 def write_import(scans: list[RawScan], out: Path, source: dict, order_file: Path | None = None) -> tuple[Path, list[str]]:
     """Convert the scans that load, in ``ordered`` order; returns capture.json's path and the
-    ``file: reason`` of the rest. Scans are read and their images written in threads (decoding, resampling
+    ``file: reason`` of the rest. capture.json's ``depth.step_m`` is the range's measured quantisation
+    step (``range_step_m``, the median over the scans). Scans are read and their images written in threads (decoding, resampling
     and PNG encoding run outside the GIL), a few at a time; the checks and capture.json stay in order."""
     out = Path(out)
     scans = ordered(scans, order_file)
     (out / formats.RGB_DIR).mkdir(parents=True, exist_ok=True)
     (out / formats.DEPTH_DIR).mkdir(parents=True, exist_ok=True)
-    doc, skipped, size = None, [], None
+    doc, skipped, size, steps = None, [], None, []
     workers = os.cpu_count() or 1
     with ThreadPoolExecutor(max_workers=workers) as pool:
         for start in range(0, len(scans), 2 * workers):  # a bounded number of panoramas in memory
@@ -109,6 +117,7 @@ def write_import(scans: list[RawScan], out: Path, source: dict, order_file: Path
                     entry["depth"] = None
                     log.warning("scan %s has no depth: imported colour-only (recon cannot use it)", s.scan_id)
                 else:
+                    steps.append(range_step_m(depth))
                     writes.append(pool.submit(formats.write_depth_png, out / entry["depth"], depth))
                 doc["scans"].append(entry)
             for w in writes:
@@ -116,6 +125,8 @@ def write_import(scans: list[RawScan], out: Path, source: dict, order_file: Path
     if doc is None:
         raise ScanbotError("no scan could be imported: " + (skipped[0] if skipped else "the folder holds none"))
     doc["source"] = {**source, "skipped": skipped}
+    if steps:  # the range's own quantisation (recon's tolerances and smoothing grow with it)
+        doc["depth"]["step_m"] = round(max(float(np.median(steps)), formats.DEPTH_UNIT_M), 6)
     return formats.write_capture(out, doc), skipped
 
 
