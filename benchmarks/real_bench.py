@@ -15,13 +15,16 @@ skyboxes: 256 columns) and imported with ``scanbot capture import generic``; the
 nearest-neighbour walk from the first viewpoint (a surveyor's order).
 
 Cases (defaults of ``scanbot recon``, 2 workers):
-* ``priors 0.15 m / 5 deg``: every prior moved by a random 0.15 m in the plane and turned by 5 deg (seeded);
-* ``priors visual``: no priors at all (``--priors visual``).
+* ``generic``: the generic layout, every prior moved by a random 0.15 m in the plane and turned by 5 deg
+  (seeded);
+* ``matterport``: ``scanbot capture import matterport`` of the scan folder (colour from the skyboxes,
+  range from HA3D's depth band), the same priors;
+* ``visual``: the generic layout with no priors at all (``--priors visual``).
 
 Per case: scans, registered (the verdict), each scan's 95 % bound, ATE against Matterport's alignment
 (after a rigid fit and after a similarity fit), pairs kept / rejected with reasons, seconds.
 
-    .venv/bin/python benchmarks/real_bench.py [--case offset|visual|all] [--keep DIR]
+    .venv/bin/python benchmarks/real_bench.py [--case generic|matterport|visual|all] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -134,14 +137,28 @@ def ate(est: dict[str, np.ndarray], truth: dict[str, np.ndarray], scale: bool) -
 
 
 def run_case(name: str, folder: Path, truth: dict[str, np.ndarray], work: Path, extra: list[str]) -> dict:
-    priors = offset_priors(truth, 0.15, 5.0, seed=1) if name == "offset" else truth
+    """generic: the generic layout, priors 0.15 m / 5 deg off; matterport: ``capture import matterport``
+    (skybox colour, HA3D's depth band), the same priors; visual: the generic layout, ``--priors visual``."""
+    priors = offset_priors(truth, 0.15, 5.0, seed=1) if name != "visual" else truth
     gen, cap, rec = work / f"{name}-generic", work / f"{name}-capture", work / f"{name}-recon"
     for p in (gen, cap, rec):
         shutil.rmtree(p, ignore_errors=True)
-    write_generic(folder, gen, priors)
     exe = [str(Path(sys.executable).parent / "scanbot")]
-    subprocess.run(exe + ["capture", "import", "generic", str(gen), "-o", str(cap), "--depth-unit", "0.001",
-                          "--order", str(gen / "order.txt")], check=True, stdout=subprocess.DEVNULL)
+    if name == "matterport":
+        gen.mkdir(parents=True)
+        (gen / "order.txt").write_text("\n".join(walk(truth)) + "\n")
+        conn = folder / f"{HOUSE}_connectivity.json"
+        subprocess.run(exe + ["capture", "import", "matterport", str(folder / HOUSE), "-o", str(cap),
+                              "--connectivity", str(conn), "--order", str(gen / "order.txt")], check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        doc = json.loads((cap / "capture.json").read_text())
+        for scan in doc["scans"]:  # the same priors as the generic case
+            scan["world_from_cam_prior"] = np.round(priors[scan["id"]], 9).tolist()
+        (cap / "capture.json").write_text(json.dumps(doc))
+    else:
+        write_generic(folder, gen, priors)
+        subprocess.run(exe + ["capture", "import", "generic", str(gen), "-o", str(cap), "--depth-unit", "0.001",
+                              "--order", str(gen / "order.txt")], check=True, stdout=subprocess.DEVNULL)
     t0 = time.perf_counter()
     done = subprocess.run(exe + ["recon", str(cap), "-o", str(rec), "--workers", "2", "-q"] + extra)
     total = time.perf_counter() - t0
@@ -172,7 +189,7 @@ def _reason_kind(reason: str) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--case", choices=("offset", "visual", "all"), default="all")
+    ap.add_argument("--case", choices=("generic", "matterport", "visual", "all"), default="all")
     ap.add_argument("--keep", type=Path, help="write the folders here and keep them")
     args = ap.parse_args()
     folder = data_folder()
@@ -181,7 +198,7 @@ def main() -> int:
         return 0
     truth = development_set(folder)
     work = args.keep or Path(tempfile.mkdtemp(prefix="real_bench_"))
-    cases = ["offset", "visual"] if args.case == "all" else [args.case]
+    cases = ["generic", "matterport", "visual"] if args.case == "all" else [args.case]
     rows = [run_case(c, folder, truth, work, ["--priors", "visual"] if c == "visual" else []) for c in cases]
     print(f"\nreal_bench: {len(truth)} real Matterport Pro viewpoints of {HOUSE} (ten held out), "
           f"recon defaults, {os.cpu_count()} cores\n")

@@ -153,3 +153,26 @@ def test_matterport_bad_inputs_are_one_line_errors(tmp_path, capsys):
         assert main(["capture", "import", "matterport", str(tmp_path / "house"), "-o", str(tmp_path / "o")]) == 2
         err = capsys.readouterr().err
         assert msg in err and len(err.strip().splitlines()) == 1
+
+
+def test_hA3Ds_depth_band_lands_in_scanbots_frame():
+    """A band (4 W x W, +-45 deg) whose only return is one column at 5 x 6.4 cm: it lands 45 deg (an
+    eighth of the width) to the left in scanbot's panorama, within the band's rows, in metres."""
+    from scanbot.capture.importers.matterport import band_range
+    raw = np.zeros((64, 256), np.uint8)
+    raw[:, 160] = 5
+    out = band_range(raw, 256)
+    assert out.shape == (128, 256)
+    rows, cols = np.nonzero(out)
+    assert rows.min() == 32 and rows.max() == 95                # the +-45 deg band of a 128-row panorama
+    assert set(cols) == {160 - 32}                              # rolled by -1/8 of the width
+    assert np.allclose(out[out > 0], 0.32)
+
+
+def test_the_range_step_is_measured_from_the_values():
+    from scanbot.capture.importers import range_step_m
+    rng = np.random.default_rng(0)
+    coarse = np.rint(rng.uniform(0.5, 6.0, (64, 128)) / 0.064) * 0.064
+    assert range_step_m(coarse) == pytest.approx(0.064, abs=1e-6)
+    fine = np.rint(rng.uniform(0.5, 6.0, (64, 128)) / 0.001) * 0.001
+    assert range_step_m(fine) == pytest.approx(0.001, abs=1e-6)

@@ -57,9 +57,11 @@ class ReconConfig:
     through doorways see little of each other; the free-space test, not the overlap, is what tells a
     wrong transform: on the benchmarks' 171 pairs, overlap 0.2-0.3 held 5 right results and 1 near
     miss, and every gross error failed the free-space test)."""
-    min_free_space: float = 0.8
+    min_free_space: float = 0.6
     """... and when at least this share of the points that meet the other scan's range agree with it
-    rather than lie in front of it (register.free_space)."""
+    rather than lie in front of it (register.free_space). Measured on real Matterport Pro pairs
+    (benchmarks/gate_bench.py): right results 0.61 / 0.64 / 0.69 (5 / 25 / 50 %: glass, mirrors and
+    6.4 cm range steps), wrong ones 0.42 / 0.51 / 0.61 (50 / 75 / 95 %); renders' right pairs lie above 0.9."""
     max_rmse_m: float = 0.03
     """Inlier RMSE limit for clean depth; overlap_tau_m, max_rmse_m, the finest ICP distance, the colour
     ICP distance, feature_tol_m all grow with the pair's depth noise

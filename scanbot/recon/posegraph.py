@@ -152,18 +152,27 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
     for r in live:
         r.pruned, r.reason = False, ""
     first_pair = graph.size()
-    for r in live:
-        info = np.asarray(r.information, dtype=float) + FLOOR_VARIANCE * np.eye(6)
-        graph.add(gtsam.BetweenFactorPose3(key(r.target_idx), key(r.source_idx),
-                                           gtsam.Pose3(np.asarray(r.target_from_source, dtype=float)),
-                                           gtsam.noiseModel.Gaussian.Information(0.5 * (info + info.T))))
+    base = graph.clone()
     threshold = 0.5 * _chi2_quantile(inlier_probability, 6)
-    if live and len(nodes) > 1:
-        result, inlier = _tls_local_search(graph, first_pair, values, threshold, inlier_probability)
-        weights = inlier.astype(float)
-    else:
-        result = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize() if len(nodes) > 1 else values
-        weights = np.ones(graph.size())
+    scale, weights, result = 1.0, np.ones(graph.size()), values
+    for _ in range(VARIANCE_ROUNDS):
+        graph = base.clone()
+        for r in live:
+            info = (np.asarray(r.information, dtype=float) + FLOOR_VARIANCE * np.eye(6)) / scale
+            graph.add(gtsam.BetweenFactorPose3(key(r.target_idx), key(r.source_idx),
+                                               gtsam.Pose3(np.asarray(r.target_from_source, dtype=float)),
+                                               gtsam.noiseModel.Gaussian.Information(0.5 * (info + info.T))))
+        if live and len(nodes) > 1:
+            result, inlier = _tls_local_search(graph, first_pair, values, threshold, inlier_probability)
+            weights = inlier.astype(float)
+        else:
+            result = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize() if len(nodes) > 1 else values
+            weights = np.ones(graph.size())
+            break
+        factor = _variance_factor(graph, first_pair, result, weights >= 0.5, len(nodes))
+        if factor <= VARIANCE_TOLERANCE:
+            break
+        scale *= factor  # the pairs are less certain than their information says: weigh them by their residuals
     solution = Solution({}, {})
     inliers = gtsam.NonlinearFactorGraph()
     for k in range(graph.size()):
@@ -189,7 +198,8 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
     solution.stats = {"factors": graph.size(), "pair_factors": len(live),
                       "rejected_by_gnc": int((weights[first_pair:] < 0.5).sum()),
                       "odometry_factors": sum(1 for o in odometry if o.source_idx in inside and o.target_idx in inside),
-                      "gravity_factors": len(gravity), "chi2_limit": round(2.0 * threshold, 3)}
+                      "gravity_factors": len(gravity), "chi2_limit": round(2.0 * threshold, 3),
+                      "pair_variance_factor": round(scale, 4)}
     if marginals:
         try:
             m = gtsam.Marginals(inliers, result)
@@ -201,6 +211,27 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
         solution.marginals = m
         solution.covariance = {n: np.asarray(m.marginalCovariance(key(n))) for n in nodes}
     return solution
+
+
+VARIANCE_ROUNDS = 4
+VARIANCE_TOLERANCE = 1.5
+"""The pairs' a-posteriori variance factor (``_variance_factor``) is estimated after each solve; while it
+is over this, the pairs' information is divided by it and the graph solved again (at most this many
+rounds). Under 1 it is left alone: the pair information never claims more than it stated."""
+
+
+def _variance_factor(graph, first_pair: int, result, inlier: np.ndarray, n_nodes: int) -> float:
+    """The a-posteriori variance factor of the inlier factors: their chi-square over the redundancy (the
+    dimensions measured minus the 6 per scan estimated); the standard estimate of how far the stated
+    uncertainty is from the residuals (Foerstner's variance component estimation, one component). 1 when
+    the graph has too little redundancy to tell (under 12)."""
+    chi2, dims = 0.0, 0
+    for k in np.flatnonzero(inlier):
+        f = graph.at(int(k))
+        chi2 += 2.0 * f.error(result)
+        dims += f.dim()
+    redundancy = dims - 6 * n_nodes
+    return chi2 / redundancy if redundancy >= 12 else 1.0
 
 
 LOCAL_SEARCH_CANDIDATES = 2

@@ -1,0 +1,147 @@
+"""The pair gates measured on real pairs: what right and wrong ICP results look like on real Matterport
+Pro panoramas (the 38 development viewpoints of benchmarks/real_bench.py; the ten held out are never read).
+
+Every pair of viewpoints within ``--radius`` (4 m, recon's pair radius) is registered by the same ICP as
+``scanbot recon`` (``register.Pair``) from starts around Matterport's own alignment: the truth moved by
+2 cm / 1 deg (right results), and by 0.3 m, 0.6 m, 15 deg and 0.3 m + 10 deg (starts a poor prior gives,
+from which ICP may fall into another basin). A result within 5 cm / 2 deg of the truth is **right**, one
+more than 15 cm or 5 deg away is **wrong**, the rest is left out. For each statistic the gates judge
+(overlap, free-space agreement, inlier RMSE over the pair's noise-scaled limit, share of the verified
+feature matches the result explains) the table prints its quantiles over right and wrong results, and
+the share of each that today's threshold passes; the chi-square of the right results against their
+information (register.pair_information), whose median sets ``icp_effective_points``.
+
+    .venv/bin/python benchmarks/gate_bench.py [--radius 4] [--keep DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import real_bench  # noqa: E402  (the data, its conversion and the held-out list)
+
+STARTS = {"2 cm / 1 deg": (0.02, 1.0), "0.3 m": (0.3, 0.0), "0.6 m": (0.6, 0.0), "15 deg": (0.0, 15.0),
+          "0.3 m + 10 deg": (0.3, 10.0)}
+
+
+def _moved(t: np.ndarray, metres: float, degrees: float, rng: np.random.Generator) -> np.ndarray:
+    from scanbot.geometry import pose_matrix, rot_z
+    a = rng.uniform(0, 2 * np.pi)
+    return t @ pose_matrix(rot_z(np.radians(degrees) * rng.choice([-1.0, 1.0])),
+                           [metres * np.cos(a), metres * np.sin(a), 0.0])
+
+
+def _pair_job(args) -> list[dict]:
+    import gtsam
+
+    from scanbot.geometry import invert, rotation_angle_deg
+    from scanbot.recon.clouds import CloudStore
+    from scanbot.recon.config import ReconConfig
+    from scanbot.recon.register import Pair
+
+    cache, a, b, t_true, step_m, seed = args
+    config = ReconConfig()
+    store = CloudStore(Path(cache), 2)
+    pair = Pair(store.get(a), store.get(b), config, step_m, (store.get_features(a), store.get_features(b)), seed)
+    rng = np.random.default_rng(seed)
+    out = []
+    for name, (m, d) in STARTS.items():
+        start = _moved(t_true, m, d, rng)
+        t = pair.icp(start)
+        e = invert(t_true) @ t
+        err_m, err_deg = float(np.linalg.norm(e[:3, 3])), rotation_angle_deg(e[:3, :3])
+        meas = pair.measure(t, start)
+        info, _ = pair.information(t)
+        xi = gtsam.Pose3(t).localCoordinates(gtsam.Pose3(t_true))
+        out.append({"start": name, "err_m": err_m, "err_deg": err_deg, "overlap": meas["overlap"],
+                    "free_space": meas["free_space"], "rmse_share": meas["rmse"] / pair.gates.max_rmse_m,
+                    "explained": meas["explained"] / pair.n_feat if pair.feature_vote else None,
+                    "chi2": float(xi @ info @ xi), "passes": not pair.judge(t, meas, None)})
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--radius", type=float, default=4.0)
+    ap.add_argument("--keep", type=Path)
+    args = ap.parse_args()
+    folder = real_bench.data_folder()
+    if folder is None:
+        print("gate_bench: skipped: no Matterport data (see benchmarks/real_bench.py)")
+        return 0
+    from scanbot import formats
+    from scanbot.geometry import invert
+    from scanbot.recon.config import ReconConfig
+    from scanbot.recon.reconstruct import _prepare_job
+
+    truth = real_bench.development_set(folder)
+    work = args.keep or Path(tempfile.mkdtemp(prefix="gate_bench_"))
+    gen, cap = work / "generic", work / "capture"
+    if not (cap / formats.CAPTURE_JSON).is_file():
+        real_bench.write_generic(folder, gen, truth)
+        subprocess.run([str(Path(sys.executable).parent / "scanbot"), "capture", "import", "generic", str(gen), "-o",
+                        str(cap), "--depth-unit", "0.001"], check=True, stdout=subprocess.DEVNULL)
+    doc = formats.read_capture(cap)
+    step_m = float(doc["depth"].get("step_m", formats.DEPTH_UNIT_M))
+    cache = work / "cache"
+    config = ReconConfig()
+    jobs = [(str(cap), s, config, str(cache), step_m, np.array([0.0, 0.0, 1.0])) for s in doc["scans"]
+            if not (cache / f"{s['id']}.npz").is_file()]
+    with ProcessPoolExecutor(2) as ex:
+        list(ex.map(_prepare_job, jobs))
+        ids = sorted(truth)
+        pairs = [(a, b) for k, a in enumerate(ids) for b in ids[:k]
+                 if np.linalg.norm(truth[a][:3, 3] - truth[b][:3, 3]) <= args.radius]
+        rows = [r | {"distance_m": float(np.linalg.norm(truth[a][:3, 3] - truth[b][:3, 3]))}
+                for (a, b), res in zip(pairs, ex.map(_pair_job, [(str(cache), a, b, invert(truth[b]) @ truth[a], step_m, k)
+                                                                 for k, (a, b) in enumerate(pairs)]))
+                for r in res]
+    right = [r for r in rows if r["err_m"] < 0.05 and r["err_deg"] < 2.0]
+    wrong = [r for r in rows if r["err_m"] > 0.15 or r["err_deg"] > 5.0]
+    print(f"# gate benchmark: {len(truth)} real viewpoints, {len(pairs)} pairs within {args.radius:g} m, "
+          f"{len(rows)} ICP results: {len(right)} right, {len(wrong)} wrong, {len(rows) - len(right) - len(wrong)} "
+          f"between; {os.cpu_count()} cores\n")
+    print("| statistic | gate today | right: 5 / 25 / 50 % | right passing | wrong: 50 / 75 / 95 % | wrong passing |")
+    print("|---|---|---|---|---|---|")
+    gates = {"overlap": (">=", config.min_overlap), "free_space": (">=", config.min_free_space),
+             "rmse_share": ("<=", 1.0), "explained": (">=", config.visual_min_share)}
+    for key, (op, limit) in gates.items():
+        r = np.array([x[key] for x in right if x[key] is not None])
+        w = np.array([x[key] for x in wrong if x[key] is not None])
+        ok = (lambda v: v >= limit) if op == ">=" else (lambda v: v <= limit)
+        q = lambda v, ps: " / ".join(f"{np.percentile(v, p):.2f}" for p in ps) if len(v) else "-"  # noqa: E731
+        print(f"| {key} | {op} {limit:g} | {q(r, (5, 25, 50))} | {100 * ok(r).mean() if len(r) else 0:.0f} % "
+              f"({len(r)}) | {q(w, (50, 75, 95))} | {100 * ok(w).mean() if len(w) else 0:.0f} % ({len(w)}) |")
+    passed_r = sum(x["passes"] for x in right)
+    passed_w = sum(x["passes"] for x in wrong)
+    print(f"\nall gates: {passed_r} of {len(right)} right results pass, {passed_w} of {len(wrong)} wrong ones")
+    chi2 = np.array([x["chi2"] for x in right])
+    print(f"chi-square of the right results against their information (icp_effective_points "
+          f"{config.icp_effective_points:g}): median {np.median(chi2):.2f} (chi-square of 6 dof: 5.35), 90 % "
+          f"{np.percentile(chi2, 90):.2f} (10.6)")
+    by_start = {}
+    for x in rows:
+        by_start.setdefault(x["start"], []).append(x)
+    print("\n| start | results | right | wrong | wrong passing every gate |")
+    print("|---|---|---|---|---|")
+    for name, xs in by_start.items():
+        rr = [x for x in xs if x in right]
+        ww = [x for x in xs if x in wrong]
+        print(f"| {name} | {len(xs)} | {len(rr)} | {len(ww)} | {sum(x['passes'] for x in ww)} |")
+    if not args.keep:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
