@@ -49,6 +49,8 @@ def _pair_job(args) -> list[dict]:
     from scanbot.recon.config import ReconConfig
     from scanbot.recon.register import Pair
 
+    import open3d as o3d
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     cache, a, b, t_true, step_m, seed = args
     config = ReconConfig()
     store = CloudStore(Path(cache), 2)

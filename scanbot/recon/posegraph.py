@@ -12,9 +12,12 @@ Factors (``solve``):
   (``register.pair_information``): a corridor pair says nothing along the corridor and the odometry
   places it there, with its own sigma;
 * a gravity factor (``AttitudeFactorPose3``) per scan whose cloud measured its up direction;
-* outliers among the pair factors: graduated non-convexity with a truncated least squares loss (Yang et
-  al. 2020, ``gtsam.GncLMOptimizer``), each factor's threshold the chi-square quantile
-  ``gnc_inlier_probability`` of its dimension. A pair GNC rejects is marked ``pruned`` with its chi-square.
+* outliers among the pair and gravity factors: graduated non-convexity with a truncated least squares
+  loss (Yang et al. 2020, ``gtsam.GncLMOptimizer``), each factor's threshold the chi-square quantile
+  ``gnc_inlier_probability`` of its dimension, then a local search on the same cost
+  (``_tls_local_search``). A pair GNC rejects is marked ``pruned`` with its chi-square;
+* honest weights: the pairs' and the gravity factors' variance components, each estimated robustly
+  from the residuals (``_robust_variance_factor``), scale their noise until they agree.
 
 The marginals (``gtsam.Marginals`` on the inlier graph at the solution) give every scan's covariance
 relative to the first scan, and, from joint marginals, relative to any other scan: ``Solution.bound``
@@ -141,38 +144,50 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
             graph.add(gtsam.BetweenFactorPose3(key(o.target_idx), key(o.source_idx),
                                                gtsam.Pose3(np.asarray(o.target_from_source, dtype=float)),
                                                odometry_noise(o)))
+    first_gravity = graph.size()
     up = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))
-    for n, (up_cam, sigma_deg) in sorted(gravity.items()):
-        graph.add(gtsam.AttitudeFactorPose3(key(n), up, gtsam.noiseModel.Isotropic.Sigma(2, np.radians(sigma_deg)),
-                                            gtsam.Unit3(np.asarray(up_cam, dtype=float))))
-    known = list(range(graph.size()))
+    ups = sorted(gravity.items())
     # every accepted pair is judged again at every solve: a pair GNC rejected in a sparse early graph may
     # agree with the larger one
     live = [r for r in pairs if r.accepted and r.source_idx in inside and r.target_idx in inside]
     for r in live:
         r.pruned, r.reason = False, ""
-    first_pair = graph.size()
     base = graph.clone()
-    threshold = 0.5 * _chi2_quantile(inlier_probability, 6)
-    scale, weights, result = 1.0, np.ones(graph.size()), values
-    for _ in range(VARIANCE_ROUNDS):
-        graph = base.clone()
+
+    def with_pairs(scale: float, scale_up: float):
+        """The graph with the gravity factors (sigma x sqrt(scale_up)) and the pair factors (information /
+        scale) added."""
+        g = base.clone()
+        for n, (up_cam, sigma_deg) in ups:
+            g.add(gtsam.AttitudeFactorPose3(key(n), up, gtsam.noiseModel.Isotropic.Sigma(
+                2, np.radians(sigma_deg) * np.sqrt(scale_up)), gtsam.Unit3(np.asarray(up_cam, dtype=float))))
         for r in live:
             info = (np.asarray(r.information, dtype=float) + FLOOR_VARIANCE * np.eye(6)) / scale
-            graph.add(gtsam.BetweenFactorPose3(key(r.target_idx), key(r.source_idx),
-                                               gtsam.Pose3(np.asarray(r.target_from_source, dtype=float)),
-                                               gtsam.noiseModel.Gaussian.Information(0.5 * (info + info.T))))
-        if live and len(nodes) > 1:
-            result, inlier = _tls_local_search(graph, first_pair, values, threshold, inlier_probability)
-            weights = inlier.astype(float)
-        else:
+            g.add(gtsam.BetweenFactorPose3(key(r.target_idx), key(r.source_idx),
+                                           gtsam.Pose3(np.asarray(r.target_from_source, dtype=float)),
+                                           gtsam.noiseModel.Gaussian.Information(0.5 * (info + info.T))))
+        return g
+
+    first_pair = first_gravity + len(ups)
+    threshold = 0.5 * _chi2_quantile(inlier_probability, 6)
+    thresholds = np.array([np.inf] * first_gravity + [0.5 * _chi2_quantile(inlier_probability, 2)] * len(ups)
+                          + [threshold] * len(live))
+    scale, scale_up, weights, result = 1.0, 1.0, np.ones(first_pair + len(live)), values
+    for _ in range(VARIANCE_ROUNDS):
+        graph = with_pairs(scale, scale_up)
+        if not (live and len(nodes) > 1):
             result = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize() if len(nodes) > 1 else values
             weights = np.ones(graph.size())
             break
-        factor = _variance_factor(graph, first_pair, result, weights >= 0.5, len(nodes))
-        if factor <= VARIANCE_TOLERANCE:
+        # GNC judges the gravity factors with the pairs: a cloud's up is a measurement like any other
+        result, inlier = _tls_local_search(graph, first_gravity, values, thresholds, inlier_probability)
+        weights = inlier.astype(float)
+        # two variance components, each robustly (never more certain than stated): the pairs', the gravity's
+        new_scale = max(1.0, scale * _robust_variance_factor(graph, range(first_pair, graph.size()), result, 6))
+        new_up = max(1.0, scale_up * _robust_variance_factor(graph, range(first_gravity, first_pair), result, 2))
+        if new_scale / scale <= VARIANCE_TOLERANCE and new_up / scale_up <= VARIANCE_TOLERANCE:
             break
-        scale *= factor  # the pairs are less certain than their information says: weigh them by their residuals
+        scale, scale_up = new_scale, new_up
     solution = Solution({}, {})
     inliers = gtsam.NonlinearFactorGraph()
     for k in range(graph.size()):
@@ -190,6 +205,8 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
                             f"against the other factors, over the {100 * inlier_probability:g} % quantile "
                             f"{2.0 * threshold:.1f} of 6 degrees of freedom")
                 continue
+        elif k >= first_gravity and weights[k] < 0.5:
+            continue  # a cloud's up direction the rest disagrees with
         inliers.add(f)
     solution.poses = {n: result.atPose3(key(n)).matrix() for n in nodes}
     for r in live:
@@ -197,9 +214,10 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
             r.residual_m, r.residual_deg = residual(r, solution.poses)
     solution.stats = {"factors": graph.size(), "pair_factors": len(live),
                       "rejected_by_gnc": int((weights[first_pair:] < 0.5).sum()),
+                      "gravity_rejected": int((weights[first_gravity:first_pair] < 0.5).sum()),
                       "odometry_factors": sum(1 for o in odometry if o.source_idx in inside and o.target_idx in inside),
                       "gravity_factors": len(gravity), "chi2_limit": round(2.0 * threshold, 3),
-                      "pair_variance_factor": round(scale, 4)}
+                      "pair_variance_factor": round(scale, 4), "gravity_variance_factor": round(scale_up, 4)}
     if marginals:
         try:
             m = gtsam.Marginals(inliers, result)
@@ -215,31 +233,27 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
 
 VARIANCE_ROUNDS = 4
 VARIANCE_TOLERANCE = 1.5
-"""The pairs' a-posteriori variance factor (``_variance_factor``) is estimated after each solve; while it
-is over this, the pairs' information is divided by it and the graph solved again (at most this many
-rounds). Under 1 it is left alone: the pair information never claims more than it stated."""
+"""After each solve the pairs' information is divided by their robust variance factor
+(``_robust_variance_factor``) and the graph solved again, while that changes it by more than this factor
+(at most ``VARIANCE_ROUNDS`` solves). Never under 1: the pairs are never more certain than their own
+information says."""
 
 
-def _variance_factor(graph, first_pair: int, result, inlier: np.ndarray, n_nodes: int) -> float:
-    """The a-posteriori variance factor of the inlier factors: their chi-square over the redundancy (the
-    dimensions measured minus the 6 per scan estimated); the standard estimate of how far the stated
-    uncertainty is from the residuals (Foerstner's variance component estimation, one component). 1 when
-    the graph has too little redundancy to tell (under 12)."""
-    chi2, dims = 0.0, 0
-    for k in np.flatnonzero(inlier):
-        f = graph.at(int(k))
-        chi2 += 2.0 * f.error(result)
-        dims += f.dim()
-    redundancy = dims - 6 * n_nodes
-    return chi2 / redundancy if redundancy >= 12 else 1.0
+def _robust_variance_factor(graph, factors, result, dof: int) -> float:
+    """How much less certain a group of factors is than its noise models say: the median of their
+    chi-square at the solution (all of them, rejected ones too: a robust scale, unmoved by outliers while
+    they are under half) over the median of chi-square with ``dof`` degrees of freedom (1 for no factors)."""
+    chi2 = [2.0 * graph.at(k).error(result) for k in factors]
+    return float(np.median(chi2)) / _chi2_quantile(0.5, dof) if chi2 else 1.0
 
 
 LOCAL_SEARCH_CANDIDATES = 2
 LOCAL_SEARCH_PASSES = 3
 
 
-def _trimmed(graph, first_pair: int, result, forced: set[int], threshold: float, rounds: int = 10):
-    """Truncated least squares refined from ``result``: the pair factors under the threshold (and the
+def _trimmed(graph, first_pair: int, result, forced: set[int], threshold: np.ndarray, rounds: int = 10):
+    """Truncated least squares refined from ``result``: the factors from ``first_pair`` on under their
+    threshold (``threshold[k]``, half the chi-square limit of factor k's dimension), and the
     ``forced`` ones) are inliers, LM over them, again until the inlier set stays. Returns the result,
     the inlier mask over all factors and the TLS cost (known factors' error plus each pair's error,
     truncated at the threshold)."""
@@ -250,7 +264,7 @@ def _trimmed(graph, first_pair: int, result, forced: set[int], threshold: float,
     for _ in range(rounds):
         err = np.array([graph.at(k).error(result) for k in range(n)])
         now = np.ones(n, bool)
-        now[first_pair:] = err[first_pair:] < threshold
+        now[first_pair:] = err[first_pair:] < threshold[first_pair:]
         for k in forced:
             now[k] = True
         if inlier is not None and (now == inlier).all():
@@ -262,8 +276,8 @@ def _trimmed(graph, first_pair: int, result, forced: set[int], threshold: float,
         result = gtsam.LevenbergMarquardtOptimizer(sub, result).optimize()
     err = np.array([graph.at(k).error(result) for k in range(n)])
     inlier = np.ones(n, bool)
-    inlier[first_pair:] = err[first_pair:] < threshold
-    return result, inlier, float(err[:first_pair].sum() + np.minimum(err[first_pair:], threshold).sum())
+    inlier[first_pair:] = err[first_pair:] < threshold[first_pair:]
+    return result, inlier, float(err[:first_pair].sum() + np.minimum(err[first_pair:], threshold[first_pair:]).sum())
 
 
 def _gnc(graph, values, known: list[int], inlier_probability: float):
@@ -286,14 +300,14 @@ def _gnc(graph, values, known: list[int], inlier_probability: float):
     return result, np.asarray(opt.getWeights()) >= 0.5
 
 
-def _tls_local_search(graph, first_pair: int, values, threshold: float, inlier_probability: float):
+def _tls_local_search(graph, first_pair: int, values, threshold: np.ndarray, inlier_probability: float):
     """GNC, then a local search on the same truncated least squares cost. GNC finds a good optimum, not
     always the best: pairs that are wrong in the same way (ICP matched the two faces of one wall in two
     pairs of one scan) can outvote fewer, weaker right pairs in its convex first steps. So each of the
     ``LOCAL_SEARCH_CANDIDATES`` rejected pairs nearest to the threshold is made a known inlier and GNC run
     again; a result of lower cost is kept (up to ``LOCAL_SEARCH_PASSES`` times). Returns the result and
     the inlier mask over all factors."""
-    known = list(range(first_pair))
+    known = list(range(first_pair))  # the gauge and the odometry
     result, _ = _gnc(graph, values, known, inlier_probability)
     best = _trimmed(graph, first_pair, result, set(), threshold)
     for _ in range(LOCAL_SEARCH_PASSES):
