@@ -232,6 +232,7 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
 
 
 VARIANCE_ROUNDS = 4
+VARIANCE_MIN_FACTORS = 10
 VARIANCE_TOLERANCE = 1.5
 """After each solve the pairs' information is divided by their robust variance factor
 (``_robust_variance_factor``) and the graph solved again, while that changes it by more than this factor
@@ -242,9 +243,12 @@ information says."""
 def _robust_variance_factor(graph, factors, result, dof: int) -> float:
     """How much less certain a group of factors is than its noise models say: the median of their
     chi-square at the solution (all of them, rejected ones too: a robust scale, unmoved by outliers while
-    they are under half) over the median of chi-square with ``dof`` degrees of freedom (1 for no factors)."""
+    they are under half) over the median of chi-square with ``dof`` degrees of freedom (1 for fewer than
+    ``VARIANCE_MIN_FACTORS`` factors: a median of a few says nothing)."""
     chi2 = [2.0 * graph.at(k).error(result) for k in factors]
-    return float(np.median(chi2)) / _chi2_quantile(0.5, dof) if chi2 else 1.0
+    if len(chi2) < VARIANCE_MIN_FACTORS:
+        return 1.0
+    return float(np.median(chi2)) / _chi2_quantile(0.5, dof)
 
 
 LOCAL_SEARCH_CANDIDATES = 2
