@@ -176,3 +176,27 @@ def test_the_range_step_is_measured_from_the_values():
     assert range_step_m(coarse) == pytest.approx(0.064, abs=1e-6)
     fine = np.rint(rng.uniform(0.5, 6.0, (64, 128)) / 0.001) * 0.001
     assert range_step_m(fine) == pytest.approx(0.001, abs=1e-6)
+
+
+def test_each_scan_takes_its_own_depth_band(tmp_path):
+    """Two panoramas without skybox depth, each with its own HA3D depth band (5 and 9 x 6.4 cm): each
+    imported scan has its own band's range."""
+    from scanbot.capture.importers.matterport import scan_folder
+    sky = tmp_path / "house" / "matterport_skybox_images"
+    band = tmp_path / "house" / "matterport_panorama_depth"
+    sky.mkdir(parents=True)
+    band.mkdir()
+    entries = []
+    for k, (pano, value) in enumerate((("aaaa", 5), ("bbbb", 9))):
+        for f in range(6):
+            Image.fromarray(np.full((16, 16, 3), 40 * f, np.uint8)).save(sky / f"{pano}_skybox{f}_sami.jpg")
+        Image.fromarray(np.full((16, 64, 3), value, np.uint8)).save(band / f"{pano}.png")
+        pose = np.eye(4)
+        pose[0, 3] = k
+        entries.append({"image_id": pano, "pose": pose.ravel().tolist(), "included": True, "height": 1.5})
+    conn = tmp_path / "conn.json"
+    conn.write_text(json.dumps(entries))
+    scans = scan_folder(tmp_path / "house", conn, width=128)
+    for s, value in zip(scans, (5, 9)):
+        _, rng = s.load()
+        assert np.allclose(rng[rng > 0], value * 0.064) and (rng > 0).mean() == pytest.approx(0.5)

@@ -187,8 +187,9 @@ def scan_folder(scan_dir: Path, connectivity: Path | None = None, width: int = 2
     for pano in panos:
         face_paths = [sky / f"{pano}_skybox{k}_sami.jpg" for k in range(6)]
         depth_path = sky / f"{pano}_skybox_depth_small.png"
+        band_path = scan_dir / "matterport_panorama_depth" / f"{pano}.png"
 
-        def load(face_paths=face_paths, depth_path=depth_path):
+        def load(face_paths=face_paths, depth_path=depth_path, band_path=band_path):
             faces = []
             for p in face_paths:
                 img = read_image(p)
@@ -208,7 +209,6 @@ def scan_folder(scan_dir: Path, connectivity: Path | None = None, width: int = 2
                 return rgb, band_range(read_raw_depth_any(band_path), width)
             return rgb, (range_m if depth_faces is not None else None)
 
-        band_path = scan_dir / "matterport_panorama_depth" / f"{pano}.png"
         scans.append(RawScan(pano, face_paths[3], depth_path if depth_path.is_file() or not band_path.is_file()
                              else band_path, load, poses.get(pano)))
     return scans
