@@ -127,7 +127,8 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
     """Optimise ``nodes`` from ``init`` over the accepted pair records between them (``information``: 6 x 6,
     GTSAM order, source frame), the odometry factors and the gravity factors (node -> (up in its camera
     frame, sigma deg)); GNC-TLS rejects the pair factors its chi-square test rejects (``record.pruned``,
-    the reason says by how much; every accepted pair is judged again, whatever an earlier solve said). Returns the poses and, with ``marginals``, their covariances."""
+    the reason says by how much; every accepted pair is judged again, whatever an earlier solve said).
+    Returns the poses and, with ``marginals``, their covariances."""
     import gtsam
 
     inside = set(nodes)

@@ -24,7 +24,6 @@ import numpy as np
 from scanbot import formats
 from scanbot.errors import ScanbotError
 from scanbot.executor import Executor, LocalExecutor
-from scanbot.plan import hop
 from scanbot.recon.clouds import CloudStore, cloud_from_images
 from scanbot.recon.config import ReconConfig
 from scanbot.recon.register import PairRecord, register_pair
