@@ -71,8 +71,8 @@ class ReconConfig:
     """The least gate: a result further than this from its start is rejected. The gate of a pair grows
     by 3 sigma of the start's uncertainty (prior drift over the legs no registered pair spans)."""
     step_floor_m_per_m: float = 0.82
-    """Every pair's translation is known no better than this times the range's quantisation step, per axis
-    (register.with_range_step_floor): on real Matterport Pro pairs (6.4 cm steps) ICP lands a median
+    """Every pair's translation is known no better than this times the range's quantisation step, per axis,
+    in the bounds (incremental.Registration.pair_floor): on real Matterport Pro pairs (6.4 cm steps) ICP lands a median
     8.1 cm from the truth even when started 2 cm from it (benchmarks/gate_bench.py): sigma 5.3 cm per
     axis, 0.82 steps."""
     step_floor_rad_per_m: float = 0.62

@@ -72,6 +72,7 @@ class Registration:
         self.leg_var_m = [drift.leg_m ** 2 + drift.m_per_m ** 2 * max(d, 0.0) for d in driven_m]
         self.leg_var_deg = [drift.leg_deg ** 2 + drift.deg_per_m ** 2 * max(d, 0.0) for d in driven_m]
         self.odometry_factors = True  # False for --priors visual: the priors are not a measurement
+        self.step_m = 0.001  # the range's quantisation step (capture.json): the pairs' covariance floor
         self.solution: Solution | None = None
         self.records: dict[tuple[int, int], PairRecord] = {}
         self.starts: dict[tuple[int, int], np.ndarray] = {}
@@ -131,6 +132,15 @@ class Registration:
         return [Odometry(k, k - 1, invert(self.priors[k - 1]) @ self.priors[k], float(np.sqrt(self.leg_var_m[k - 1])),
                          float(np.sqrt(self.leg_var_deg[k - 1]))) for k in range(1, self.n)]
 
+    def pair_floor(self) -> np.ndarray:
+        """The covariance a coarse range adds to every pair (6 x 6, rotation then translation): sigma
+        ``step_floor_rad_per_m`` x step per rotation axis and ``step_floor_m_per_m`` x step per translation
+        axis (a Matterport Pro's 6.4 cm range and its hole filling distort the clouds at that scale, which no
+        residual of a pair shows: docs/formats.md, "Registration thresholds"); ~0 for a millimetre range.
+        It widens the bounds; the estimate weighs the pairs by their own information."""
+        c = self.config
+        return np.diag([(c.step_floor_rad_per_m * self.step_m) ** 2] * 3 + [(c.step_floor_m_per_m * self.step_m) ** 2] * 3)
+
     def _solve(self, marginals: bool) -> tuple[Solution, list[int]]:
         """The factor graph over every scan it holds together: all of them with odometry factors, else
         those the kept pairs join to scan 0 (the rest keep their composed poses)."""
@@ -139,7 +149,7 @@ class Registration:
             n_kept = len(self.kept())
             init = self.poses if self.solution is not None else self._chained()
             sol = solve(init, nodes, list(self.records.values()), self.odometry(), self.gravity,
-                        self.config.gnc_inlier_probability, marginals=marginals)
+                        self.config.gnc_inlier_probability, marginals=marginals, pair_floor=self.pair_floor())
             if self.odometry_factors or len(self.kept()) == n_kept:
                 break  # without odometry, a rejected pair may leave scans out: solve again over the rest
         self.solution = sol
@@ -180,13 +190,14 @@ def reached(n: int, pairs: list[PairRecord]) -> list[int]:
 def register_all(ids: list[str], priors: list[np.ndarray], driven_m: list[float], drift: Drift,
                  config: ReconConfig, run_pairs: Callable[[list[tuple]], list[PairRecord]],
                  line_of_sight: Callable, max_hop_m: float, radius_m: float, trust_priors: bool = True,
-                 known: list[PairRecord] = (), gravity: dict | None = None) -> Registration:
+                 known: list[PairRecord] = (), gravity: dict | None = None, step_m: float = 0.001) -> Registration:
     """Chain, compose, loop-closure rounds. ``run_pairs(jobs)`` registers a list of
     (record, start, gate, fallback) in parallel and returns the filled records in order. ``known``:
     pairs registered before (an earlier round's, between the same clouds): kept as they are, never
     registered again. ``gravity``: scan index -> (measured up in its camera frame, sigma deg)."""
     reg = Registration(ids, priors, driven_m, drift, config, gravity)
     reg.odometry_factors = trust_priors
+    reg.step_m = step_m
     n = len(ids)
     for r in known:
         reg.records[(r.source_idx, r.target_idx)] = r

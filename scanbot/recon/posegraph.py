@@ -123,12 +123,15 @@ def odometry_noise(o: Odometry):
 
 
 def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: list[Odometry],
-          gravity: dict | None = None, inlier_probability: float = 0.999, marginals: bool = True) -> Solution:
+          gravity: dict | None = None, inlier_probability: float = 0.999, marginals: bool = True,
+          pair_floor: np.ndarray | None = None) -> Solution:
     """Optimise ``nodes`` from ``init`` over the accepted pair records between them (``information``: 6 x 6,
     GTSAM order, source frame), the odometry factors and the gravity factors (node -> (up in its camera
     frame, sigma deg)); GNC-TLS rejects the pair factors its chi-square test rejects (``record.pruned``,
     the reason says by how much; every accepted pair is judged again, whatever an earlier solve said).
-    Returns the poses and, with ``marginals``, their covariances."""
+    Returns the poses and, with ``marginals``, their covariances; ``pair_floor`` (6 x 6) is a covariance
+    added to every pair's for the marginals alone (the error a coarse range adds that no residual shows:
+    it widens the bounds, it does not weigh the estimate)."""
     import gtsam
 
     inside = set(nodes)
@@ -220,6 +223,18 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
                       "gravity_factors": len(gravity), "chi2_limit": round(2.0 * threshold, 3),
                       "pair_variance_factor": round(scale, 4), "gravity_variance_factor": round(scale_up, 4)}
     if marginals:
+        if pair_floor is not None and np.abs(pair_floor).max() > 1e-12:
+            inliers = gtsam.NonlinearFactorGraph()
+            for k in range(graph.size()):
+                if k >= first_pair and weights[k] >= 0.5:
+                    r = live[k - first_pair]
+                    cov = np.linalg.inv((np.asarray(r.information, dtype=float) + FLOOR_VARIANCE * np.eye(6)) / scale)
+                    info = np.linalg.inv(cov + pair_floor)
+                    inliers.add(gtsam.BetweenFactorPose3(key(r.target_idx), key(r.source_idx),
+                                                         gtsam.Pose3(np.asarray(r.target_from_source, dtype=float)),
+                                                         gtsam.noiseModel.Gaussian.Information(0.5 * (info + info.T))))
+                elif k < first_pair and (k < first_gravity or weights[k] >= 0.5):
+                    inliers.add(graph.at(k))
         try:
             m = gtsam.Marginals(inliers, result)
         except RuntimeError:  # an indeterminate system: a scan that nothing holds

@@ -257,7 +257,7 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
                                  residual_m=None, residual_deg=None))
     reg = register_all(ids, priors, driven, Drift.of_capture(cap, config), config, run_pairs,
                        lambda a, b: line_of_sight(rule, a, b), max_hop, radius, trust_priors=trust, known=known,
-                       gravity=gravity)
+                       gravity=gravity, step_m=step_m)
     timings["registration_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

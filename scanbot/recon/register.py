@@ -119,20 +119,6 @@ def pair_information(hessian: np.ndarray | None, t: np.ndarray, sigma_m: float, 
     return ad.T @ info_target @ ad, int(weak.shape[1])
 
 
-def with_range_step_floor(info: np.ndarray, step_m: float, config: ReconConfig) -> np.ndarray:
-    """``info`` with the covariance a coarse range adds to any pair: sigma = ``step_floor_m_per_m`` x step
-    per translation axis and ``step_floor_rad_per_m`` x step per rotation axis (step: the range's
-    quantisation, capture.json's ``depth.step_m``; a Matterport Pro's 6.4 cm range with its hole filling
-    distorts the clouds at that scale, which no residual of the pair shows: docs/formats.md,
-    "Registration thresholds"). Nothing for a millimetre range."""
-    var = np.array([(config.step_floor_rad_per_m * step_m) ** 2] * 3 + [(config.step_floor_m_per_m * step_m) ** 2] * 3)
-    if var.max() < 1e-10:
-        return info
-    cov = np.linalg.inv(info + 1e-8 * np.eye(6)) + np.diag(var)
-    out = np.linalg.inv(cov)
-    return 0.5 * (out + out.T)
-
-
 def feature_information(points_source: np.ndarray, t: np.ndarray, sigma_m: float) -> np.ndarray:
     """The information (as ``pair_information``) of lifted feature matches, point to point, each match
     an independent measurement of sigma per axis."""
@@ -399,7 +385,7 @@ class Pair:
                                       self.config.degenerate_ratio)
         if self.feature_vote:
             info = info + feature_information(self.pa[self.explained(t)], t, gates.feature_tol_m)
-        return with_range_step_floor(info, self.step_m, self.config), weak
+        return info, weak
 
 
 def register_pair(source: dict, target: dict, init: np.ndarray, record: PairRecord, config: ReconConfig,
