@@ -75,6 +75,15 @@ class Solution:
     threshold: dict = field(default_factory=dict)
     """(source, target) -> the chi-square limit GNC used for it."""
     stats: dict = field(default_factory=dict)
+    pair_scale: float = 1.0
+    """What every pair's information was divided by (the robust variance factor)."""
+    pair_floor: np.ndarray | None = None
+    """The covariance added to every pair's in the marginals (6 x 6), or None."""
+
+    def pair_covariance(self, r) -> np.ndarray:
+        """A kept pair's own covariance as the marginals count it (its information / scale, plus the floor)."""
+        cov = np.linalg.inv((np.asarray(r.information, dtype=float) + FLOOR_VARIANCE * np.eye(6)) / self.pair_scale)
+        return cov + (self.pair_floor if self.pair_floor is not None else 0.0)
 
     def relative_covariance(self, i: int, j: int) -> np.ndarray:
         """6 x 6 covariance of the motion j_from_i (in i's frame) from the joint marginal of i and j."""
@@ -192,7 +201,7 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
         if new_scale / scale <= VARIANCE_TOLERANCE and new_up / scale_up <= VARIANCE_TOLERANCE:
             break
         scale, scale_up = new_scale, new_up
-    solution = Solution({}, {})
+    solution = Solution({}, {}, pair_scale=scale, pair_floor=pair_floor)
     inliers = gtsam.NonlinearFactorGraph()
     for k in range(graph.size()):
         f = graph.at(k)

@@ -20,13 +20,12 @@ from scanbot.recon.posegraph import Solution, bound_of_covariance
 
 
 def pair_bound(r, solution: Solution, tolerance: tuple[float, float]) -> dict:
-    """The 95 % bounds of the motion between a kept pair's two scans. The pair's own information alone
-    bounds it from above (every other factor only adds information); where that bound is over the
+    """The 95 % bounds of the motion between a kept pair's two scans. The pair's own covariance, as the
+    marginals count it, bounds it from above (every other factor only adds information); where that bound is over the
     tolerance, the joint marginal of the two scans gives the exact one."""
-    info = np.asarray(r.information, dtype=float)
     src = solution.poses[r.source_idx]
     try:
-        own = bound_of_covariance(np.linalg.inv(info + 1e-8 * np.eye(6)), src)
+        own = bound_of_covariance(solution.pair_covariance(r), src)
     except np.linalg.LinAlgError:
         own = {"position_m": np.inf, "rotation_deg": np.inf, "axis": [0.0, 0.0, 0.0]}
     if own["position_m"] <= tolerance[0] and own["rotation_deg"] <= tolerance[1]:
