@@ -46,6 +46,18 @@ FLOOR_VARIANCE = 1e-8
 solvable without pulling."""
 
 
+def _scaled_information(r, scale: float) -> np.ndarray:
+    """A pair record's information as its factor holds it: with the floor, over the variance scale."""
+    return (np.asarray(r.information, dtype=float) + FLOOR_VARIANCE * np.eye(6)) / scale
+
+
+def _pair_factor(r, information: np.ndarray):
+    import gtsam
+    return gtsam.BetweenFactorPose3(key(r.target_idx), key(r.source_idx),
+                                    gtsam.Pose3(np.asarray(r.target_from_source, dtype=float)),
+                                    gtsam.noiseModel.Gaussian.Information(0.5 * (information + information.T)))
+
+
 def key(n: int) -> int:
     import gtsam
     return gtsam.symbol("x", n)
@@ -70,10 +82,6 @@ class Solution:
     """node -> 6 x 6 marginal covariance relative to the first scan (rotation rad, translation m; the
     scan's own frame)."""
     marginals: object = None
-    chi2: dict = field(default_factory=dict)
-    """(source, target) -> chi-square of every pair factor at the solution."""
-    threshold: dict = field(default_factory=dict)
-    """(source, target) -> the chi-square limit GNC used for it."""
     stats: dict = field(default_factory=dict)
     pair_scale: float = 1.0
     """What every pair's information was divided by (the robust variance factor)."""
@@ -82,7 +90,7 @@ class Solution:
 
     def pair_covariance(self, r) -> np.ndarray:
         """A kept pair's own covariance as the marginals count it (its information / scale, plus the floor)."""
-        cov = np.linalg.inv((np.asarray(r.information, dtype=float) + FLOOR_VARIANCE * np.eye(6)) / self.pair_scale)
+        cov = np.linalg.inv(_scaled_information(r, self.pair_scale))
         return cov + (self.pair_floor if self.pair_floor is not None else 0.0)
 
     def relative_covariance(self, i: int, j: int) -> np.ndarray:
@@ -175,10 +183,7 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
             g.add(gtsam.AttitudeFactorPose3(key(n), up, gtsam.noiseModel.Isotropic.Sigma(
                 2, np.radians(sigma_deg) * np.sqrt(scale_up)), gtsam.Unit3(np.asarray(up_cam, dtype=float))))
         for r in live:
-            info = (np.asarray(r.information, dtype=float) + FLOOR_VARIANCE * np.eye(6)) / scale
-            g.add(gtsam.BetweenFactorPose3(key(r.target_idx), key(r.source_idx),
-                                           gtsam.Pose3(np.asarray(r.target_from_source, dtype=float)),
-                                           gtsam.noiseModel.Gaussian.Information(0.5 * (info + info.T))))
+            g.add(_pair_factor(r, _scaled_information(r, scale)))
         return g
 
     first_pair = first_gravity + len(ups)
@@ -208,8 +213,6 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
         if k >= first_pair:
             r = live[k - first_pair]
             chi2 = 2.0 * f.error(result)
-            solution.chi2[(r.source_idx, r.target_idx)] = chi2
-            solution.threshold[(r.source_idx, r.target_idx)] = 2.0 * threshold
             if weights[k] < 0.5:
                 r.pruned = True
                 r.residual_m, r.residual_deg = residual(r, {n: result.atPose3(key(n)).matrix() for n in
@@ -237,11 +240,7 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
             for k in range(graph.size()):
                 if k >= first_pair and weights[k] >= 0.5:
                     r = live[k - first_pair]
-                    cov = np.linalg.inv((np.asarray(r.information, dtype=float) + FLOOR_VARIANCE * np.eye(6)) / scale)
-                    info = np.linalg.inv(cov + pair_floor)
-                    inliers.add(gtsam.BetweenFactorPose3(key(r.target_idx), key(r.source_idx),
-                                                         gtsam.Pose3(np.asarray(r.target_from_source, dtype=float)),
-                                                         gtsam.noiseModel.Gaussian.Information(0.5 * (info + info.T))))
+                    inliers.add(_pair_factor(r, np.linalg.inv(solution.pair_covariance(r))))
                 elif k < first_pair and (k < first_gravity or weights[k] >= 0.5):
                     inliers.add(graph.at(k))
         try:

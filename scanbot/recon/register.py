@@ -68,19 +68,17 @@ def _deviation(t: np.ndarray, prior: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(d[:3, 3])), rotation_angle_deg(d[:3, :3])
 
 
-def adjoint(t: np.ndarray) -> np.ndarray:
-    """6 x 6 adjoint of a rigid motion in GTSAM's tangent order (rotation, translation)."""
-    r, p = t[:3, :3], t[:3, 3]
-    skew = np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
-    return np.block([[r, np.zeros((3, 3))], [skew @ r, r]])
+def _adjoint(t: np.ndarray) -> np.ndarray:
+    """6 x 6 adjoint of a rigid motion in GTSAM's tangent order (rotation, translation): xi_target = Ad xi_source."""
+    import gtsam
+    return gtsam.Pose3(np.asarray(t, dtype=float)).AdjointMap()
 
 
 def point_to_plane_hessian(source: dict, target: dict, target_tree, t: np.ndarray,
-                           max_dist_m: float) -> tuple[np.ndarray, np.ndarray]:
+                           max_dist_m: float) -> np.ndarray | None:
     """The point-to-plane Hessian per match (6 x 6, target frame, rotation then translation) of the source
-    points moved by ``t`` against the target's planes: J = [q x n, n] per match within ``max_dist_m``; and
-    its weak translations, (3, k) unit columns in the target frame (below ``degenerate_ratio`` of the
-    strongest: see ``weak_translations``). None when fewer than 6 points match."""
+    points moved by ``t`` against the target's planes: J = [q x n, n] per match within ``max_dist_m``.
+    None when fewer than 6 points match."""
     from scanbot.geometry import transform_points
 
     q = transform_points(t, source["points"].astype(np.float64))
@@ -114,7 +112,7 @@ def pair_information(hessian: np.ndarray | None, t: np.ndarray, sigma_m: float, 
     weak = weak_translations(hessian, ratio)
     keep = np.eye(6)
     keep[3:, 3:] -= weak @ weak.T
-    ad = adjoint(t)                                      # xi_target = Ad(t) xi_source
+    ad = _adjoint(t)
     info_target = keep @ hessian @ keep * effective_points / max(sigma_m, 0.005) ** 2
     return ad.T @ info_target @ ad, int(weak.shape[1])
 
@@ -125,12 +123,11 @@ def feature_information(points_source: np.ndarray, t: np.ndarray, sigma_m: float
     from scanbot.geometry import transform_points
 
     q = transform_points(t, np.asarray(points_source, dtype=np.float64))
-    info_target = np.zeros((6, 6))
-    for qi in q:
-        skew = np.array([[0.0, -qi[2], qi[1]], [qi[2], 0.0, -qi[0]], [-qi[1], qi[0], 0.0]])
-        jac = np.hstack([-skew, np.eye(3)])
-        info_target += jac.T @ jac
-    ad = adjoint(t)
+    # J = [-[q]x, I] per match: sum J^T J = [[sum |q|^2 I - q q^T, [q]x], [-[q]x, n I]] with [q]x of sum q
+    s = q.sum(axis=0)
+    sx = np.array([[0.0, -s[2], s[1]], [s[2], 0.0, -s[0]], [-s[1], s[0], 0.0]])
+    info_target = np.block([[(q * q).sum() * np.eye(3) - q.T @ q, sx], [-sx, len(q) * np.eye(3)]])
+    ad = _adjoint(t)
     return ad.T @ info_target @ ad / sigma_m ** 2
 
 
@@ -223,8 +220,7 @@ def along_start(t: np.ndarray, start: np.ndarray, axes: np.ndarray) -> np.ndarra
     return out
 
 
-def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, gates: PairGates,
-         stats: dict | None = None) -> np.ndarray:
+def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, gates: PairGates) -> np.ndarray:
     """Multi-scale point-to-plane ICP on the normal-offset clouds, then colour ICP on the clouds (it
     sharpens the directions geometry holds only weakly)."""
     import open3d as o3d
@@ -236,9 +232,7 @@ def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, gate
         res = reg.multi_scale_icp(src_off, tgt_off, o3d.utility.DoubleVector(list(config.icp_voxels_m)), criteria,
                                   o3d.utility.DoubleVector(list(gates.icp_max_distances_m)),
                                   o3d.core.Tensor(init), reg.TransformationEstimationPointToPlane())
-    except RuntimeError as exc:  # "Singular 6x6 linear system": too few correspondences from this start
-        if stats is not None:
-            stats["icp_failed"] = str(exc).splitlines()[0][-120:]
+    except RuntimeError:  # "Singular 6x6 linear system": too few correspondences from this start
         return init
     t = res.transformation.numpy()
     return _colour_icp(src, tgt, t, config, gates.colored_max_m)
