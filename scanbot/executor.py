@@ -91,34 +91,43 @@ class LocalExecutor:
             yield fut.result()
 
     def map_isolated(self, fn, jobs):
-        """A pool of ``workers`` processes (one job per process, so that no job inherits another's
-        memory). When a worker dies the pool breaks and every job it was running fails: each of those
-        is tried once more alone, in a pool of its own, and fails as WorkerDied only if it dies again."""
-        from concurrent.futures import as_completed
+        """Each job in a process of its own (a one-process pool per job, at most ``workers`` at once),
+        so that no job inherits another's memory and a worker that dies fails its own job only. A job
+        whose worker died is tried once more alone, and fails as WorkerDied only if it dies again.
+        (Not one pool with ``max_tasks_per_child=1``: on Python 3.11-3.12 such a pool can stop
+        replacing its workers and hang, cpython gh-115634.)"""
+        from concurrent.futures import FIRST_COMPLETED, wait
         from concurrent.futures.process import BrokenProcessPool
 
         jobs = list(jobs)
 
         def run(indices: list[int], workers: int, broken: list[int]):
-            with _worker_threads(workers):
-                pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), max_tasks_per_child=1)
-                futures = {pool.submit(fn, jobs[i]): i for i in indices}
+            waiting, running = list(indices), {}
             try:
-                for fut in as_completed(futures):
-                    i = futures[fut]
-                    try:
-                        yield i, fut.result()
-                    except BrokenProcessPool:
-                        broken.append(i)
-                    except Exception as exc:  # the job's own error, passed on as its result
-                        yield i, exc
+                while waiting or running:
+                    while waiting and len(running) < workers:
+                        i = waiting.pop(0)
+                        with _worker_threads(workers):  # the pool starts its process on submission
+                            pool = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"))
+                            running[pool.submit(fn, jobs[i])] = (i, pool)
+                    done, _ = wait(running, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        i, pool = running.pop(fut)
+                        pool.shutdown(wait=True)
+                        try:
+                            yield i, fut.result()
+                        except BrokenProcessPool:
+                            broken.append(i)
+                        except Exception as exc:  # the job's own error, passed on as its result
+                            yield i, exc
             finally:
-                pool.shutdown(wait=True, cancel_futures=True)
+                for fut, (_, pool) in running.items():
+                    pool.shutdown(wait=True, cancel_futures=True)
 
         broken: list[int] = []
         yield from run(list(range(len(jobs))), min(self.workers, max(len(jobs), 1)), broken)
         for i in sorted(broken):
-            log.warning("a worker died while job %d ran (perhaps not by its fault): trying it again alone", i)
+            log.warning("a worker died while job %d ran: trying it again alone", i)
             again: list[int] = []
             yield from run([i], 1, again)
             if again:

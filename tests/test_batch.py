@@ -56,10 +56,11 @@ def local_batch(sites_file, tmp_path_factory):
 
 def _same_site(a, b):
     """Plans equal, poses within 0.1 mm (seen: 11 micrometres apart on a loaded machine), meshes the same surface: the same size, 99 % of the
-    vertices within 0.1 mm of the other mesh's and 99.9 % within 1 mm, all within one voxel. (Open3D's
+    vertices within 0.1 mm of the other mesh's and 99.9 % within 1 mm, all within two voxels (8 cm). (Open3D's
     threaded reductions make ICP differ in the 6th-7th decimal from run to run, whatever the backend;
     in a corridor that moves a few vertices where surfaces are seen at grazing angles, and a vertex
-    whose voxel weight sits at the threshold may come or go.)"""
+    whose voxel weight sits at the threshold may come or go: seen 4.04 cm from the nearest vertex of
+    the other mesh, a voxel's diagonal reaches 6.9 cm.)"""
     pa, pb = formats.read_plan(a / "plan"), formats.read_plan(b / "plan")
     assert pa["viewpoints"] == pb["viewpoints"] and pa["legs"] == pb["legs"]
     qa, qb = formats.read_poses(a / "recon" / "poses.json"), formats.read_poses(b / "recon" / "poses.json")
@@ -69,7 +70,7 @@ def _same_site(a, b):
     ma, mb = (np.asarray(o3d.io.read_triangle_mesh(str(p / "recon" / "mesh.ply")).vertices) for p in (a, b))
     assert len(ma) > 5000 and abs(len(ma) - len(mb)) <= 0.001 * len(ma)
     d = cKDTree(ma).query(mb)[0]
-    assert np.quantile(d, 0.99) < 1e-4 and np.quantile(d, 0.999) < 1e-3 and d.max() < 0.04
+    assert np.quantile(d, 0.99) < 1e-4 and np.quantile(d, 0.999) < 1e-3 and d.max() < 0.08
 
 
 def _leftovers(folder):
