@@ -81,26 +81,14 @@ def main() -> int:
     if folder is None:
         print("gate_bench: skipped: no Matterport data (see benchmarks/real_bench.py)")
         return 0
-    from scanbot import formats
     from scanbot.geometry import invert
     from scanbot.recon.config import ReconConfig
-    from scanbot.recon.reconstruct import _prepare_job
 
     truth = real_bench.development_set(folder)
     work = args.keep or Path(tempfile.mkdtemp(prefix="gate_bench_"))
-    gen, cap = work / "generic", work / "capture"
-    if not (cap / formats.CAPTURE_JSON).is_file():
-        real_bench.write_generic(folder, gen, truth)
-        subprocess.run([str(Path(sys.executable).parent / "scanbot"), "capture", "import", "generic", str(gen), "-o",
-                        str(cap), "--depth-unit", "0.001"], check=True, stdout=subprocess.DEVNULL)
-    doc = formats.read_capture(cap)
-    step_m = float(doc["depth"].get("step_m", formats.DEPTH_UNIT_M))
-    cache = work / "cache"
+    cache, step_m = real_bench.prepared_clouds(folder, truth, work)
     config = ReconConfig()
-    jobs = [(str(cap), s, config, str(cache), step_m, np.array([0.0, 0.0, 1.0])) for s in doc["scans"]
-            if not (cache / f"{s['id']}.npz").is_file()]
     with ProcessPoolExecutor(2) as ex:
-        list(ex.map(_prepare_job, jobs))
         ids = sorted(truth)
         pairs = [(a, b) for k, a in enumerate(ids) for b in ids[:k]
                  if np.linalg.norm(truth[a][:3, 3] - truth[b][:3, 3]) <= args.radius]

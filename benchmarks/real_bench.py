@@ -122,6 +122,30 @@ def write_generic(folder: Path, out: Path, priors: dict[str, np.ndarray] | None)
     (out / "order.txt").write_text("\n".join(walk(priors)) + "\n")
 
 
+def prepared_clouds(folder: Path, truth: dict[str, np.ndarray], work: Path) -> tuple[Path, float]:
+    """(cache folder, range step): the development set imported as a generic capture at its true poses
+    into ``work`` and every scan's cloud prepared as ``scanbot recon`` prepares it (recon/cache/ layout),
+    done once per ``work`` folder."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from scanbot import formats
+    from scanbot.recon.config import ReconConfig
+    from scanbot.recon.reconstruct import _prepare_job
+
+    gen, cap, cache = work / "generic", work / "capture", work / "cache"
+    if not (cap / formats.CAPTURE_JSON).is_file():
+        write_generic(folder, gen, truth)
+        subprocess.run([str(Path(sys.executable).parent / "scanbot"), "capture", "import", "generic", str(gen), "-o",
+                        str(cap), "--depth-unit", "0.001"], check=True, stdout=subprocess.DEVNULL)
+    doc = formats.read_capture(cap)
+    step_m = float(doc["depth"].get("step_m", formats.DEPTH_UNIT_M))
+    jobs = [(str(cap), s, ReconConfig(), str(cache), step_m, np.array([0.0, 0.0, 1.0])) for s in doc["scans"]
+            if not (cache / f"{s['id']}.npz").is_file()]
+    with ProcessPoolExecutor(2) as ex:
+        list(ex.map(_prepare_job, jobs))
+    return cache, step_m
+
+
 def ate(est: dict[str, np.ndarray], truth: dict[str, np.ndarray], scale: bool) -> tuple[float, float]:
     """(RMSE, max) of the positions after the best rigid (or similarity) fit (Umeyama)."""
     ids = sorted(est)

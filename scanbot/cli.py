@@ -715,8 +715,12 @@ def cmd_batch(args) -> int:
 
 def cmd_report(args) -> int:
     from scanbot import formats
-    from scanbot.report.report import make_report
+    from scanbot.errors import Exit
+    from scanbot.report.report import headline, make_report
 
+    recon = None
+    if args.max_link_error is not None and not args.max_link_error > 0:
+        raise ScanbotError(f"--max-link-error must be a positive number of metres, got {args.max_link_error:g}")
     if args.mesh:
         if not args.output:
             raise ScanbotError("--mesh needs -o OUT for the report")
@@ -725,19 +729,34 @@ def cmd_report(args) -> int:
             raise ScanbotError(f"mesh {mesh} does not exist")
     else:
         if not args.run:
-            raise ScanbotError("give a run folder, or --mesh M.ply --truth S.ply -o OUT")
+            raise ScanbotError("give a run folder or a recon folder, or --mesh M.ply --truth S.ply -o OUT")
         run = Path(args.run)
         if not run.is_dir():
-            raise ScanbotError(f"run folder {run} does not exist")
-        mesh = run / formats.RUN_RECON / formats.MESH_PLY
-        out = Path(args.output) if args.output else run / formats.RUN_REPORT
+            raise ScanbotError(f"folder {run} does not exist")
+        if (run / formats.REGISTRATION_JSON).is_file():  # a bare recon folder (scanbot recon CAP -o REC)
+            recon, run = run, None
+            mesh = recon / formats.MESH_PLY
+            out = Path(args.output) if args.output else recon / formats.RUN_REPORT
+        elif (run / formats.RUN_RECON).is_dir() or (run / formats.RUN_PLAN).is_dir():
+            mesh = run / formats.RUN_RECON / formats.MESH_PLY
+            out = Path(args.output) if args.output else run / formats.RUN_REPORT
+        else:
+            raise ScanbotError(f"{run} is neither a run folder (plan/, recon/) nor a recon folder "
+                               f"({formats.REGISTRATION_JSON})")
     truth = Path(args.truth) if args.truth else (run / formats.RUN_SCENE / formats.SCENE_PLY if run else None)
     if args.truth and not truth.is_file():
         raise ScanbotError(f"true surface {truth} does not exist")
-    doc = make_report(out, mesh, truth, run, args.tau)
+    doc = make_report(out, mesh, truth, run, args.tau, recon=recon, max_link_error_m=args.max_link_error)
     mq = doc.get("mesh_quality")
     print(f"scanbot report: {out / formats.REPORT_HTML}" + (f" (F-score {mq['f_score']:.3f} at {args.tau:g} m)" if mq else ""))
-    return 0
+    links = doc.get("links") or {}
+    if links.get("links") is None:
+        if links.get("not_measured"):
+            print(f"  links not measured: {links['not_measured']}")
+        return Exit.OK
+    print("  " + headline(links))
+    failing = links["n_links_pass"] < links["n_links"] or links["n_scans_pass"] < links["n_scans"]
+    return Exit.REGISTRATION if failing else Exit.OK
 
 
 def cmd_demo(args) -> int:
@@ -1033,14 +1052,20 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     bt.set_defaults(func=cmd_batch)
 
-    rp = sub.add_parser("report", help="write report.html and report.json for a run (or a mesh)",
-                        description="Report on a run folder (plan, registration, poses, mesh quality against "
-                                    "the true surface, renders, timings), or on a mesh made elsewhere.")
-    rp.add_argument("run", nargs="?", metavar="RUN", help="run folder of plan-and-scan")
+    rp = sub.add_parser("report", help="write report.html and report.json for a run, a recon folder or a mesh",
+                        description="Report on a recon folder (scanbot recon CAP -o REC: links, scans, the model, "
+                                    "no truth needed) or a run folder (plan, registration, poses and mesh quality "
+                                    "against the true surface when it has one, gaps, timings), or on a mesh made "
+                                    "elsewhere. Exit code 4 when a link or a scan fails the link limit.")
+    rp.add_argument("run", nargs="?", metavar="FOLDER", help="run folder of plan-and-scan, or a recon folder")
     rp.add_argument("--truth", metavar="SCENE", help="true surface (default: RUN/scene/scene.ply)")
     rp.add_argument("--mesh", metavar="M.ply", help="a mesh made elsewhere (with --truth and -o)")
     rp.add_argument("-o", "--output", metavar="OUT", help="report folder (default RUN/report)")
     rp.add_argument("--tau", type=float, default=0.05, metavar="M", help="precision/recall distance (0.05)")
+    rp.add_argument("--max-link-error", type=float, default=None, metavar="M",
+                    help="a link fails when the 90th percentile of its cloud-to-cloud error is above this "
+                         "(default: from the capture's depth noise, docs/formats.md 'Link limit'); exit code 4 when "
+                         "a link or a scan fails")
     rp.set_defaults(func=cmd_report)
 
     d = sub.add_parser("demo", help="plan, render, reconstruct and report the bundled office map",

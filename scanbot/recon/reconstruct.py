@@ -282,7 +282,9 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
                                                                          "unplaced_by_features": unplaced,
                                                                          "reused_scans": reused,
                                                                          "reused_pairs": len(known),
-                                                                         "capture_images": images}, reg.poses)
+                                                                         "capture_images": images,
+                                                                         "capture_dir": str(capture_dir),
+                                                                         "depth_step_m": step_m}, reg.poses)
     return Reconstruction(out, poses, records, verdict, timings, mesh_path)
 
 

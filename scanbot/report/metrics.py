@@ -62,14 +62,15 @@ def mesh_quality(rec_vertices: np.ndarray, rec_faces: np.ndarray, true_vertices:
 
 def mesh_statistics(vertices: np.ndarray, faces: np.ndarray) -> dict:
     """Vertices, triangles, connected components (triangles sharing edges), surface area, and holes
-    (closed loops of boundary edges, i.e. edges that belong to one triangle only)."""
+    (closed loops of boundary edges, i.e. edges that belong to one triangle only) with the boundary's
+    total length."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     faces = np.asarray(faces, dtype=np.int64)
     out = {"vertices": int(len(vertices)), "triangles": int(len(faces))}
     if len(faces) == 0:
-        return {**out, "components": 0, "holes": 0, "boundary_edges": 0, "area_m2": 0.0}
+        return {**out, "components": 0, "holes": 0, "boundary_edges": 0, "boundary_length_m": 0.0, "area_m2": 0.0}
     n_tri = len(faces)
     e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
     # one integer per edge: np.unique on 1-D keys is ~40x faster than on rows (7.5 s -> 0.2 s, 2.7 M triangles)
@@ -80,6 +81,8 @@ def mesh_statistics(vertices: np.ndarray, faces: np.ndarray) -> dict:
     out["components"] = int(len(np.unique(connected_components(g, directed=False)[1][:n_tri])))
     boundary = np.stack([keys[count == 1] // len(vertices), keys[count == 1] % len(vertices)], axis=1)
     out["boundary_edges"] = int(len(boundary))
+    v = np.asarray(vertices, float)
+    out["boundary_length_m"] = float(np.linalg.norm(v[boundary[:, 0]] - v[boundary[:, 1]], axis=1).sum())
     if len(boundary):  # holes = connected components of the boundary-edge graph
         nodes, inv = np.unique(boundary.ravel(), return_inverse=True)
         inv = inv.reshape(-1, 2)

@@ -15,7 +15,9 @@ import numpy as np
 from scanbot import formats
 from scanbot.capture.scene import Scene, load_scene
 from scanbot.errors import ScanbotError
+from scanbot.report.links import capture_dir_of, measure_links
 from scanbot.report.metrics import mesh_quality, mesh_statistics, pose_errors
+from scanbot.report.model import render_oblique, splat_oblique, splat_top, surface_spread
 
 log = logging.getLogger(__name__)
 
@@ -99,6 +101,89 @@ def overlap_graph_png(grid, poses: dict[int, np.ndarray], pairs: list[dict], tit
     return _fig_png(fig)
 
 
+def ceiling_cut(poses: dict[int, np.ndarray]) -> float:
+    """The height above which views from above leave the model out (the ceiling): half a metre over the
+    median camera, or CEILING_CUT_M without poses (a floor at z = 0)."""
+    if not poses:
+        return CEILING_CUT_M
+    return float(np.median([t[2, 3] for t in poses.values()]) + 0.5)
+
+
+def registered_clouds(recon: Path, poses_doc: dict, max_points: int = 400_000) -> dict[str, dict]:
+    """Each connected scan's prepared cloud (recon/cache/) in its final pose: id -> {points (camera
+    frame), pose, world (a seeded sample for pictures), colours (uint8)}; {} without the cache."""
+    cache = recon / formats.RECON_CACHE
+    ids = [(k, s) for k, s in enumerate(poses_doc["scans"]) if s["connected"]]
+    if not ids or not all((cache / f"{s['id']}.npz").is_file() for _, s in ids):
+        return {}
+    rng = np.random.default_rng(0)
+    per_scan = max(1000, max_points // len(ids))
+    out = {}
+    for _, s in ids:
+        with np.load(cache / f"{s['id']}.npz") as z:
+            pts, cols = z["points"].astype(np.float64), z["colors"]
+        pose = np.asarray(s["world_from_cam"], float)
+        pick = rng.choice(len(pts), per_scan, replace=False) if len(pts) > per_scan else np.arange(len(pts))
+        out[s["id"]] = {"points": pts, "pose": pose, "world": pts[pick] @ pose[:3, :3].T + pose[:3, 3],
+                        "colours": np.clip(cols[pick] * 255, 0, 255).astype(np.uint8)}
+    return out
+
+
+def links_png(clouds: dict[str, dict], links: dict, poses_doc: dict) -> str:
+    """The links over a top view of the registered clouds: kept links coloured by their error (90th
+    percentile), those over the limit thick, dropped pairs between connected scans dotted grey."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib import colormaps
+
+    pos = {s["id"]: np.asarray(s["world_from_cam"], float)[:3, 3] for s in poses_doc["scans"]}
+    label = {s["id"]: str(k) for k, s in enumerate(poses_doc["scans"])}
+    fig, ax = plt.subplots(figsize=(8, 7))
+    pts = np.concatenate([c["world"] for c in clouds.values()])
+    cut = ceiling_cut({k: np.asarray(s["world_from_cam"], float) for k, s in enumerate(poses_doc["scans"])
+                       if s["connected"]})
+    pts = pts[pts[:, 2] < cut]
+    ax.scatter(pts[:, 0], pts[:, 1], s=0.2, c="0.75", lw=0, rasterized=True)
+    limit = links["limit_m"]
+    cmap, norm = colormaps["viridis"], matplotlib.colors.Normalize(0, 1.5 * limit)
+    connected = {s["id"] for s in poses_doc["scans"] if s["connected"]}
+    for d in links["dropped"]:
+        if d["source"] in connected and d["target"] in connected:
+            a, b = pos[d["source"]], pos[d["target"]]
+            ax.plot([a[0], b[0]], [a[1], b[1]], ":", color="0.55", lw=0.7)
+    for k in links["links"]:
+        a, b = pos[k["source"]], pos[k["target"]]
+        ax.plot([a[0], b[0]], [a[1], b[1]], "-", color=cmap(norm(k["p90_m"])) if k["passes"] else "#b00020",
+                lw=1.8 if k["passes"] else 3.0)
+    for s in poses_doc["scans"]:
+        p = pos[s["id"]]
+        ax.scatter([p[0]], [p[1]], s=22, c="k" if s["id"] in connected else "#b00020", zorder=3)
+        ax.annotate(label[s["id"]], (p[0], p[1]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    sm = matplotlib.cm.ScalarMappable(cmap=cmap, norm=norm)
+    fig.colorbar(sm, ax=ax, label=f"link error, 90th percentile (m); red: over the limit {limit:.3f} m")
+    ax.set_aspect("equal")
+    ax.set_title("links over the registered clouds (scans by visit index; dotted: pairs dropped)", fontsize=9)
+    return _fig_png(fig)
+
+
+def _panorama(reg: dict | None, cap_dir: Path | None, cap: dict | None, scan_id: str) -> np.ndarray | None:
+    """The colour panorama taken at a scan, 1024 x 512, or None when its file is gone."""
+    from PIL import Image
+    path = None
+    if reg is not None and (reg.get("capture_images") or {}).get(scan_id):
+        path = Path(reg["capture_images"][scan_id][0])
+    if (path is None or not path.is_file()) and cap is not None and cap_dir is not None:
+        rel = next((s["rgb"] for s in cap["scans"] if s["id"] == scan_id), None)
+        path = cap_dir / rel if rel else None
+    if path is None or not path.is_file():
+        return None
+    try:
+        return np.asarray(Image.open(path).convert("RGB").resize((1024, 512)))
+    except OSError:
+        return None
+
+
 # --------------------------------------------------------------------------- the report
 
 def _mesh_scene(path: Path) -> Scene:
@@ -133,31 +218,47 @@ def visible_from(truth: Scene, centres: np.ndarray, max_range_m: float):
 
 
 def make_report(out: Path, mesh_path: Path | None, truth_path: Path | None = None, run: Path | None = None,
-                tau_m: float = 0.05, rounds: list[dict] | None = None) -> dict:
+                tau_m: float = 0.05, rounds: list[dict] | None = None, recon: Path | None = None,
+                max_link_error_m: float | None = None) -> dict:
     """Write report.json and report.html into ``out`` (and, for a run, gaps.json and gaps.png: the
-    gaps the reconstruction left, scanbot/gaps.py); return the report document. ``rounds``: the
-    close-loop rounds so far (their table)."""
+    gaps the reconstruction left, scanbot/gaps.py); return the report document. ``run``: a run folder;
+    ``recon``: a bare recon folder instead (its capture folder and plan are found from its
+    registration.json, when they still exist). ``rounds``: the close-loop rounds so far (their table).
+    ``max_link_error_m``: the link limit (None: from the capture's depth noise, report/links.py)."""
     out.mkdir(parents=True, exist_ok=True)
     doc: dict = {"format": formats.REPORT_FORMAT, "tau_m": tau_m}
     images: dict[str, str] = {}
-    plan_doc = cap = reg = poses_doc = grid = None
+    plan_doc = cap = reg = poses_doc = grid = cap_dir = plan_dir = None
+    rec_dir = recon if recon is not None else (run / formats.RUN_RECON if run is not None else None)
+    if rec_dir is not None:
+        rj = rec_dir / formats.REGISTRATION_JSON
+        reg = json.loads(rj.read_text()) if rj.is_file() else None
+        pp = rec_dir / formats.POSES_JSON
+        poses_doc = formats.read_poses(pp) if pp.is_file() else None
     if run is not None:
         pj = run / formats.RUN_PLAN / formats.PLAN_JSON
-        plan_doc = formats.read_plan(pj) if pj.is_file() else None
-        cj = run / formats.RUN_CAPTURES / formats.CAPTURE_JSON
-        cap = json.loads(cj.read_text()) if cj.is_file() else None
-        rj = run / formats.RUN_RECON / formats.REGISTRATION_JSON
-        reg = json.loads(rj.read_text()) if rj.is_file() else None
-        pp = run / formats.RUN_RECON / formats.POSES_JSON
-        poses_doc = formats.read_poses(pp) if pp.is_file() else None
+        plan_doc, plan_dir = (formats.read_plan(pj), pj.parent) if pj.is_file() else (None, None)
+        cap_dir = run / formats.RUN_CAPTURES
         stages = run / formats.STAGE_LOG
         doc["stages_s"] = json.loads(stages.read_text()) if stages.is_file() else {}
+    elif reg is not None:
+        cap_dir = capture_dir_of(reg)
+    if cap_dir is not None and (cap_dir / formats.CAPTURE_JSON).is_file():
+        cap = json.loads((cap_dir / formats.CAPTURE_JSON).read_text())
+        if plan_doc is None:
+            for cand in (cap_dir / formats.PLAN_JSON, Path(str(cap.get("source", {}).get("plan") or "-"))):
+                if cand.is_file():
+                    plan_doc, plan_dir = formats.read_plan(cand), cand.parent
+                    break
+    if recon is not None:
+        doc["inputs"] = {"recon": str(recon), "captures": None if cap is None else str(cap_dir),
+                         "plan": plan_doc is not None}
     if plan_doc is not None:
         m, c = plan_doc["metrics"], plan_doc["params"]
         doc["plan"] = {**m, "target_area_m2": plan_doc.get("region", {}).get("target_area_m2"),
                        "capture_time_s": c["capture_time_s"], "speed_mps": c["speed_mps"],
                        "coverage_target": c.get("coverage")}
-        png = run / formats.RUN_PLAN / formats.PLAN_PNG
+        png = plan_dir / formats.PLAN_PNG
         if png.is_file():
             images["plan"] = base64.b64encode(png.read_bytes()).decode()
         if plan_doc.get("map"):
@@ -179,6 +280,18 @@ def make_report(out: Path, mesh_path: Path | None, truth_path: Path | None = Non
                                           "accepted": p["accepted"] and not p.get("pruned"), "reason": p["reason"]}
                                          for p in reg["pairs"]]}
         images["overlap"] = overlap_graph_png(grid, est_poses, reg["pairs"], "registration: overlap graph")
+    clouds = registered_clouds(rec_dir, poses_doc) if reg is not None and poses_doc is not None else {}
+    if clouds:
+        doc["links"] = measure_links(rec_dir, reg, poses_doc, max_link_error_m)
+        images["links"] = links_png(clouds, doc["links"], poses_doc)
+        pts = np.concatenate([c["world"] for c in clouds.values()])
+        cols = np.concatenate([c["colours"] for c in clouds.values()])
+        below = pts[:, 2] < ceiling_cut(est_poses)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        images["clouds_top"] = _png(splat_top(pts[below], cols[below], lo, hi))
+        images["clouds_oblique"] = _png(splat_oblique(pts[below], cols[below], lo, hi))
+    elif reg is not None:
+        doc["links"] = {"not_measured": f"the recon folder's {formats.RECON_CACHE}/ (its prepared clouds) is gone"}
     if cap is not None and poses_doc is not None and all("world_from_cam_true" in s for s in cap["scans"]):
         ks = sorted(est_poses)
         doc["poses"] = {"ids": [cap["scans"][k]["id"] for k in ks],
@@ -187,11 +300,21 @@ def make_report(out: Path, mesh_path: Path | None, truth_path: Path | None = Non
     if mesh_path is not None and mesh_path.is_file():
         mesh = _mesh_scene(mesh_path)
         doc["mesh_statistics"] = mesh_statistics(mesh.vertices, mesh.faces)
+        cut = ceiling_cut(est_poses)
         if len(mesh.faces):
-            images["top"] = _png(render_top(mesh))
-            views = [est_poses[k] for k in sorted(est_poses)[:: max(1, len(est_poses) // 2)]][:2]
-            for n, pose in enumerate(views):
-                images[f"inside_{n}"] = _png(render_inside(mesh, pose))
+            images["top"] = _png(render_top(mesh, cut_m=cut))
+            images["oblique"] = _png(render_oblique(mesh, cut_m=cut))
+            doc["views"] = []
+            for n, k in enumerate(sorted(est_poses)[:: max(1, len(est_poses) // 3)][:3]):
+                scan_id = poses_doc["scans"][k]["id"]
+                images[f"inside_{n}"] = _png(render_inside(mesh, est_poses[k]))
+                pano = _panorama(reg, cap_dir, cap, scan_id)
+                if pano is not None:
+                    images[f"photo_{n}"] = _png(pano)
+                doc["views"].append({"scan": scan_id, "panorama": pano is not None})
+            if clouds:
+                doc["surface_spread"] = surface_spread({i: (c["points"], c["pose"]) for i, c in clouds.items()},
+                                                       mesh, doc["links"]["limit_m"])
         if truth_path is not None and truth_path.is_file():
             truth = load_scene(truth_path)
             q = mesh_quality(mesh.vertices, mesh.faces, truth.vertices, truth.faces, tau_m)
@@ -204,7 +327,7 @@ def make_report(out: Path, mesh_path: Path | None, truth_path: Path | None = Non
                 doc["mesh_quality"]["truth_restricted_to"] = "surface visible from a scan within 6 m"
             else:
                 doc["mesh_quality"] = q
-    if run is not None and plan_doc is not None and reg is not None and poses_doc is not None and plan_doc.get("map"):
+    if plan_doc is not None and reg is not None and poses_doc is not None and plan_doc.get("map"):
         from scanbot.gaps import gaps_png, find_gaps
         try:
             verts = mesh.vertices if mesh_path is not None and mesh_path.is_file() else np.zeros((0, 3))
@@ -244,6 +367,56 @@ def _table(rows: list[tuple[str, object]]) -> str:
     return "<table>" + "".join(f"<tr><th>{html.escape(k)}</th><td>{_fmt(v)}</td></tr>" for k, v in rows) + "</table>"
 
 
+def headline(links: dict) -> str:
+    """The report's verdict in one sentence."""
+    return (f"{links['n_links_pass']} of {links['n_links']} links and {links['n_scans_pass']} of {links['n_scans']} "
+            f"scans pass: a link when the 90th percentile of its cloud-to-cloud error is at most "
+            f"{100 * links['limit_m']:.1f} cm ({html.escape(links['limit_from'])}), a scan when it is connected, "
+            "registered within the tolerance and its links pass.")
+
+
+def _cm(v, digits: int = 2) -> str:
+    return "–" if v is None else ("open" if v == float("inf") else f"{100 * v:.{digits}f}")
+
+
+def _mm(v) -> str:
+    return "open" if v is None else f"{1000 * v:.1f}"
+
+
+def links_html(links: dict, images: dict[str, str]) -> str:
+    parts = ["<h2>Links and scans (no truth needed)</h2>",
+             "<p>A link is a pair the factor graph kept. Its error: the point-to-plane residuals between the two "
+             "clouds in their final poses, within the pair's overlap tolerance, both directions; its strength: "
+             "1 sigma of its translation along its weakest direction (world frame), from its information alone; "
+             "open: the pair measures nothing along it. Definitions: docs/formats.md, section Report.</p>"]
+    if "links" in images:
+        parts.append(f'<img alt="links" style="max-width:85%" src="data:image/png;base64,{images["links"]}">')
+    parts.append("<table id='links'><tr><th>source</th><th>target</th><th>distance (m)</th><th>overlap</th>"
+                 "<th>error median (cm)</th><th>error 90 % (cm)</th><th>weakest sigma (mm)</th><th>along</th>"
+                 "<th>passes</th></tr>" + "".join(
+                     f"<tr><td>{html.escape(k['source'])}</td><td>{html.escape(k['target'])}</td>"
+                     f"<td>{k['distance_m']:.2f}</td><td>{k['overlap']:.2f}</td><td>{_cm(k['median_m'])}</td>"
+                     f"<td>{_cm(k['p90_m'])}</td><td>{_mm(k['weakest_sigma_m'])}</td>"
+                     f"<td>{html.escape(str(tuple(k['weakest_axis'])))}</td>"
+                     f"<td class='{'ok' if k['passes'] else 'bad'}'>{'yes' if k['passes'] else 'no'}</td></tr>"
+                     for k in links["links"]) + "</table>")
+    parts.append("<h3>How well each scan is held</h3><table id='scans'><tr><th>scan</th><th>connected</th>"
+                 "<th>registered</th><th>95 % bound (cm)</th><th>along</th><th>rotation (°)</th><th>links</th>"
+                 "<th>worst link</th><th>its error 90 % (cm)</th><th>passes</th></tr>" + "".join(
+                     f"<tr><td>{html.escape(e['id'])}</td><td>{'yes' if e['connected'] else 'no'}</td>"
+                     f"<td>{'yes' if e['registered'] else 'no'}</td><td>{_cm(e['bound_m'], 1)}</td>"
+                     f"<td>{html.escape(str(e['bound_axis'] or ''))}</td><td>{_fmt(e['bound_deg'])}</td>"
+                     f"<td>{e['n_links']}</td><td>{html.escape(e['worst_link'] or '–')}</td><td>{_cm(e['worst_link_p90_m'])}</td>"
+                     f"<td class='{'ok' if e['passes'] else 'bad'}'>{'yes' if e['passes'] else html.escape(e['why'])}</td></tr>"
+                     for e in links["scans"]) + "</table>")
+    parts.append(f"<details><summary>{len(links['dropped'])} pairs dropped, and why</summary><table><tr><th>source</th>"
+                 "<th>target</th><th>distance (m)</th><th>reason</th></tr>" + "".join(
+                     f"<tr><td>{html.escape(d['source'])}</td><td>{html.escape(d['target'])}</td>"
+                     f"<td>{_fmt(d['distance_m'])}</td><td>{html.escape(d['reason'])}</td></tr>"
+                     for d in links["dropped"]) + "</table></details>")
+    return "\n".join(parts)
+
+
 def to_html(doc: dict, images: dict[str, str]) -> str:
     def img(key: str, alt: str, width: str = "100%") -> str:
         return f'<img alt="{alt}" style="max-width:{width}" src="data:image/png;base64,{images[key]}">' \
@@ -255,6 +428,10 @@ def to_html(doc: dict, images: dict[str, str]) -> str:
              "text-align:left;font-size:13px}th{background:#f3f3f3}.ok{color:#1a7f37}.bad{color:#b00020}"
              "h2{border-bottom:2px solid #ddd;padding-bottom:3px}",
              "</style></head><body><h1>scanbot report</h1>"]
+    links = doc.get("links") or {}
+    if links.get("links") is not None:
+        ok = links["n_links_pass"] == links["n_links"] and links["n_scans_pass"] == links["n_scans"]
+        parts.append(f"<p class='{'ok' if ok else 'bad'}' id='headline'><b>{headline(links)}</b></p>")
     p = doc.get("plan")
     if p:
         parts.append("<h2>Plan</h2>")
@@ -308,6 +485,10 @@ def to_html(doc: dict, images: dict[str, str]) -> str:
                          f"<td>{_fmt(q['visual_matches'])}</td><td class='{'ok' if q['accepted'] else 'bad'}'>"
                          f"{'yes' if q['accepted'] else 'no'}</td><td>{html.escape(q['reason'])}</td></tr>"
                          for q in r["pairs"]) + "</table></details>")
+    if links.get("links") is not None:
+        parts.append(links_html(links, images))
+    elif links.get("not_measured"):
+        parts.append(f"<h2>Links and scans</h2><p>Not measured: {html.escape(links['not_measured'])}.</p>")
     q = doc.get("poses")
     if q:
         parts.append("<h2>Poses against the truth</h2>")
@@ -331,8 +512,31 @@ def to_html(doc: dict, images: dict[str, str]) -> str:
     if ms:
         parts.append("<h2>Mesh</h2>")
         parts.append(_table([(k.replace("_", " "), v) for k, v in ms.items()]))
+        parts.append("<h3>The mesh from above and from an angle (the ceiling left out)</h3>")
         parts.append(img("top", "mesh from above", "90%"))
-        parts.append("".join(img(k, "inside view") for k in sorted(images) if k.startswith("inside")))
+        parts.append(img("oblique", "mesh from an angle", "90%"))
+    if "clouds_top" in images:
+        parts.append("<h3>The registered clouds, the same views</h3>")
+        parts.append(img("clouds_top", "registered clouds from above", "90%"))
+        parts.append(img("clouds_oblique", "registered clouds from an angle", "90%"))
+    if doc.get("views"):
+        parts.append("<h3>The model seen from scan positions, beside the panorama taken there</h3>")
+        for n, v in enumerate(doc["views"]):
+            parts.append(f"<p>{html.escape(v['scan'])}: the mesh (left), the panorama (right"
+                         f"{'' if v['panorama'] else ': its file is gone'})</p><div style='display:flex;gap:6px'>"
+                         f"{img(f'inside_{n}', 'mesh from ' + v['scan'], '50%')}{img(f'photo_{n}', 'panorama ' + v['scan'], '50%')}</div>")
+    sp = doc.get("surface_spread")
+    if sp:
+        a = sp["all"]
+        parts.append("<h3>Self-consistency: the registered clouds around the fused surface</h3>")
+        parts.append(f"<p>Unsigned distance of each scan's points (a seeded sample of 20,000) to the mesh: median "
+                     f"{100 * a['median_m']:.2f} cm, 90th percentile {100 * a['p90_m']:.2f} cm, "
+                     f"{100 * a['share_within']:.1f} % within the link limit ({100 * sp['within_m']:.1f} cm).</p>")
+        parts.append("<details><summary>Per scan</summary><table><tr><th>scan</th><th>median (cm)</th><th>90 % (cm)</th>"
+                     "<th>within the limit</th></tr>" + "".join(
+                         f"<tr><td>{html.escape(i)}</td><td>{100 * e['median_m']:.2f}</td><td>{100 * e['p90_m']:.2f}</td>"
+                         f"<td>{100 * e['share_within']:.1f} %</td></tr>" for i, e in sp["per_scan"].items()
+                         if e["median_m"] is not None) + "</table></details>")
     g = doc.get("gaps")
     if g is not None:
         parts.append("<h2>Gaps</h2>")
