@@ -4,8 +4,8 @@ are never read). It sets the default of ``scanbot report --max-link-error``.
 
 Every pair of viewpoints within ``--radius`` (4 m) is registered by recon's ICP (``register.Pair``)
 from Matterport's alignment moved by 2 cm / 1 deg. A result within 15 cm / 5 deg of the truth (``RIGHT``)
-with an overlap that recon keeps (``min_overlap``) is a **right link**. Its link error (the 90th percentile of
-the point-to-plane residuals in the overlap, ``report/links.py``) is measured at the result, and again
+with an overlap that recon keeps (``min_overlap``) is a **right link**. Its link error (the median and the 90th
+percentile of the point-to-plane residuals in the overlap, ``report/links.py``) is measured at the result, and again
 with the source moved from it by 3, 5 and 10 cm (a random horizontal direction) and turned by 1 and 2
 deg: links that are off by that much. Errors are printed in cm and in sigmas of the pair's depth noise
 (``register.pair_gates``' sigma), with the share that the limit of ``--sigmas`` passes.
@@ -31,8 +31,9 @@ import real_bench  # noqa: E402  (the data, its conversion and the held-out list
 RIGHT = (0.15, 5.0)
 """An ICP result this close to Matterport's alignment is the pair's right basin (the alignment itself is
 a few cm and degrees off the clouds' best fit: recon's final poses are 4.8 cm from it, ATE)."""
-RADII = (1.0, 2.0, 3.0)
-"""Correspondence radii tried, in multiples of the pair's overlap tolerance."""
+RADII = (1.0, 2.0)
+"""Correspondence radii, in multiples of the pair's overlap tolerance (the report uses 1: a wider one
+only adds residuals of other surfaces, and separates no better; 3 was tried too, docs/formats.md)."""
 OFFSETS = {"right": (0.0, 0.0), "3 cm": (0.03, 0.0), "5 cm": (0.05, 0.0), "10 cm": (0.10, 0.0),
            "1 deg": (0.0, 1.0), "2 deg": (0.0, 2.0)}
 
@@ -95,18 +96,19 @@ def main() -> int:
     print(f"# link benchmark: {len(truth)} real viewpoints, {len(pairs)} pairs within {args.radius:g} m, "
           f"{len(rows)} right links; pair sigma {100 * np.median(sig):.2f} cm median "
           f"({100 * sig.min():.2f}-{100 * sig.max():.2f}); limit {sigmas:g} sigma; {os.cpu_count()} cores\n")
-    print("| link | radius (x tau) | p90 error cm: 5 / 50 / 95 % | p90 in sigmas: 5 / 50 / 95 / 99 % | median error cm: 50 % "
-          "| overlap median | passing the limit |")
-    print("|---|---|---|---|---|---|---|")
+    print("| link | radius (x tau) | median error cm: 5 / 50 / 95 % | median in sigmas: 5 / 50 / 95 / 99 % "
+          "| p90 error cm: 50 % | p90 in sigmas: 50 / 99 % | overlap median | passing the limit (median) |")
+    print("|---|---|---|---|---|---|---|---|")
     for name in OFFSETS:
         for r in RADII:
             p90 = np.array([x[name, r][0] for x in rows])
             med = np.array([x[name, r][1] for x in rows])
             ov = np.array([x[name, r][2] for x in rows])
-            k = p90 / sig
-            print(f"| {name} | {r:g} | {' / '.join(f'{100 * np.percentile(p90, q):.2f}' for q in (5, 50, 95))} | "
-                  f"{' / '.join(f'{np.percentile(k, q):.2f}' for q in (5, 50, 95, 99))} | {100 * np.median(med):.2f} | "
-                  f"{np.median(ov):.2f} | {100 * np.mean(k <= sigmas):.0f} % |")
+            k = med / sig
+            print(f"| {name} | {r:g} | {' / '.join(f'{100 * np.percentile(med, q):.2f}' for q in (5, 50, 95))} | "
+                  f"{' / '.join(f'{np.percentile(k, q):.2f}' for q in (5, 50, 95, 99))} | {100 * np.median(p90):.2f} | "
+                  f"{np.median(p90 / sig):.2f} / {np.percentile(p90 / sig, 99):.2f} | {np.median(ov):.2f} | "
+                  f"{100 * np.mean(k <= sigmas):.0f} % |")
     if not args.keep:
         shutil.rmtree(work, ignore_errors=True)
     return 0

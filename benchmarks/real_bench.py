@@ -22,7 +22,8 @@ Cases (defaults of ``scanbot recon``, 2 workers):
 * ``visual``: the generic layout with no priors at all (``--priors visual``).
 
 Per case: scans, registered (the verdict), each scan's 95 % bound, ATE against Matterport's alignment
-(after a rigid fit and after a similarity fit), pairs kept / rejected with reasons, seconds.
+(after a rigid fit and after a similarity fit), pairs kept / rejected with reasons, seconds; then
+``scanbot report`` of the recon folder at its defaults: its seconds and the links and scans that pass.
 
     .venv/bin/python benchmarks/real_bench.py [--case generic|matterport|visual|all] [--keep DIR]
 """
@@ -186,6 +187,10 @@ def run_case(name: str, folder: Path, truth: dict[str, np.ndarray], work: Path, 
     t0 = time.perf_counter()
     done = subprocess.run(exe + ["recon", str(cap), "-o", str(rec), "--workers", "2", "-q"] + extra)
     total = time.perf_counter() - t0
+    t0 = time.perf_counter()  # the report a surveyor reads, at its defaults
+    subprocess.run(exe + ["report", str(rec), "-o", str(work / f"{name}-report")], stdout=subprocess.DEVNULL)
+    report_s = time.perf_counter() - t0
+    links = json.loads((work / f"{name}-report" / "report.json").read_text()).get("links", {})
     reg = json.loads((rec / "registration.json").read_text())
     poses = {s["id"]: np.asarray(s["world_from_cam"]) for s in json.loads((rec / "poses.json").read_text())["scans"]
              if s["connected"]}
@@ -200,7 +205,7 @@ def run_case(name: str, folder: Path, truth: dict[str, np.ndarray], work: Path, 
             "kept": sum(p["accepted"] and not p["pruned"] for p in pairs), "pairs": len(pairs), "reasons": reasons,
             "registration_s": reg["timings_s"]["registration_s"], "total_s": total,
             "bounds": [(e["id"][:8], e.get("bound_m"), e.get("bound_deg"), e["registered"]) for e in v["scans"]],
-            "anchor_err": err}
+            "anchor_err": err, "report_s": report_s, "links": links}
 
 
 def _reason_kind(reason: str) -> str:
@@ -235,6 +240,14 @@ def main() -> int:
               f"({100 * r['ate_sim'][1]:.2f}) | {r['kept']} / {r['pairs']} | "
               f"{', '.join(f'{k} {n}' for k, n in r['reasons'].most_common())} | {r['registration_s']:.1f} | "
               f"{r['total_s']:.1f} | {r['exit']} |")
+    print("\n| case | report s | links passing | scans passing | link limit cm | link error (median) cm: median (max) |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        lk = r["links"]
+        med = [k["median_m"] for k in lk.get("links", [])] or [float("nan")]
+        print(f"| {r['case']} | {r['report_s']:.1f} | {lk.get('n_links_pass')} / {lk.get('n_links')} | "
+              f"{lk.get('n_scans_pass')} / {lk.get('n_scans')} | {100 * lk.get('limit_m', float('nan')):.1f} | "
+              f"{100 * np.median(med):.2f} ({100 * max(med):.2f}) |")
     for r in rows:
         print(f"\n{r['case']}: each scan's 95 % bound (cm / deg; * = registered)")
         print("  " + "  ".join(f"{i} {100 * (m or 0):.1f}/{(d or 0):.2f}{'*' if ok else ''}" for i, m, d, ok in r["bounds"]))

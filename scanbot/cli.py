@@ -1063,7 +1063,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("-o", "--output", metavar="OUT", help="report folder (default RUN/report)")
     rp.add_argument("--tau", type=float, default=0.05, metavar="M", help="precision/recall distance (0.05)")
     rp.add_argument("--max-link-error", type=float, default=None, metavar="M",
-                    help="a link fails when the 90th percentile of its cloud-to-cloud error is above this "
+                    help="a link fails when the median of its cloud-to-cloud error is above this "
                          "(default: from the capture's depth noise, docs/formats.md 'Link limit'); exit code 4 when "
                          "a link or a scan fails")
     rp.set_defaults(func=cmd_report)

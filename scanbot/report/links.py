@@ -13,6 +13,8 @@ registration.json), so a second reader can recompute it:
 * its **strength**: 1 sigma of its translation along its weakest direction, from its information
   matrix alone (rotation marginalised), the direction in the world frame; ``inf`` where the pair
   measures nothing (a corridor's axis).
+* a link **passes** when its median error is at most the link limit (``--max-link-error``; by default
+  ``DEFAULT_LINK_SIGMAS`` x the capture's depth noise);
 * a **scan** passes when it is connected, the verdict registered it (its marginal's 95 % bound) and
   none of its links is over the link limit.
 """
@@ -25,9 +27,11 @@ import numpy as np
 
 from scanbot.geometry import invert, transform_points
 
-DEFAULT_LINK_SIGMAS = 2.5
-"""The default link limit, in sigmas of a pair's depth noise (``register.pair_gates``): see
-docs/formats.md, "Link limit", for the distributions it comes from."""
+DEFAULT_LINK_SIGMAS = 2.0
+"""The default link limit on a link's median error, in sigmas of a typical pair's depth noise
+(``register.pair_gates``' sigma). Right links measured 0.81-1.37 sigma on 78 real Matterport pairs
+(99th percentile 1.37; benchmarks/link_bench.py) and 0.89-1.93 on the tiny preset's renders
+(docs/formats.md, "Link limit")."""
 
 
 @dataclass
@@ -172,19 +176,19 @@ def measure_links(recon, reg: dict, poses_doc: dict, limit_m: float | None = Non
         links.append({"source": s, "target": t, "tau_m": round(tau, 5), **e.to_dict(),
                       "distance_m": round(float(np.linalg.norm(poses[s][:3, 3] - poses[t][:3, 3])), 4),
                       "weakest_sigma_m": None if not np.isfinite(sigma) else round(sigma, 6),
-                      "weakest_axis": axis, "passes": bool(e.p90_m <= limit)})
+                      "weakest_axis": axis, "passes": bool(e.median_m <= limit)})
     held = {e["id"]: e for e in reg["verdict"].get("scans", [])}
     scans = []
     for s in poses_doc["scans"]:
         mine = [k for k in links if s["id"] in (k["source"], k["target"])]
-        worst = max(mine, key=lambda k: k["p90_m"], default=None)
+        worst = max(mine, key=lambda k: k["median_m"], default=None)
         v = held.get(s["id"], {})
         registered = bool(v.get("registered", False))
         row = {"id": s["id"], "connected": bool(s["connected"]), "registered": registered,
                "bound_m": v.get("bound_m"), "bound_axis": v.get("bound_axis"), "bound_deg": v.get("bound_deg"),
                "n_links": len(mine),
                "worst_link": None if worst is None else f"{worst['source']} - {worst['target']}",
-               "worst_link_p90_m": None if worst is None else worst["p90_m"]}
+               "worst_link_median_m": None if worst is None else worst["median_m"]}
         fails = ([] if s["connected"] else ["not connected"]) \
             + ([] if registered or not s["connected"] else ["not registered within the tolerance"]) \
             + [f"link {k['source']} - {k['target']} over the limit" for k in mine if not k["passes"]]

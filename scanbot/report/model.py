@@ -13,8 +13,10 @@ OBLIQUE_ELEVATION_DEG = 40.0
 """The oblique views look down at this angle, from the south-west of the model's box."""
 
 
-def _oblique_camera(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(eye, centre) of the oblique view of a box: far enough that a 50 deg view holds it."""
+def _oblique_camera(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(eye, centre) of the oblique view of a set of points: far enough that a 50 deg view holds the box
+    of their 1st-99th percentiles (a few stray points through a window do not shrink the model)."""
+    lo, hi = np.percentile(points, [1, 99], axis=0)
     centre = 0.5 * (lo + hi)
     radius = 0.5 * float(np.linalg.norm(hi - lo))
     dist = radius / np.tan(np.radians(25.0)) * 1.05
@@ -32,8 +34,7 @@ def render_oblique(mesh: Scene, width: int = 900, height: int = 640, cut_m: floa
     if cut_m is not None:
         keep = mesh.vertices[mesh.faces][:, :, 2].min(axis=1) < cut_m
     faces = mesh.faces[keep]
-    lo, hi = mesh.bounds()
-    eye, centre = _oblique_camera(lo, hi)
+    eye, centre = _oblique_camera(mesh.vertices)
     rc = o3d.t.geometry.RaycastingScene()
     rc.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))
     rays = rc.create_rays_pinhole(50.0, o3d.core.Tensor(centre.astype(np.float32)),
@@ -62,10 +63,10 @@ def splat_top(points: np.ndarray, colours: np.ndarray, lo: np.ndarray, hi: np.nd
     return _zbuffer(row, col, -points[:, 2], colours, h, w)
 
 
-def splat_oblique(points: np.ndarray, colours: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                  width: int = 900, height: int = 640) -> np.ndarray:
-    """Registered cloud points from the oblique mesh view's camera (the nearest point of each pixel wins)."""
-    eye, centre = _oblique_camera(lo, hi)
+def splat_oblique(points: np.ndarray, colours: np.ndarray, width: int = 900, height: int = 640) -> np.ndarray:
+    """Registered cloud points from an oblique camera placed as the mesh's (the nearest point of each
+    pixel wins)."""
+    eye, centre = _oblique_camera(points)
     fwd = (centre - eye) / np.linalg.norm(centre - eye)
     right = np.cross(fwd, [0.0, 0.0, 1.0])
     right /= np.linalg.norm(right)

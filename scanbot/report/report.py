@@ -130,8 +130,8 @@ def registered_clouds(recon: Path, poses_doc: dict, max_points: int = 400_000) -
 
 
 def links_png(clouds: dict[str, dict], links: dict, poses_doc: dict) -> str:
-    """The links over a top view of the registered clouds: kept links coloured by their error (90th
-    percentile), those over the limit thick, dropped pairs between connected scans dotted grey."""
+    """The links over a top view of the registered clouds: kept links coloured by their median error,
+    those over the limit thick red, dropped pairs between connected scans dotted grey."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -154,14 +154,14 @@ def links_png(clouds: dict[str, dict], links: dict, poses_doc: dict) -> str:
             ax.plot([a[0], b[0]], [a[1], b[1]], ":", color="0.55", lw=0.7)
     for k in links["links"]:
         a, b = pos[k["source"]], pos[k["target"]]
-        ax.plot([a[0], b[0]], [a[1], b[1]], "-", color=cmap(norm(k["p90_m"])) if k["passes"] else "#b00020",
+        ax.plot([a[0], b[0]], [a[1], b[1]], "-", color=cmap(norm(k["median_m"])) if k["passes"] else "#b00020",
                 lw=1.8 if k["passes"] else 3.0)
     for s in poses_doc["scans"]:
         p = pos[s["id"]]
         ax.scatter([p[0]], [p[1]], s=22, c="k" if s["id"] in connected else "#b00020", zorder=3)
         ax.annotate(label[s["id"]], (p[0], p[1]), fontsize=7, xytext=(3, 3), textcoords="offset points")
     sm = matplotlib.cm.ScalarMappable(cmap=cmap, norm=norm)
-    fig.colorbar(sm, ax=ax, label=f"link error, 90th percentile (m); red: over the limit {limit:.3f} m")
+    fig.colorbar(sm, ax=ax, label=f"link error, median (m); red: over the limit {limit:.3f} m")
     ax.set_aspect("equal")
     ax.set_title("links over the registered clouds (scans by visit index; dotted: pairs dropped)", fontsize=9)
     return _fig_png(fig)
@@ -289,7 +289,7 @@ def make_report(out: Path, mesh_path: Path | None, truth_path: Path | None = Non
         below = pts[:, 2] < ceiling_cut(est_poses)
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         images["clouds_top"] = _png(splat_top(pts[below], cols[below], lo, hi))
-        images["clouds_oblique"] = _png(splat_oblique(pts[below], cols[below], lo, hi))
+        images["clouds_oblique"] = _png(splat_oblique(pts[below], cols[below]))
     elif reg is not None:
         doc["links"] = {"not_measured": f"the recon folder's {formats.RECON_CACHE}/ (its prepared clouds) is gone"}
     if cap is not None and poses_doc is not None and all("world_from_cam_true" in s for s in cap["scans"]):
@@ -370,7 +370,7 @@ def _table(rows: list[tuple[str, object]]) -> str:
 def headline(links: dict) -> str:
     """The report's verdict in one sentence."""
     return (f"{links['n_links_pass']} of {links['n_links']} links and {links['n_scans_pass']} of {links['n_scans']} "
-            f"scans pass: a link when the 90th percentile of its cloud-to-cloud error is at most "
+            f"scans pass: a link when the median of its cloud-to-cloud error is at most "
             f"{100 * links['limit_m']:.1f} cm ({html.escape(links['limit_from'])}), a scan when it is connected, "
             "registered within the tolerance and its links pass.")
 
@@ -402,11 +402,11 @@ def links_html(links: dict, images: dict[str, str]) -> str:
                      for k in links["links"]) + "</table>")
     parts.append("<h3>How well each scan is held</h3><table id='scans'><tr><th>scan</th><th>connected</th>"
                  "<th>registered</th><th>95 % bound (cm)</th><th>along</th><th>rotation (°)</th><th>links</th>"
-                 "<th>worst link</th><th>its error 90 % (cm)</th><th>passes</th></tr>" + "".join(
+                 "<th>worst link</th><th>its error median (cm)</th><th>passes</th></tr>" + "".join(
                      f"<tr><td>{html.escape(e['id'])}</td><td>{'yes' if e['connected'] else 'no'}</td>"
                      f"<td>{'yes' if e['registered'] else 'no'}</td><td>{_cm(e['bound_m'], 1)}</td>"
                      f"<td>{html.escape(str(e['bound_axis'] or ''))}</td><td>{_fmt(e['bound_deg'])}</td>"
-                     f"<td>{e['n_links']}</td><td>{html.escape(e['worst_link'] or '–')}</td><td>{_cm(e['worst_link_p90_m'])}</td>"
+                     f"<td>{e['n_links']}</td><td>{html.escape(e['worst_link'] or '–')}</td><td>{_cm(e['worst_link_median_m'])}</td>"
                      f"<td class='{'ok' if e['passes'] else 'bad'}'>{'yes' if e['passes'] else html.escape(e['why'])}</td></tr>"
                      for e in links["scans"]) + "</table>")
     parts.append(f"<details><summary>{len(links['dropped'])} pairs dropped, and why</summary><table><tr><th>source</th>"
@@ -522,9 +522,10 @@ def to_html(doc: dict, images: dict[str, str]) -> str:
     if doc.get("views"):
         parts.append("<h3>The model seen from scan positions, beside the panorama taken there</h3>")
         for n, v in enumerate(doc["views"]):
-            parts.append(f"<p>{html.escape(v['scan'])}: the mesh (left), the panorama (right"
-                         f"{'' if v['panorama'] else ': its file is gone'})</p><div style='display:flex;gap:6px'>"
-                         f"{img(f'inside_{n}', 'mesh from ' + v['scan'], '50%')}{img(f'photo_{n}', 'panorama ' + v['scan'], '50%')}</div>")
+            parts.append(f"<p>{html.escape(v['scan'])}: the mesh (above), the panorama (below"
+                         f"{'' if v['panorama'] else ': its file is gone'})</p>"
+                         f"{img(f'inside_{n}', 'mesh from ' + v['scan'], '80%')}<br>"
+                         f"{img(f'photo_{n}', 'panorama ' + v['scan'], '80%')}")
     sp = doc.get("surface_spread")
     if sp:
         a = sp["all"]
