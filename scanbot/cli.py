@@ -525,6 +525,10 @@ def _print_run_summary(run: Path, rep: dict, command: str = "plan-and-scan") -> 
               f"{'' if v.get('hop_rule_holds') else ', ' + str(len(v.get('hop_pairs_rejected', []))) + ' within the hop limit rejected'})"]
     for a in v.get("not_registered", [])[:5]:
         lines.append(f"  unregistered {a['scan']}: {a['why']}")
+    lk = rep.get("links") or {}
+    if lk.get("links") is not None:
+        lines.append(f"  links        {lk['n_links_pass']} of {lk['n_links']} links within {100 * lk['limit_m']:.1f} cm "
+                     f"(median cloud-to-cloud error) and {lk['n_scans_pass']} of {lk['n_scans']} scans pass (report)")
     if rep.get("poses"):
         lines.append(f"  poses        ATE RMSE {100 * rep['poses']['ate_rmse_m']:.2f} cm against the truth")
     if mq:

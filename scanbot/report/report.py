@@ -346,6 +346,10 @@ def make_report(out: Path, mesh_path: Path | None, truth_path: Path | None = Non
                            "unreconstructed_regions": len(gdoc["coverage"]["regions"]),
                            "unreconstructed_area_m2": round(sum(r["area_m2"] for r in gdoc["coverage"]["regions"]), 3),
                            "wall_holes": len(gdoc["walls"]["holes"])}
+            if clouds:  # the map's floor under the registered clouds themselves (all their points)
+                pts = np.concatenate([c["points"] @ c["pose"][:3, :3].T + c["pose"][:3, 3] for c in clouds.values()])
+                doc["gaps"]["target_cells_covered_by_clouds"] = find_gaps(plan_doc, reg, poses_doc, pts).to_json()[
+                    "coverage"]["reconstructed_share"]
     if rounds:
         doc["rounds"] = rounds
     formats.write_text(out / formats.REPORT_HTML, to_html(doc, images))
@@ -545,7 +549,9 @@ def to_html(doc: dict, images: dict[str, str]) -> str:
                      f"{len(g['unconnected'])} scan(s) not connected, {g['failed_hop_pairs']} pair(s) within the hop "
                      f"limit failed, {100 * g['target_cells_reconstructed']:.1f} % of the target cells reconstructed "
                      f"({g['unreconstructed_regions']} region(s), {g['unreconstructed_area_m2']:.2f} m2, worth a scan "
-                     f"each), {g['wall_holes']} hole(s) in walls (gaps.json; scanbot replan plans the scans that fix "
+                     "each" + (f"; under the registered clouds: {100 * g['target_cells_covered_by_clouds']:.1f} %"
+                               if g.get("target_cells_covered_by_clouds") is not None else "")
+                     + f"), {g['wall_holes']} hole(s) in walls (gaps.json; scanbot replan plans the scans that fix "
                      "them)</p>")
         parts.append(img("gaps", "gaps", "80%"))
     if doc.get("rounds"):
