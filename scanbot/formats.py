@@ -299,14 +299,46 @@ RECON_CACHE = "cache"
 RECON_TILES = "tiles"
 
 
-def read_poses(path: str | Path) -> dict:
-    path = Path(path)
-    path = path / POSES_JSON if path.is_dir() else path
+def read_document(path: Path, fmt: str, fields: dict[str, type]) -> dict:
+    """A JSON document of scanbot's: an object with ``"format": fmt`` and each of ``fields`` of its type,
+    or a one-line ScanbotError naming the file and what is wrong."""
     if not path.is_file():
         raise ScanbotError(f"{path} does not exist")
-    doc = json.loads(path.read_text())
-    if doc.get("format") != POSES_FORMAT:
-        raise ScanbotError(f"{path}: expected format {POSES_FORMAT!r}, got {doc.get('format')!r}")
+    try:
+        doc = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ScanbotError(f"{path} is not valid JSON: {exc}") from None
+    if not isinstance(doc, dict):
+        raise ScanbotError(f"{path}: expected a JSON object, got a {type(doc).__name__}")
+    if doc.get("format") != fmt:
+        raise ScanbotError(f"{path}: expected format {fmt!r}, got {doc.get('format')!r}")
+    for key, kind in fields.items():
+        if not isinstance(doc.get(key), kind):
+            raise ScanbotError(f"{path}: field {key!r} must be a {kind.__name__}, got {type(doc.get(key)).__name__}")
+    return doc
+
+
+def read_poses(path: str | Path) -> dict:
+    """poses.json: each scan an object with ``id``, ``connected`` and a 4 x 4 ``world_from_cam``."""
+    path = Path(path)
+    path = path / POSES_JSON if path.is_dir() else path
+    doc = read_document(path, POSES_FORMAT, {"scans": list})
+    for k, s in enumerate(doc["scans"]):
+        t = s.get("world_from_cam") if isinstance(s, dict) else None
+        ok = isinstance(t, list) and len(t) == 4 and all(isinstance(r, list) and len(r) == 4 for r in t)
+        if not ok or not isinstance(s.get("id"), str) or not np.isfinite(np.asarray(t, dtype=float)).all():
+            raise ScanbotError(f"{path}: scan {k} needs an 'id' and a finite 4 x 4 'world_from_cam'")
+    return doc
+
+
+def read_registration(path: str | Path) -> dict:
+    """registration.json (its checks: the verdict and the pair list that reports read)."""
+    path = Path(path)
+    path = path / REGISTRATION_JSON if path.is_dir() else path
+    doc = read_document(path, REGISTRATION_FORMAT, {"verdict": dict, "pairs": list, "timings_s": dict})
+    for k, p in enumerate(doc["pairs"]):
+        if not isinstance(p, dict) or not all(key in p for key in ("source_id", "target_id", "accepted", "reason")):
+            raise ScanbotError(f"{path}: pair {k} needs source_id, target_id, accepted and reason")
     return doc
 
 

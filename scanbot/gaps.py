@@ -273,10 +273,9 @@ def gaps_of_run(run: Path) -> Gaps:
     for p in (plan_dir / formats.PLAN_JSON, rec / formats.REGISTRATION_JSON, rec / formats.POSES_JSON):
         if not p.is_file():
             raise ScanbotError(f"{run} has no {p.relative_to(run)}: run plan-and-scan first")
-    import json
     mesh = rec / formats.MESH_PLY
     verts = np.asarray(o3d.io.read_triangle_mesh(str(mesh)).vertices) if mesh.is_file() else np.zeros((0, 3))
-    return find_gaps(formats.read_plan(plan_dir), json.loads((rec / formats.REGISTRATION_JSON).read_text()),
+    return find_gaps(formats.read_plan(plan_dir), formats.read_registration(rec),
                      formats.read_poses(rec / formats.POSES_JSON), verts)
 
 

@@ -114,3 +114,15 @@ def test_a_surveyors_link_limit_flags_links_and_exits_4(run, tmp_path, capsys):
     assert "0 of" in capsys.readouterr().out
     assert main(["report", str(run), "-o", str(tmp_path / "rep2"), "--max-link-error", "-1"]) == 2
     assert main(["report", str(tmp_path), "-o", str(tmp_path / "rep3")]) == 2  # neither a run nor a recon folder
+
+
+@pytest.mark.parametrize("text, says", [("{", "is not valid JSON"), ("[]", "expected a JSON object"),
+                                        ('{"format": "scanbot.registration/1", "verdict": {}, "pairs": [1], '
+                                         '"timings_s": {}}', "pair 0 needs")])
+def test_a_broken_registration_json_is_one_line_and_exit_2(tmp_path, capsys, text, says):
+    rec = tmp_path / "rec"
+    rec.mkdir()
+    (rec / "registration.json").write_text(text)
+    assert main(["report", str(rec), "-o", str(tmp_path / "rep")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0] and not (tmp_path / "rep").exists()

@@ -125,7 +125,7 @@ def previous_recon(folder: str | Path | None, scans: list[dict], capture_dir: Pa
         return None
     folder = Path(folder)
     try:
-        reg = json.loads((folder / formats.REGISTRATION_JSON).read_text())
+        reg = formats.read_registration(folder)
         old_cfg = json.loads((folder / formats.RECON_CONFIG).read_text())
     except (OSError, json.JSONDecodeError):
         return None

@@ -225,14 +225,13 @@ def make_report(out: Path, mesh_path: Path | None, truth_path: Path | None = Non
     ``recon``: a bare recon folder instead (its capture folder and plan are found from its
     registration.json, when they still exist). ``rounds``: the close-loop rounds so far (their table).
     ``max_link_error_m``: the link limit (None: from the capture's depth noise, report/links.py)."""
-    out.mkdir(parents=True, exist_ok=True)
     doc: dict = {"format": formats.REPORT_FORMAT, "tau_m": tau_m}
     images: dict[str, str] = {}
     plan_doc = cap = reg = poses_doc = grid = cap_dir = plan_dir = None
     rec_dir = recon if recon is not None else (run / formats.RUN_RECON if run is not None else None)
     if rec_dir is not None:
         rj = rec_dir / formats.REGISTRATION_JSON
-        reg = json.loads(rj.read_text()) if rj.is_file() else None
+        reg = formats.read_registration(rj) if rj.is_file() else None
         pp = rec_dir / formats.POSES_JSON
         poses_doc = formats.read_poses(pp) if pp.is_file() else None
     if run is not None:
@@ -244,12 +243,13 @@ def make_report(out: Path, mesh_path: Path | None, truth_path: Path | None = Non
     elif reg is not None:
         cap_dir = capture_dir_of(reg)
     if cap_dir is not None and (cap_dir / formats.CAPTURE_JSON).is_file():
-        cap = json.loads((cap_dir / formats.CAPTURE_JSON).read_text())
+        cap = formats.read_capture(cap_dir)
         if plan_doc is None:
             for cand in (cap_dir / formats.PLAN_JSON, Path(str(cap.get("source", {}).get("plan") or "-"))):
                 if cand.is_file():
                     plan_doc, plan_dir = formats.read_plan(cand), cand.parent
                     break
+    out.mkdir(parents=True, exist_ok=True)  # once the inputs read well
     if recon is not None:
         doc["inputs"] = {"recon": str(recon), "captures": None if cap is None else str(cap_dir),
                          "plan": plan_doc is not None}
