@@ -80,8 +80,9 @@ def read_sites(path: str | Path) -> list[Site]:
         raise ScanbotError(f"sites file {path} does not exist")
     try:
         doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ScanbotError(f"sites file {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    except (yaml.YAMLError, UnicodeDecodeError, RecursionError) as exc:
+        raise ScanbotError(f"sites file {path} is not valid YAML: "
+                           f"{(str(exc).splitlines() or [type(exc).__name__])[0]}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("sites"), list) or not doc["sites"]:
         raise ScanbotError(f"sites file {path} needs a non-empty list under 'sites:'")
     if doc.get("format", SITES_FORMAT) != SITES_FORMAT:
@@ -121,7 +122,7 @@ def read_sites(path: str | Path) -> list[Site]:
         if len(sources) > 1:
             raise ScanbotError(f"{where} ({name}): give at most one of scene, world and captures")
         preset = entry.get("preset", default_preset)
-        if preset not in RUN_PRESETS:
+        if not isinstance(preset, str) or preset not in RUN_PRESETS:
             raise ScanbotError(f"{where} ({name}): preset {preset!r} is not one of {', '.join(RUN_PRESETS)}")
 
         def rel(key):

@@ -493,8 +493,9 @@ def cmd_recon(args) -> int:
 
     cfg = _recon_config(args)
     out = Path(args.output)
-    _prepare_out(out, [formats.MESH_PLY, formats.POSES_JSON, formats.REGISTRATION_JSON], args.overwrite)
+    formats.read_capture(args.captures)  # a bad capture is refused before the output folder is made
     plan_doc = formats.read_plan(args.plan) if args.plan else None
+    _prepare_out(out, [formats.MESH_PLY, formats.POSES_JSON, formats.REGISTRATION_JSON], args.overwrite)
     bars = _Bars(enabled=not args.quiet)
     try:
         with _executor(args) as ex:

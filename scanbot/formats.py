@@ -131,25 +131,31 @@ def write_plan(plan, out_dir: Path) -> Path:
 
 
 def read_plan(path: str | Path) -> dict:
-    """Read and check a plan.json. Returns the document (viewpoint and leg coordinates in metres)."""
+    """Read and check a plan.json: its structure, every viewpoint's finite ``x``, ``y``, one leg per
+    step of the tour with a path of finite points, and settings (``params``) that PlanConfig takes.
+    Returns the document (viewpoint and leg coordinates in metres)."""
     path = Path(path)
     if path.is_dir():
         path = path / PLAN_JSON
     if not path.is_file():
         raise ScanbotError(f"plan {path} does not exist")
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ScanbotError(f"plan {path} is not valid JSON: {exc}") from None
-    if not isinstance(doc, dict) or doc.get("format") != PLAN_FORMAT:
-        got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
-        raise ScanbotError(f"plan {path}: expected format {PLAN_FORMAT!r}, got {got!r}")
-    for key in ("params", "viewpoints", "legs", "metrics"):
-        if key not in doc:
-            raise ScanbotError(f"plan {path}: missing {key!r}")
+    doc = read_document(path, PLAN_FORMAT, {"params": dict, "viewpoints": list, "legs": list, "metrics": dict})
+
+    def finite(v) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+    for k, vp in enumerate(doc["viewpoints"]):
+        if not isinstance(vp, dict) or not finite(vp.get("x")) or not finite(vp.get("y")):
+            raise ScanbotError(f"plan {path}: viewpoint {k} needs finite numbers x and y, got {vp!r}"[:200])
     if len(doc["viewpoints"]) and len(doc["legs"]) != len(doc["viewpoints"]) - 1:
         raise ScanbotError(f"plan {path}: {len(doc['viewpoints'])} viewpoints need "
                            f"{len(doc['viewpoints']) - 1} legs, found {len(doc['legs'])}")
+    for k, leg in enumerate(doc["legs"]):
+        pts = leg.get("path") if isinstance(leg, dict) else None
+        if not isinstance(pts, list) or not all(isinstance(q, list) and len(q) == 2 and all(map(finite, q)) for q in pts):
+            raise ScanbotError(f"plan {path}: leg {k} needs a path of [x, y] points")
+    from scanbot.plan.config import PlanConfig
+    PlanConfig.from_dict(doc["params"], f"plan {path}: params")
     return doc
 
 
@@ -256,34 +262,90 @@ def write_capture(folder: Path, doc: dict) -> Path:
     return write_json(Path(folder) / CAPTURE_JSON, doc)
 
 
-def read_capture(folder: str | Path) -> dict:
-    """Read and check a capture folder's capture.json: every scan's files exist, poses are 4x4.
-    Paths in the returned document stay relative to the folder."""
+def _matrix4(value, what: str) -> None:
+    """A finite 4 x 4 rigid transform (rows of numbers, last row 0 0 0 1, rotation orthonormal), or a
+    ScanbotError naming ``what``."""
+    ok = isinstance(value, list) and len(value) == 4 and all(
+        isinstance(r, list) and len(r) == 4 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in r)
+        for r in value)
+    t = np.asarray(value, dtype=float) if ok else None
+    if t is None or not np.isfinite(t).all():
+        raise ScanbotError(f"{what} must be a 4x4 matrix of finite numbers")
+    if not np.allclose(t[3], [0, 0, 0, 1], atol=1e-6) or not np.allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3), atol=1e-3) \
+            or np.linalg.det(t[:3, :3]) < 0:
+        raise ScanbotError(f"{what} must be a rigid transform (a rotation and a translation, last row 0 0 0 1)")
+
+
+def _positive(value, what: str, integer: bool = False) -> None:
+    if isinstance(value, bool) or not isinstance(value, int if integer else (int, float)) \
+            or not math.isfinite(value) or value <= 0:
+        raise ScanbotError(f"{what} must be a positive {'whole ' if integer else ''}number, got {value!r}")
+
+
+def read_capture(folder: str | Path, check_images: bool = True) -> dict:
+    """Read and check a capture folder's capture.json: its structure and types, unique scan ids, every
+    scan's files exist (and, with ``check_images``, have the declared panorama size: their headers are
+    read), poses are finite 4x4 rigid transforms, units are positive. Paths in the returned document
+    stay relative to the folder."""
+    from PIL import Image, UnidentifiedImageError
+
     folder = Path(folder)
     path = folder / CAPTURE_JSON if folder.is_dir() else folder
     if not path.is_file():
         raise ScanbotError(f"capture folder {folder} has no {CAPTURE_JSON}")
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ScanbotError(f"{path} is not valid JSON: {exc}") from None
-    if doc.get("format") != CAPTURE_FORMAT:
-        raise ScanbotError(f"{path}: expected format {CAPTURE_FORMAT!r}, got {doc.get('format')!r}")
-    cam = doc.get("camera", {})
+    doc = read_document(path, CAPTURE_FORMAT, {"camera": dict, "scans": list})
+    cam = doc["camera"]
     if cam.get("model") != CAMERA_MODEL:
         raise ScanbotError(f"{path}: camera model must be {CAMERA_MODEL!r}, got {cam.get('model')!r}")
-    for k, scan in enumerate(doc.get("scans", [])):
+    for key in ("width", "height"):
+        _positive(cam.get(key), f"{path}: camera.{key}", integer=True)
+    depth = doc.get("depth", {})
+    if not isinstance(depth, dict):
+        raise ScanbotError(f"{path}: 'depth' must be an object, got {type(depth).__name__}")
+    for key in ("unit_m", "step_m"):
+        if key in depth:
+            _positive(depth[key], f"{path}: depth.{key}")
+    drift = doc.get("prior_drift")
+    if drift is not None:
+        if not isinstance(drift, dict):
+            raise ScanbotError(f"{path}: 'prior_drift' must be an object")
+        for key, v in drift.items():
+            if key != "model" and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0):
+                raise ScanbotError(f"{path}: prior_drift.{key} must be a number >= 0, got {v!r}")
+    seen: set[str] = set()
+    size = (cam["width"], cam["height"])
+    for k, scan in enumerate(doc["scans"]):
+        if not isinstance(scan, dict):
+            raise ScanbotError(f"{path}: scan {k} must be an object, got {type(scan).__name__}")
         for key in ("id", "rgb", "depth", "world_from_cam_prior"):
             if key not in scan:
                 raise ScanbotError(f"{path}: scan {k} has no {key!r}")
+        sid = scan["id"]
+        if not isinstance(sid, str) or not sid or "/" in sid or "\\" in sid or sid in (".", ".."):
+            raise ScanbotError(f"{path}: scan {k}: id must be a non-empty name without '/', got {sid!r}")
+        if sid in seen:
+            raise ScanbotError(f"{path}: scan id {sid!r} is used twice (scan {k}): each scan needs its own id")
+        seen.add(sid)
         for key in ("rgb", "depth"):
             if key == "depth" and scan[key] is None:
                 continue  # a colour-only scan (imported without depth): recon leaves it out and says so
-            if not (path.parent / scan[key]).is_file():
-                raise ScanbotError(f"{path}: scan {scan['id']}: {scan[key]} does not exist")
+            if not isinstance(scan[key], str):
+                raise ScanbotError(f"{path}: scan {sid}: {key} must be a file name, got {scan[key]!r}")
+            f = path.parent / scan[key]
+            if not f.is_file():
+                raise ScanbotError(f"{path}: scan {sid}: {scan[key]} does not exist")
+            if check_images:
+                try:
+                    with Image.open(f) as im:
+                        got = im.size
+                except (OSError, UnidentifiedImageError, ValueError) as exc:
+                    raise ScanbotError(f"{path}: scan {sid}: {scan[key]} is not a readable image ({exc})") from None
+                if got != size:
+                    raise ScanbotError(f"{path}: scan {sid}: {scan[key]} is {got[0]} x {got[1]}, the camera says "
+                                       f"{size[0]} x {size[1]}")
         for key in ("world_from_cam_prior", "world_from_cam_true"):
-            if key in scan and np.asarray(scan[key]).shape != (4, 4):
-                raise ScanbotError(f"{path}: scan {scan['id']}: {key} must be 4x4")
+            if key in scan:
+                _matrix4(scan[key], f"{path}: scan {sid}: {key}")
     return doc
 
 
@@ -308,6 +370,8 @@ def read_document(path: Path, fmt: str, fields: dict[str, type]) -> dict:
         doc = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ScanbotError(f"{path} is not valid JSON: {exc}") from None
+    except RecursionError:
+        raise ScanbotError(f"{path} is nested too deeply to be a scanbot file") from None
     if not isinstance(doc, dict):
         raise ScanbotError(f"{path}: expected a JSON object, got a {type(doc).__name__}")
     if doc.get("format") != fmt:
@@ -324,10 +388,9 @@ def read_poses(path: str | Path) -> dict:
     path = path / POSES_JSON if path.is_dir() else path
     doc = read_document(path, POSES_FORMAT, {"scans": list})
     for k, s in enumerate(doc["scans"]):
-        t = s.get("world_from_cam") if isinstance(s, dict) else None
-        ok = isinstance(t, list) and len(t) == 4 and all(isinstance(r, list) and len(r) == 4 for r in t)
-        if not ok or not isinstance(s.get("id"), str) or not np.isfinite(np.asarray(t, dtype=float)).all():
-            raise ScanbotError(f"{path}: scan {k} needs an 'id' and a finite 4 x 4 'world_from_cam'")
+        if not isinstance(s, dict) or not isinstance(s.get("id"), str) or not isinstance(s.get("connected"), bool):
+            raise ScanbotError(f"{path}: scan {k} needs an 'id' (a string) and 'connected' (true or false)")
+        _matrix4(s.get("world_from_cam"), f"{path}: scan {s['id']}: world_from_cam")
     return doc
 
 

@@ -162,7 +162,7 @@ def load_map(yaml_path: str | Path, image: str | Path | None = None) -> GridMap:
         raise MapError(f"map YAML {path} does not exist")
     try:
         meta = yaml.safe_load(path.read_text())
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+    except (yaml.YAMLError, UnicodeDecodeError, RecursionError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise MapError(f"map YAML {path} is not valid YAML: {first}") from None
     if not isinstance(meta, dict):

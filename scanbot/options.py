@@ -162,12 +162,29 @@ def given(args: argparse.Namespace, cls, prefix: str = "") -> dict:
 
 
 def coerce(cls, changes: dict, where: str) -> dict:
-    """Check and convert {field: value} from a file (SITES.yaml, config.json) for ``cls``: unknown
-    fields are an error naming ``where``; lists become tuples; strings are parsed as on the command line."""
+    """Check and convert {field: value} from a file (SITES.yaml, config.json) for ``cls``: an unknown
+    field is an error naming ``where`` and the closest valid field; lists become tuples; strings are
+    parsed as on the command line; numbers must be finite."""
+    import difflib
+    import math
+
     specs = {s["name"]: s for s in option_specs(cls)}
-    unknown = sorted(set(changes) - set(specs))
-    if unknown:
-        raise ConfigError(f"{where}: unknown setting(s) {', '.join(unknown)} (known: {', '.join(specs)})")
+    for name in changes:
+        if name not in specs:
+            close = difflib.get_close_matches(str(name), list(specs), n=1)
+            raise ConfigError(f"{where}: unknown setting {name!r}" + (f"; did you mean {close[0]!r}?" if close else
+                                                                      f" (known: {', '.join(specs)})"))
+
+    def number(name: str, value, integer: bool):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: {name} must be {'a whole number' if integer else 'a number'}, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: {name} must be a finite number, got {value!r}")
+        if integer and float(value) != int(value):
+            raise ConfigError(f"{where}: {name} must be a whole number, got {value!r}")
+        return int(value) if integer else float(value)
+
+    hints = typing.get_type_hints(cls)
     out = {}
     for name, value in changes.items():
         s = specs[name]
@@ -181,15 +198,18 @@ def coerce(cls, changes: dict, where: str) -> dict:
         elif s["kind"] == "tuple":
             if not isinstance(value, (list, tuple)):
                 raise ConfigError(f"{where}: {name} must be a list, got {value!r}")
-            out[name] = tuple(value)
-        elif s["kind"] == "bool" and not isinstance(value, bool):
-            raise ConfigError(f"{where}: {name} must be true or false, got {value!r}")
-        elif s["kind"] in ("int", "float") and (isinstance(value, bool) or not isinstance(value, (int, float))):
-            raise ConfigError(f"{where}: {name} must be a number, got {value!r}")
-        elif s["kind"] == "int" and float(value) != int(value):
-            raise ConfigError(f"{where}: {name} must be a whole number, got {value!r}")
+            elem = _kind(hints[name])[1]
+            out[name] = tuple(number(name, v, elem is int) if elem in (int, float) else v for v in value)
+        elif s["kind"] == "bool":
+            if not isinstance(value, bool):
+                raise ConfigError(f"{where}: {name} must be true or false, got {value!r}")
+            out[name] = value
+        elif s["kind"] in ("int", "float"):
+            out[name] = number(name, value, s["kind"] == "int")
+        elif not isinstance(value, str):
+            raise ConfigError(f"{where}: {name} must be a string, got {value!r}")
         else:
-            out[name] = int(value) if s["kind"] == "int" else float(value) if s["kind"] == "float" else value
+            out[name] = value
         if s["choices"] and out[name] not in s["choices"]:
             raise ConfigError(f"{where}: {name} must be one of {', '.join(s['choices'])}, got {value!r}")
     return out
@@ -204,3 +224,18 @@ def updated(config, changes: dict):
         return config.updated(changes)
     from dataclasses import replace
     return replace(config, **changes)
+
+
+
+def config_from_dict(cls, d, where: str):
+    """A config dataclass from a dict read from a file (config.json, plan.json's params, --config):
+    ``coerce``'s checks, the class's ``DERIVED`` keys (written for the reader's information) skipped,
+    a missing key at its default (older files lack newer fields), and the class's own range checks."""
+    if not isinstance(d, dict):
+        raise ConfigError(f"{where}: expected a mapping of settings, got {type(d).__name__}")
+    derived = getattr(cls, "DERIVED", frozenset())
+    kw = coerce(cls, {k: v for k, v in d.items() if k not in derived}, where)
+    try:
+        return cls(**kw)
+    except (ConfigError, TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: {exc}") from None

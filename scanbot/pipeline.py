@@ -16,11 +16,11 @@ import time
 import shutil
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Callable
+from typing import Callable, ClassVar
 
 from scanbot import __version__, formats, runfolder
 from scanbot.capture.render import CAPTURE_PRESETS, CaptureConfig
-from scanbot.errors import Exit, ScanbotError
+from scanbot.errors import ConfigError, Exit, ScanbotError
 from scanbot.executor import Executor
 from scanbot.plan.config import PRESETS as PLAN_PRESETS
 from scanbot.plan.config import PlanConfig
@@ -49,11 +49,31 @@ class RunConfig:
         return {"plan": self.plan.to_dict(), "capture": self.capture.to_dict(), "recon": self.recon.to_dict(),
                 "wall_height_m": self.wall_height_m, "close_loop": self.close_loop, "max_rounds": self.max_rounds}
 
+    KEYS: ClassVar[frozenset] = frozenset({"format", "scanbot_version", "preset", "map", "inputs", "plan", "capture",
+                                           "recon", "wall_height_m", "close_loop", "max_rounds",
+                                           "image", "scene", "world", "captures", "model_path"})
+    """The keys of a run's config.json (the last five: older files kept the inputs at the top level)."""
+
     @classmethod
-    def from_dict(cls, d: dict) -> "RunConfig":
-        return cls(PlanConfig.from_dict(d.get("plan") or {}), CaptureConfig.from_dict(d.get("capture") or {}),
-                   ReconConfig.from_dict(d.get("recon") or {}), float(d.get("wall_height_m", 2.6)),
-                   bool(d.get("close_loop", False)), int(d.get("max_rounds", 2)))
+    def from_dict(cls, d: dict, where: str = "run config") -> "RunConfig":
+        """From a config.json: unknown keys and wrong types are one-line errors (options.config_from_dict)."""
+        import difflib
+        if not isinstance(d, dict):
+            raise ConfigError(f"{where}: expected a JSON object, got {type(d).__name__}")
+        for key in d:
+            if key not in cls.KEYS:
+                close = difflib.get_close_matches(str(key), sorted(cls.KEYS), n=1)
+                raise ConfigError(f"{where}: unknown key {key!r}" + (f"; did you mean {close[0]!r}?" if close else ""))
+        wall, loop, rounds = d.get("wall_height_m", 2.6), d.get("close_loop", False), d.get("max_rounds", 2)
+        if isinstance(wall, bool) or not isinstance(wall, (int, float)) or not 0 < wall < 100:
+            raise ConfigError(f"{where}: wall_height_m must be a number of metres, got {wall!r}")
+        if not isinstance(loop, bool):
+            raise ConfigError(f"{where}: close_loop must be true or false, got {loop!r}")
+        if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 0:
+            raise ConfigError(f"{where}: max_rounds must be a whole number >= 0, got {rounds!r}")
+        return cls(PlanConfig.from_dict(d.get("plan") or {}, f"{where}, plan"),
+                   CaptureConfig.from_dict(d.get("capture") or {}, f"{where}, capture"),
+                   ReconConfig.from_dict(d.get("recon") or {}, f"{where}, recon"), float(wall), loop, rounds)
 
     def updated(self, plan: dict | None = None, capture: dict | None = None, recon: dict | None = None) -> "RunConfig":
         """This config with the given field changes per stage (options.updated)."""
@@ -89,15 +109,15 @@ def read_run_config(path: str | Path) -> tuple[RunInputs, RunConfig, str | None]
         raise ScanbotError(f"run config {path} does not exist")
     try:
         doc = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ScanbotError(f"run config {path} is not valid JSON: {exc}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
+        raise ScanbotError(f"run config {path} is not valid JSON: {exc or type(exc).__name__}") from None
     if not isinstance(doc, dict) or not doc.get("map"):
         raise ScanbotError(f"run config {path} has no 'map': it is not a plan-and-scan config.json")
     inp = doc.get("inputs", doc)  # older files kept the inputs at the top level
     try:
         inputs = RunInputs(str(inp["map"]), inp.get("image"), inp.get("scene"), inp.get("world"), inp.get("captures"),
                            tuple(inp.get("model_path") or ()))
-        config = RunConfig.from_dict(doc)
+        config = RunConfig.from_dict(doc, f"run config {path}")
     except (TypeError, ValueError, KeyError) as exc:
         raise ScanbotError(f"run config {path}: {exc}") from None
     return inputs, config, doc.get("preset")

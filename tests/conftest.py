@@ -29,3 +29,29 @@ def grid_from_rows(rows: list[str], res: float = 0.1) -> GridMap:
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+# --------------------------------------------------------------------------- fuzzing (tests/test_readers.py)
+
+try:
+    from hypothesis import HealthCheck, settings
+
+    _FUZZ = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture,
+                                                      HealthCheck.data_too_large, HealthCheck.filter_too_much])
+    settings.register_profile("ci", max_examples=60, **_FUZZ)  # every run of the suite
+    settings.register_profile("long", max_examples=3000, **_FUZZ)  # pytest -m fuzz --hypothesis-profile long
+    settings.load_profile("ci")
+except ImportError:  # hypothesis is a test dependency (setup.sh installs it)
+    pass
+
+FUZZ_COUNTS: dict[str, list[int]] = {}
+"""Reader -> [inputs tried, valid results, documented errors]: printed at the end of the session."""
+
+
+def pytest_terminal_summary(terminalreporter):
+    if FUZZ_COUNTS:
+        terminalreporter.write_line("fuzzed readers (inputs tried: valid / documented error; 0 unexpected exceptions "
+                                    "or the test fails):")
+        for name, (n, ok, err) in sorted(FUZZ_COUNTS.items()):
+            terminalreporter.write_line(f"  {name:<22} {n:>6}: {ok} / {err}")
+        terminalreporter.write_line(f"  {'all':<22} {sum(v[0] for v in FUZZ_COUNTS.values()):>6}")

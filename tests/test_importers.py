@@ -165,3 +165,35 @@ def test_a_2d3ds_pose_with_a_singular_rotation_skips_that_scan_with_its_reason(t
         (src / "pose" / f"{name}_domain_pose.json").write_text(json.dumps({"camera_rt_matrix": rt.tolist()}))
     path, skipped = write_import(s2d3ds.scan_folder(src), tmp_path / "cap", {"kind": "2d3ds"})
     assert len(skipped) == 1 and "not a rotation" in skipped[0] and "camera_b" in skipped[0]
+
+
+def test_e57_colours_follow_the_files_colour_limits():
+    """E57 colours are integers or floats within the scan's colorLimits: 16-bit 40000 is 156 in 8 bits (not
+    40000 mod 256 = 64), floats in [0, 1] reach 255; without limits, the values' own width decides."""
+    from scanbot.capture.importers.e57 import to_8bit
+    c16 = np.array([[40000, 0, 65535]], float)
+    assert to_8bit(c16, (np.zeros(3), np.full(3, 65535.0))).tolist() == [[156, 0, 255]]
+    assert to_8bit(c16, None).tolist() == [[156, 0, 255]]
+    assert to_8bit(np.array([[1.0, 0.5, 0.0]]), (np.zeros(3), np.ones(3))).tolist() == [[255, 128, 0]]
+    assert to_8bit(np.array([[200, 10, 0]]), None).tolist() == [[200, 10, 0]]
+
+
+def test_a_library_error_inside_one_scan_skips_that_scan_with_its_reason(tmp_path):
+    """An exception of another library (here OpenCV's) while one scan loads skips that scan, says why,
+    and the import goes on."""
+    import cv2
+
+    from scanbot.capture.importers import RawScan
+
+    def good():
+        return np.zeros((4, 8, 3), np.uint8), np.full((4, 8), 1.5, np.float32)
+
+    def broken():
+        raise cv2.error("OpenCV(4.x) resize.cpp:4152: error: (-215:Assertion failed) !ssize.empty()")
+
+    scans = [RawScan("a", tmp_path / "a.png", tmp_path / "a_d.png", good, np.eye(4)),
+             RawScan("b", tmp_path / "b.png", tmp_path / "b_d.png", broken, np.eye(4))]
+    path, skipped = write_import(scans, tmp_path / "cap", {"kind": "test"})
+    doc = formats.read_capture(tmp_path / "cap")
+    assert [s["id"] for s in doc["scans"]] == ["a"]
+    assert len(skipped) == 1 and "scan b" in skipped[0] and "error" in skipped[0]

@@ -94,9 +94,10 @@ class CaptureConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "CaptureConfig":
-        names = set(cls.__dataclass_fields__)
-        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in names})
+    def from_dict(cls, d: dict, where: str = "capture settings") -> "CaptureConfig":
+        """From a file's dict: unknown keys and wrong types are errors (options.config_from_dict)."""
+        from scanbot.options import config_from_dict
+        return config_from_dict(cls, d, where)
 
     def updated(self, changes: dict) -> "CaptureConfig":
         """This config with ``changes``; a new width without a height keeps the 2:1 panorama."""

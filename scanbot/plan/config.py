@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import ClassVar
 
 from scanbot.errors import ConfigError
@@ -27,6 +27,8 @@ class PlanConfig:
     """Command-line spelling of the fields (scanbot/options.py); the rest are the field names with dashes."""
     CHOICES: ClassVar[dict] = {"method": METHOD_NAMES, "effort": ("fast", "thorough")}
     METAVARS: ClassVar[dict] = {"start_xy_m": "X,Y"}
+    DERIVED: ClassVar[frozenset] = frozenset({"eta_resolved", "clean_sliver_resolved_m"})
+    """Keys ``to_dict`` adds for the reader (resolved values); ``from_dict`` skips them."""
 
     method: str = "scanbot"
     """One of METHOD_NAMES."""
@@ -157,12 +159,10 @@ class PlanConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "PlanConfig":
-        names = {f.name for f in fields(cls)}
-        kw = {k: v for k, v in d.items() if k in names}  # older files lack the newer fields: defaults
-        if kw.get("start_xy_m") is not None:
-            kw["start_xy_m"] = tuple(kw["start_xy_m"])
-        return cls(**kw)
+    def from_dict(cls, d: dict, where: str = "plan settings") -> "PlanConfig":
+        """From a file's dict: unknown keys and wrong types are errors (options.config_from_dict)."""
+        from scanbot.options import config_from_dict
+        return config_from_dict(cls, d, where)
 
 
 PRESETS: dict[str, PlanConfig] = {

@@ -172,10 +172,10 @@ class ReconConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ReconConfig":
-        names = set(cls.__dataclass_fields__)
-        kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in names}
-        return cls(**kw)
+    def from_dict(cls, d: dict, where: str = "recon settings") -> "ReconConfig":
+        """From a file's dict: unknown keys and wrong types are errors (options.config_from_dict)."""
+        from scanbot.options import config_from_dict
+        return config_from_dict(cls, d, where)
 
 
 RECON_PRESETS = {

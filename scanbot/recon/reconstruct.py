@@ -126,10 +126,12 @@ def previous_recon(folder: str | Path | None, scans: list[dict], capture_dir: Pa
     folder = Path(folder)
     try:
         reg = formats.read_registration(folder)
-        old_cfg = json.loads((folder / formats.RECON_CONFIG).read_text())
-    except (OSError, json.JSONDecodeError):
+        old = ReconConfig.from_dict(json.loads((folder / formats.RECON_CONFIG).read_text()),
+                                    str(folder / formats.RECON_CONFIG))
+    except (OSError, json.JSONDecodeError, ScanbotError) as exc:
+        log.info("recon %s cannot be reused: %s", folder, exc)
         return None
-    if ReconConfig.from_dict(old_cfg) != config:
+    if old != config:
         log.info("recon %s was made with other settings: nothing reused", folder)
         return None
     old_cap = reg.get("capture_images", {})

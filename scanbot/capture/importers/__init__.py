@@ -60,10 +60,15 @@ def ordered(scans: list[RawScan], order_file: Path | None) -> list[RawScan]:
 
 
 def _load(scan: RawScan):
+    """A scan's (rgb, range) or the error that names why it cannot be imported: a library's error inside
+    one scan (OpenCV, Pillow, a decoder) skips that scan with its reason, not the whole import."""
     try:
         return scan.load()
     except ScanbotError as exc:
         return exc
+    except Exception as exc:  # noqa: BLE001 (any library's error is this scan's, and is reported as such)
+        return ScanbotError(f"scan {scan.scan_id} ({scan.rgb_path}) cannot be read: {type(exc).__name__}: "
+                            f"{str(exc).strip().splitlines()[0] if str(exc).strip() else ''}")
 
 
 def range_step_m(range_m: np.ndarray) -> float:

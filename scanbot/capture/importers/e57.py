@@ -41,6 +41,38 @@ from scanbot.geometry import ray_to_pixel
 log = logging.getLogger(__name__)
 
 
+def colour_limits(node) -> tuple[np.ndarray, np.ndarray] | None:
+    """(minimum, maximum) per channel from a scan's ``colorLimits`` (E57 lets colours be 8- or 16-bit
+    integers or floats within those limits), or None when the file does not give them."""
+    try:
+        if not node.isDefined("colorLimits"):
+            return None
+        lim = node["colorLimits"]
+        lo = np.array([float(lim[f"color{c}Minimum"].value()) for c in ("Red", "Green", "Blue")])
+        hi = np.array([float(lim[f"color{c}Maximum"].value()) for c in ("Red", "Green", "Blue")])
+    except Exception:  # a malformed limits node: the data's own range decides (to_8bit)
+        return None
+    return (lo, hi) if np.isfinite(lo).all() and np.isfinite(hi).all() and (hi > lo).all() else None
+
+
+def to_8bit(colours: np.ndarray, limits: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
+    """Colours in the file's own range mapped to 0-255: by its ``colorLimits`` when given, else 0-255 for
+    values that fit 8 bits, 0-65535 for values that fit 16 bits, and the data's own range otherwise."""
+    c = np.asarray(colours, dtype=np.float64)
+    if limits is None:
+        finite = c[np.isfinite(c)]
+        top = float(finite.max()) if finite.size else 255.0
+        bottom = float(finite.min()) if finite.size else 0.0
+        if bottom >= 0 and top <= 255:
+            limits = (np.zeros(3), np.full(3, 255.0))
+        elif bottom >= 0 and top <= 65535:
+            limits = (np.zeros(3), np.full(3, 65535.0))
+        else:
+            limits = (np.full(3, bottom), np.full(3, max(top, bottom + 1e-12)))
+    lo, hi = limits
+    return np.clip(np.nan_to_num((c - lo) / (hi - lo) * 255.0), 0, 255).round().astype(np.uint8)
+
+
 def grid_points(points: np.ndarray, colours: np.ndarray | None, width: int) -> tuple[np.ndarray, np.ndarray]:
     """Points (N, 3) in the camera frame -> (rgb (H, W, 3) uint8, range (H, W) float32, 0 = none)."""
     height = width // 2
@@ -265,7 +297,8 @@ def scan_file(path: Path, width: int = 2048) -> list[RawScan]:
             if bad is not None:
                 pts = np.where((np.asarray(bad) != 0)[:, None], np.nan, pts)
             if all(c in data for c in ("colorRed", "colorGreen", "colorBlue")):
-                colours = np.stack([data["colorRed"], data["colorGreen"], data["colorBlue"]], axis=1).astype(np.uint8)
+                colours = to_8bit(np.stack([data["colorRed"], data["colorGreen"], data["colorBlue"]], axis=1),
+                                  colour_limits(node))
             elif "intensity" in data:
                 inten = np.asarray(data["intensity"], float)
                 span = max(float(np.nanmax(inten) - np.nanmin(inten)), 1e-12)

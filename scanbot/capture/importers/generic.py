@@ -45,8 +45,10 @@ def _poses(src: Path, ids: list[str], plan_doc: dict | None, camera_height_m: fl
     if pj.is_file():
         try:
             doc = json.loads(pj.read_text(), object_pairs_hook=_no_duplicates(pj))
-        except json.JSONDecodeError as exc:
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise ScanbotError(f"{pj} is not valid JSON: {exc}") from None
+        except RecursionError:
+            raise ScanbotError(f"{pj} is nested too deeply to be a poses file") from None
         if not isinstance(doc, dict):
             raise ScanbotError(f"{pj}: expected {{scan id: pose}}, got a {type(doc).__name__}")
         out = {}
