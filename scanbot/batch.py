@@ -95,7 +95,7 @@ def read_sites(path: str | Path) -> list[Site]:
             raise ScanbotError(f"{where}: expected a mapping with at least name and map")
         unknown = set(entry) - SITE_KEYS
         if unknown:
-            raise ScanbotError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} "
+            raise ScanbotError(f"{where}: unknown key(s) {', '.join(repr(k) for k in sorted(map(str, unknown)))} "
                                f"(known: {', '.join(sorted(SITE_KEYS))})")
         name = str(entry.get("name", ""))
         if not _NAME.match(name):

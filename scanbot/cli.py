@@ -95,13 +95,16 @@ def _add_backend(p, workers_help: str) -> None:
                         "this machine with --workers processes, one per core by default (docs/cluster.md)")
 
 
-def _prepare_out(out: Path, names: list[str], overwrite: bool) -> None:
+def _prepare_out(out: Path, names: list[str], overwrite: bool, make: bool = True) -> None:
+    """Check that ``out`` may take ``names`` (nothing the user has is overwritten without --overwrite)
+    and make it (``make``); callers read their inputs first, so that bad input leaves no folder."""
     if out.exists() and not out.is_dir():
         raise ScanbotError(f"output {out} exists and is not a folder")
     clash = [n for n in names if (out / n).exists()]
     if clash and not overwrite:
         raise ScanbotError(f"{out / clash[0]} already exists; choose another -o or pass --overwrite")
-    out.mkdir(parents=True, exist_ok=True)
+    if make:
+        out.mkdir(parents=True, exist_ok=True)
 
 
 def _minutes(seconds: float) -> str:
@@ -188,8 +191,8 @@ def run_plan(map_path: Path, image: Path | None, out: Path, config, overwrite: b
     from scanbot.plan.planner import plan as make_plan
 
     names = [formats.PLAN_JSON, formats.PLAN_PNG, formats.WAYPOINTS_YAML, formats.PLAN_CONFIG]
-    _prepare_out(out, names, overwrite)
     grid = load_map(map_path, image=image)
+    _prepare_out(out, names, overwrite)
     bars = _Bars(enabled=not quiet and sys.stderr.isatty())
     try:
         result = make_plan(grid, config, progress=bars)
@@ -254,6 +257,9 @@ def cmd_bench(args) -> int:
                          for r in rows))
 
     maps = [Path(m) for m in args.maps] or default_maps(args.explore_bench)
+    for m in maps:
+        if not m.is_file():
+            raise ScanbotError(f"map {m} does not exist")
     methods = [m.strip() for m in args.methods.split(",")] if args.methods else list(METHOD_NAMES)
     out = Path(args.output)
     _prepare_out(out, [RESULTS_JSON, RESULTS_MD, "plans"], args.overwrite)
@@ -410,9 +416,9 @@ def cmd_capture(args) -> int:
 
     cfg = _capture_config(args)
     out = Path(args.output)
-    _prepare_out(out, [formats.CAPTURE_JSON, formats.RGB_DIR, formats.DEPTH_DIR], args.overwrite)
     plan_doc = formats.read_plan(args.plan)
     load_scene(args.scene)  # fails early, with its own message, before any worker starts
+    _prepare_out(out, [formats.CAPTURE_JSON, formats.RGB_DIR, formats.DEPTH_DIR], args.overwrite)
     bars = _Bars(enabled=not args.quiet)
     try:
         with _executor(args) as ex:
@@ -430,7 +436,7 @@ def cmd_capture_import(args) -> int:
     from scanbot.capture.importers import e57, generic, matterport, s2d3ds, structured3d, write_import
 
     out = Path(args.output)
-    _prepare_out(out, [formats.CAPTURE_JSON, formats.RGB_DIR, formats.DEPTH_DIR], args.overwrite)
+    _prepare_out(out, [formats.CAPTURE_JSON, formats.RGB_DIR, formats.DEPTH_DIR], args.overwrite, make=False)
     src = Path(args.source)
     if args.layout == "e57":
         scans = e57.scan_file(src, args.width)
@@ -445,6 +451,7 @@ def cmd_capture_import(args) -> int:
     else:
         plan_doc = formats.read_plan(args.plan) if args.plan else None
         scans = generic.scan_folder(src, args.depth_unit, args.depth_invalid, plan_doc, args.camera_height)
+    out.mkdir(parents=True, exist_ok=True)  # once the source reads
     path, skipped = write_import(scans, out, {"kind": args.layout, "folder": str(src)},
                                  args.order and Path(args.order))
     print(f"scanbot capture import: {len(scans) - len(skipped)} of {len(scans)} scans -> {path}")

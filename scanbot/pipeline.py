@@ -215,6 +215,12 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
     if config.close_loop and inputs.captures:
         raise ScanbotError("--close-loop renders the new scans in the run's scene; with --captures (real scans) run "
                            "scanbot replan RUN/ and capture the round's waypoints.yaml on site")
+    for what, given in (("map", inputs.map), ("map image", inputs.image), ("scene", inputs.scene),
+                        ("world", inputs.world), ("capture folder", inputs.captures)):
+        if given and not Path(given).exists():  # refused before the run folder is made
+            raise ScanbotError(f"{what} {given} does not exist")
+    if inputs.captures:
+        formats.read_capture(inputs.captures)
     run = Path(run)
     _check_run_folder(run)
     with runfolder.locked(run):
