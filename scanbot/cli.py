@@ -1111,6 +1111,10 @@ def main(argv: list[str] | None = None) -> int:
     except ScanbotError as exc:
         print(f"scanbot: error: {exc}", file=sys.stderr)
         return int(Exit.ERROR)
+    except OSError as exc:  # a full disk, a folder without write permission
+        from scanbot.pipeline import os_error_text
+        print(f"scanbot: error: {os_error_text(exc)}", file=sys.stderr)
+        return int(Exit.ERROR)
     except KeyboardInterrupt:
         print("scanbot: interrupted", file=sys.stderr)
         return int(Exit.INTERRUPTED)

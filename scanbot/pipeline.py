@@ -362,6 +362,8 @@ def _run_stage_list(stages: list[tuple], run: Path, overwrite: bool, tick, given
             make()
         except ScanbotError as exc:
             raise _failed(name, exc, run) from None
+        except OSError as exc:  # a full disk, a folder made read-only: this stage fails, the earlier ones stay
+            raise _failed(name, ScanbotError(os_error_text(exc)), run) from None
         seconds = time.perf_counter() - t0
         formats.sweep_temps(run)  # the stage's jobs are all done: what a killed worker left is stale
         runfolder.write_manifest(folder, want, seconds)
@@ -369,6 +371,12 @@ def _run_stage_list(stages: list[tuple], run: Path, overwrite: bool, tick, given
         outcomes.append(StageOutcome(name, "made", why, round(seconds, 2)))
         tick(name, k + 1, len(stages))
     return outcomes, made_before
+
+
+def os_error_text(exc: OSError) -> str:
+    """An operating system's error in one line: what, and on which file."""
+    what = exc.strerror or str(exc) or type(exc).__name__
+    return f"{what}: {exc.filename}" if exc.filename else what
 
 
 def _failed(stage: str, exc: Exception, run: Path) -> ScanbotError:
