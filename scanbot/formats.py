@@ -271,8 +271,10 @@ def _matrix4(value, what: str) -> None:
     t = np.asarray(value, dtype=float) if ok else None
     if t is None or not np.isfinite(t).all():
         raise ScanbotError(f"{what} must be a 4x4 matrix of finite numbers")
-    if not np.allclose(t[3], [0, 0, 0, 1], atol=1e-6) or not np.allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3), atol=1e-3) \
-            or np.linalg.det(t[:3, :3]) < 0:
+    with np.errstate(over="ignore", invalid="ignore"):  # huge numbers: not a rotation, said below
+        rigid = np.allclose(t[3], [0, 0, 0, 1], atol=1e-6) and np.allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3), atol=1e-3) \
+            and np.linalg.det(t[:3, :3]) > 0
+    if not rigid:
         raise ScanbotError(f"{what} must be a rigid transform (a rotation and a translation, last row 0 0 0 1)")
 
 
