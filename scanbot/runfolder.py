@@ -95,7 +95,7 @@ def read_manifest(folder: Path) -> dict | None:
         return None
     try:
         doc = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError):
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):  # a broken manifest: the stage is made again
         return None
     return doc if isinstance(doc, dict) and doc.get("format") == MANIFEST_FORMAT else None
 

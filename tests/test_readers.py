@@ -288,3 +288,111 @@ def test_fuzz_generic_import_poses(fuzz_root, data):
     base = {"s0": np.eye(4).tolist(), "s1": np.eye(4).tolist()}
     (src / "poses.json").write_text(data.draw(mutated(base)))
     _judge("generic poses.json", lambda: scan_folder(src, 0.001))
+
+
+TOKENS = ("nan", "inf", "-inf", "-1", "0", "1e308", "-1e308", "abc", "", "1 2", "1e999", "0x10", "  ", "<", "&amp;")
+
+
+@st.composite
+def mutated_text(draw, base: str):
+    """``base`` with 1-4 edits: a number replaced by an odd token, random text put in or cut out,
+    the end cut off."""
+    import re
+    text = base
+    for _ in range(draw(st.integers(1, 4))):
+        op = draw(st.sampled_from(("token", "token", "insert", "cut", "truncate")))
+        if op == "token":
+            spans = [m.span() for m in re.finditer(r"-?\d+(\.\d+)?", text)]
+            if spans:
+                a, b = draw(st.sampled_from(spans))
+                text = text[:a] + draw(st.sampled_from(TOKENS)) + text[b:]
+        elif op == "insert":
+            at = draw(st.integers(0, len(text)))
+            text = text[:at] + draw(st.text(max_size=12)) + text[at:]
+        elif op == "cut" and text:
+            a = draw(st.integers(0, len(text) - 1))
+            text = text[:a] + text[a + draw(st.integers(1, 20)):]
+        elif op == "truncate":
+            text = text[:draw(st.integers(0, len(text)))]
+    return text
+
+
+WORLD = """<sdf version='1.7'><world name='w'>
+  <model name='m'><static>true</static><pose>1 2 0 0 0 0.5</pose>
+    <link name='a'><pose>0 0 0.5 0 0 0</pose>
+      <visual name='b'><geometry><box><size>1 2 1</size></box></geometry></visual>
+      <visual name='c'><pose>2 0 0 0 0 0</pose><geometry><cylinder><radius>0.3</radius><length>1</length>
+      </cylinder></geometry></visual>
+      <visual name='d'><pose>-2 0 0 0 0 0</pose><geometry><sphere><radius>0.2</radius></sphere></geometry></visual>
+    </link></model>
+  <model name='ground'><static>true</static><link name='l'><visual name='v'><geometry><plane><normal>0 0 1</normal>
+    <size>10 10</size></plane></geometry></visual></link></model>
+</world></sdf>"""
+
+
+@pytest.mark.fuzz
+@given(text=mutated_text(WORLD))
+def test_fuzz_gazebo_world(fuzz_root, text):
+    from scanbot.capture.sdf import scene_from_world
+    (fuzz_root / "w.world").write_text(text)
+    _judge("Gazebo world (SDF)", lambda: scene_from_world(fuzz_root / "w.world", ceiling=None))
+
+
+OBJ = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nvn 0 0 1\nvt 0 0\nf 1 2 3\nf 1 3 4\nf 1/1/1 2/1/1 4/1/1\n"
+
+
+@pytest.mark.fuzz
+@given(data=st.data())
+def test_fuzz_mesh_files(fuzz_root, data):
+    """OBJ text mutated, or the bytes of a PLY, GLB or COLLADA file replaced or cut, read as a scene."""
+    from scanbot.capture.scene import load_scene
+    suffix = data.draw(st.sampled_from((".obj", ".ply", ".glb", ".dae", ".stl")))
+    path = fuzz_root / f"m{suffix}"
+    if suffix == ".obj":
+        path.write_text(data.draw(mutated_text(OBJ)))
+    else:
+        path.write_bytes(data.draw(st.binary(max_size=400)))
+    _judge("mesh file (obj/ply/glb/dae/stl)", lambda: load_scene(path))
+
+
+@pytest.mark.fuzz
+@given(text=mutated([{"image_id": "a", "pose": np.eye(4).ravel().tolist(), "included": True, "unobstructed": [True]},
+                     {"image_id": "b", "pose": np.eye(4).ravel().tolist(), "included": True, "unobstructed": [True]}]))
+def test_fuzz_matterport_connectivity(fuzz_root, text):
+    from scanbot.capture.importers.matterport import read_connectivity
+    (fuzz_root / "c.json").write_text(text)
+    _judge("Matterport connectivity", lambda: read_connectivity(fuzz_root / "c.json"))
+
+
+@pytest.fixture(scope="module")
+def e57_bytes(tmp_path_factory):
+    import pye57
+    path = tmp_path_factory.mktemp("e57") / "s.e57"
+    pts = np.random.default_rng(0).normal(size=(200, 3))
+    f = pye57.E57(str(path), mode="w")
+    f.write_scan_raw({"cartesianX": pts[:, 0], "cartesianY": pts[:, 1], "cartesianZ": pts[:, 2]}, name="s")
+    f.close()
+    return path.read_bytes()
+
+
+@pytest.mark.fuzz
+@given(data=st.data())
+def test_fuzz_e57(fuzz_root, e57_bytes, data):
+    """An E57 file cut short, with bytes overwritten at random, or random bytes."""
+    from scanbot.capture.importers.e57 import scan_file
+    raw = bytearray(e57_bytes)
+    kind = data.draw(st.sampled_from(("cut", "flip", "random")))
+    if kind == "cut":
+        raw = raw[:data.draw(st.integers(0, len(raw) - 1))]
+    elif kind == "flip":
+        for _ in range(data.draw(st.integers(1, 8))):
+            raw[data.draw(st.integers(0, len(raw) - 1))] = data.draw(st.integers(0, 255))
+    else:
+        raw = bytearray(data.draw(st.binary(max_size=500)))
+    path = fuzz_root / "f.e57"
+    path.write_bytes(bytes(raw))
+
+    def read():
+        for s in scan_file(path, 64):
+            s.load()
+    _judge("E57", read)

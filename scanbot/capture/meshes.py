@@ -212,6 +212,10 @@ def read_trimesh(path: Path, scale: float | None = None, up: str | None = None,
             continue
         verts = np.asarray(mesh.vertices, dtype=np.float64)
         faces = np.asarray(mesh.faces, dtype=np.int64)
+        if verts.ndim != 2 or verts.shape[1] != 3 or not np.isfinite(verts).all():
+            raise SceneError(f"mesh {path}: its vertices are not finite 3D points")
+        if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= len(verts):
+            raise SceneError(f"mesh {path}: its faces are not triangles of its vertices")
         vis = mesh.visual
         part = Scene(verts, faces)
         if getattr(vis, "kind", None) == "texture" and getattr(vis, "uv", None) is not None:

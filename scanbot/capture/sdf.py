@@ -103,6 +103,7 @@ def parse_pose(el: ET.Element | None) -> np.ndarray:
         vals = [float(v) for v in el.text.split()]
     except ValueError:
         raise SceneError(f"pose {el.text.strip()!r} is not a list of numbers") from None
+    _sane(vals, el.text)
     if el.get("rotation_format") == "quat_xyzw":
         if len(vals) != 7:
             raise SceneError(f"pose {el.text.strip()!r}: quat_xyzw needs 7 numbers")
@@ -120,10 +121,31 @@ def parse_pose(el: ET.Element | None) -> np.ndarray:
     return t
 
 
+MAX_COORDINATE_M = 1e6
+"""A world's numbers (poses, sizes) beyond this are not a building's: refused, as NaN and infinities are."""
+
+
+def _sane(vals: list[float], text: str | None) -> None:
+    if not all(math.isfinite(v) and abs(v) <= MAX_COORDINATE_M for v in vals):
+        raise SceneError(f"{(text or '').strip()!r}: numbers must be finite and within {MAX_COORDINATE_M:g}")
+
+
+def _length(g: ET.Element, tag: str, default: float) -> float:
+    """A primitive's radius or length: a positive finite number of metres."""
+    v = _numbers(g.findtext(tag), 1, [default])[0]
+    if v <= 0:
+        raise SceneError(f"<{tag}> must be a positive number of metres, got {g.findtext(tag)!r}")
+    return v
+
+
 def _numbers(text: str | None, n: int, default: list[float]) -> list[float]:
-    vals = [float(v) for v in (text or "").split()] if text and text.strip() else default
+    try:
+        vals = [float(v) for v in (text or "").split()] if text and text.strip() else default
+    except ValueError:
+        raise SceneError(f"expected {n} numbers, got {text!r}") from None
     if len(vals) != n:
         raise SceneError(f"expected {n} numbers, got {text!r}")
+    _sane(vals, text)
     return vals
 
 
@@ -333,14 +355,14 @@ def _visual(vis: ET.Element, world_from_visual: np.ndarray, here: Path, b: _Buil
     elif kind in ("cylinder", "sphere", "capsule", "ellipsoid"):
         import trimesh
         if kind == "cylinder":
-            mesh = trimesh.creation.cylinder(radius=float(g.findtext("radius", "0.5")),
-                                             height=float(g.findtext("length", "1")), sections=32)
+            mesh = trimesh.creation.cylinder(radius=_length(g, "radius", 0.5), height=_length(g, "length", 1.0),
+                                             sections=32)
         elif kind == "capsule":
-            mesh = trimesh.creation.capsule(radius=float(g.findtext("radius", "0.5")),
-                                            height=float(g.findtext("length", "1")), count=[16, 16])
+            mesh = trimesh.creation.capsule(radius=_length(g, "radius", 0.5), height=_length(g, "length", 1.0),
+                                            count=[16, 16])
         else:
             mesh = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
-            radii = ([float(g.findtext("radius", "0.5"))] * 3 if kind == "sphere"
+            radii = ([_length(g, "radius", 0.5)] * 3 if kind == "sphere"
                      else _numbers(g.findtext("radii"), 3, [0.5, 0.5, 0.5]))
             mesh.vertices *= np.asarray(radii)
         verts = np.asarray(mesh.vertices) @ rot.T + pos
@@ -393,7 +415,7 @@ def scene_from_world(path: str | Path, plain: bool = False, seed: int = 0, px_pe
     if b.skipped_kinds:
         log.warning("world %s: skipped geometry of kinds it cannot draw: %s", path, ", ".join(sorted(b.skipped_kinds)))
     corners = [np.concatenate([[q.corner, q.corner + q.edge_u + q.edge_v] for q in b.quads])] if b.quads else []
-    extents = [p.vertices for p in b.parts] + corners
+    extents = [p.vertices for p in b.parts if len(p.vertices)] + corners
     if not extents:
         raise SceneError(f"world {path} has no geometry besides planes"
                          + (f" ({len(b.skipped)} model(s) or mesh(es) skipped)" if b.skipped else ""))

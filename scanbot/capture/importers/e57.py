@@ -253,7 +253,7 @@ def scan_file(path: Path, width: int = 2048) -> list[RawScan]:
             e57 = pye57.E57(str(path))
             count = e57.scan_count
     except Exception as exc:  # libE57Format raises its own exception types
-        raise ScanbotError(f"{path} is not an E57 file it can read: {str(exc).splitlines()[0]}") from None
+        raise ScanbotError(f"{path} is not an E57 file it can read: {(str(exc).splitlines() or [type(exc).__name__])[0]}") from None
     if count == 0:
         raise ScanbotError(f"{path} holds no data3D scans")
     try:
@@ -275,7 +275,7 @@ def scan_file(path: Path, width: int = 2048) -> list[RawScan]:
             world_from_cam[:3, :3] = header.rotation_matrix
             world_from_cam[:3, 3] = header.translation
         except Exception as exc:
-            raise ScanbotError(f"{path}: scan {k} ({name}): its pose cannot be read: {exc}") from None
+            raise ScanbotError(f"{path}: scan {k} ({name}): its pose cannot be read: {(str(exc).splitlines() or [type(exc).__name__])[0]}") from None
 
         guid = str(node["guid"].value()) if node.isDefined("guid") else ""
 
@@ -284,7 +284,7 @@ def scan_file(path: Path, width: int = 2048) -> list[RawScan]:
                 with lock:  # libE57Format's file handle is not shared safely between threads
                     data = e57.read_scan_raw(k, ignore_unsupported_fields=True)
             except Exception as exc:
-                raise ScanbotError(f"{path}: scan {k} ({name}) cannot be read: {exc}") from None
+                raise ScanbotError(f"{path}: scan {k} ({name}) cannot be read: {(str(exc).splitlines() or [type(exc).__name__])[0]}") from None
             if "cartesianX" in data:
                 pts = np.stack([data["cartesianX"], data["cartesianY"], data["cartesianZ"]], axis=1)
                 bad = data.get("cartesianInvalidState")

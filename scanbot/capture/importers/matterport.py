@@ -131,8 +131,10 @@ def read_connectivity(path: Path) -> dict[str, np.ndarray]:
     """image_id -> world_from_cam in scanbot's camera frame. One-line errors name the file and entry."""
     try:
         doc = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ScanbotError(f"{path} is not a connectivity JSON file: {exc}") from None
+    except RecursionError:
+        raise ScanbotError(f"{path} is nested too deeply to be a connectivity JSON file") from None
     if not isinstance(doc, list):
         raise ScanbotError(f"{path}: expected a list of panoramas, got {type(doc).__name__}")
     poses = {}
