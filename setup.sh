@@ -12,6 +12,8 @@ for pair in libusb-1.0.so.0:libusb-1.0-0 libEGL.so.1:libegl1 libGL.so.1:libgl1; 
     lib=${pair%%:*}; pkg=${pair##*:}
     ldconfig -p 2>/dev/null | grep -q "$lib" || need="$need $pkg"
 done
+# the browser test of scanbot view and report.html (tests/test_view.py) drives Debian's Chromium
+command -v chromium >/dev/null 2>&1 || need="$need chromium"
 if [ -n "$need" ]; then
     if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
         echo "setup: installing Debian packages:$need"

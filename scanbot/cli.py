@@ -771,6 +771,14 @@ def cmd_report(args) -> int:
     return Exit.REGISTRATION if failing else Exit.OK
 
 
+def cmd_view(args) -> int:
+    from scanbot.view import run_viewer
+    if not 0 < args.port < 65536:
+        raise ScanbotError(f"--port must be between 1 and 65535, got {args.port}")
+    run_viewer(args.run, args.port, args.host, args.round)
+    return 0
+
+
 def cmd_demo(args) -> int:
     from scanbot.pipeline import default_map
     out = Path(args.output)
@@ -1079,6 +1087,19 @@ def build_parser() -> argparse.ArgumentParser:
                          "(default: from the capture's depth noise, docs/formats.md 'Link limit'); exit code 4 when "
                          "a link or a scan fails")
     rp.set_defaults(func=cmd_report)
+
+    vw = sub.add_parser("view", help="look at a run in a browser: the mesh, the scans, the pairs, the tour, the gaps",
+                        description="Serve a local 3D view of a run folder (or a recon folder) and print its "
+                                    "address: the fused mesh (decimated for the browser; the full mesh a click "
+                                    "away), every scan coloured by its registration status with its 95 % bound, "
+                                    "the kept and rejected pairs, the plan's tour, the report's gaps; a click on "
+                                    "a scan shows its panorama. Ctrl-C stops it.")
+    vw.add_argument("run", metavar="RUN", help="run folder of plan-and-scan, or a recon folder")
+    vw.add_argument("--port", type=int, default=8080, help="port to serve on (8080)")
+    vw.add_argument("--host", default="127.0.0.1", help="address to serve on (127.0.0.1: this machine only; "
+                                                       "0.0.0.0 for others on the network)")
+    vw.add_argument("--round", type=int, default=None, metavar="K", help="also show close-loop round K's new viewpoints")
+    vw.set_defaults(func=cmd_view)
 
     d = sub.add_parser("demo", help="plan, render, reconstruct and report the bundled office map",
                        description="Run plan-and-scan (preset demo: 1024x512 panoramas) on the map bundled with "
