@@ -187,6 +187,9 @@ def run_site(args) -> dict:
             row["resumed"] = "done before"
     except ScanbotError as exc:
         row.update(status="failed", error=str(exc))
+    except OSError as exc:  # its folder cannot be written (permissions, a full disk): its own failure
+        from scanbot.pipeline import os_error_text
+        row.update(status="failed", error=f"its run folder cannot be written: {os_error_text(exc)}")
     except Exception as exc:  # a bug in one site must not stop the batch; the trace is kept for us
         row.update(status="failed", error=f"internal error {type(exc).__name__}: {exc}")
         run.mkdir(parents=True, exist_ok=True)

@@ -274,3 +274,16 @@ def test_atomic_writes_leave_the_old_file_or_the_new_one(tmp_path):
     (tmp_path / "rgb" / "scan_003.png").write_bytes(b"\x89PNG whole")
     assert formats.sweep_temps(tmp_path) == 1
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["poses.json", "rgb", "scan_003.png"]
+
+
+def test_a_site_whose_folder_cannot_be_written_fails_alone(sites_file, tmp_path):
+    """hall's plan folder cannot be made (a file stands where it goes: root ignores permissions, so a
+    read-only folder would not stop it): hall fails with one line, the other sites are made."""
+    out = tmp_path / "out"
+    (out / "hall").mkdir(parents=True)
+    (out / "hall" / "plan").write_text("in the way\n")
+    doc = run_batch(read_sites(sites_file), out, LocalExecutor(1))
+    rows = {r["name"]: r for r in doc["sites"]}
+    assert rows["hall"]["status"] == "failed" and "cannot be written: File exists" in rows["hall"]["error"]
+    assert "\n" not in rows["hall"]["error"] and "internal error" not in rows["hall"]["error"]
+    assert rows["room"]["status"] == "ok" and rows["small"]["status"] == "ok"
