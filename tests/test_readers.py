@@ -396,3 +396,33 @@ def test_fuzz_e57(fuzz_root, e57_bytes, data):
         for s in scan_file(path, 64):
             s.load()
     _judge("E57", read)
+
+
+@pytest.mark.fuzz
+@given(text=mutated({"camera_rt_matrix": [[1.0, 0.0, 0.0, -1.0], [0.0, 1.0, 0.0, -2.0], [0.0, 0.0, 1.0, -1.5]],
+                     "camera_location": [1.0, 2.0, 1.5]}))
+def test_fuzz_2d3ds_pose(fuzz_root, text):
+    from scanbot.capture.importers.s2d3ds import pose_from_json
+    path = fuzz_root / "camera_x_area_1_frame_equirectangular_domain_pose.json"
+    path.write_text(text)
+
+    def read():
+        t = pose_from_json(path)
+        assert t.shape == (4, 4) and np.isfinite(t).all()
+    _judge("2D-3D-S pose", read)
+
+
+@pytest.mark.fuzz
+@given(text=mutated_text("1250.5 -3200.0 1500.0\n"))
+def test_fuzz_structured3d_camera(fuzz_root, text):
+    """Structured3D's camera_xyz.txt (millimetres): a pose that is finite, or none (the import then skips
+    the scan with its reason)."""
+    from scanbot.capture.importers.structured3d import scan_folder
+    pano = fuzz_root / "s3d" / "scene_00000" / "2D_rendering" / "485142" / "panorama"
+    (pano / "full").mkdir(parents=True, exist_ok=True)
+    (pano / "camera_xyz.txt").write_text(text)
+
+    def read():
+        for s in scan_folder(fuzz_root / "s3d"):
+            assert s.world_from_cam is None or np.isfinite(s.world_from_cam).all()
+    _judge("Structured3D camera", read)

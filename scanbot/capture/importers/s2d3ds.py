@@ -36,15 +36,21 @@ def pose_from_json(path: Path) -> np.ndarray:
     try:
         doc = json.loads(path.read_text())
         rt = np.asarray(doc["camera_rt_matrix"], dtype=float)
-    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise ScanbotError(f"{path}: not a 2D-3D-S pose (need camera_rt_matrix): {exc}") from None
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError, OverflowError, RecursionError) as exc:
+        raise ScanbotError(f"{path}: not a 2D-3D-S pose (need camera_rt_matrix): "
+                           f"{(str(exc).splitlines() or [type(exc).__name__])[0]}") from None
     if rt.shape not in ((3, 4), (4, 4)):
         raise ScanbotError(f"{path}: camera_rt_matrix must be 3x4, got {rt.shape}")
     cam_from_world = np.eye(4)
     cam_from_world[:3, :] = rt[:3, :]
     world_from_cv = np.linalg.inv(rigid(cam_from_world, path, path.stem))
-    if "camera_location" in doc and not np.allclose(world_from_cv[:3, 3], doc["camera_location"], atol=1e-3):
-        raise ScanbotError(f"{path}: camera_location disagrees with camera_rt_matrix")
+    if "camera_location" in doc:
+        try:
+            loc = np.asarray(doc["camera_location"], dtype=float).reshape(3)
+        except (TypeError, ValueError, OverflowError):
+            raise ScanbotError(f"{path}: camera_location must be three numbers") from None
+        if not np.allclose(world_from_cv[:3, 3], loc, atol=1e-3):
+            raise ScanbotError(f"{path}: camera_location disagrees with camera_rt_matrix")
     return world_from_cv @ CV_FROM_CAM
 
 

@@ -34,7 +34,7 @@ def scan_folder(src: Path, yaw_offset_deg: float = 0.0) -> list[RawScan]:
         xyz_p = pano / "camera_xyz.txt"
         try:
             xyz = np.asarray([float(v) for v in xyz_p.read_text().split()[:3]]) / 1000.0
-            if len(xyz) == 3:
+            if len(xyz) == 3 and np.isfinite(xyz).all() and np.abs(xyz).max() < 1e6:  # else: no pose, said at import
                 pose = level_pose(*xyz, np.radians(yaw_offset_deg))
         except (OSError, ValueError):
             pose = None
