@@ -72,7 +72,7 @@ def part_incremental(out: Path, workers: int) -> None:
     from scanbot.capture.capture import capture_round
     from scanbot.executor import make_executor
     from scanbot.gridmap import load_map
-    from scanbot.pipeline import RUN_PRESETS
+    from scanbot.runconfig import RUN_PRESETS
     from scanbot.plan.config import PlanConfig
     from scanbot.plan.paths import PathFinder
     from scanbot.plan.planner import working_map

@@ -72,7 +72,8 @@ def run_single(backend: str, map_yaml: Path, out: Path, workers: int, preset: st
     import json
 
     from scanbot import formats
-    from scanbot.pipeline import RUN_PRESETS, plan_and_scan
+    from scanbot.pipeline import plan_and_scan
+    from scanbot.runconfig import RUN_PRESETS
 
     ex = LocalExecutor(workers) if backend == "local" else DaskExecutor("local", workers)
     try:

@@ -57,7 +57,7 @@ class Site:
         """The site's RunConfig: its preset with its own settings on top."""
         from dataclasses import replace
 
-        from scanbot.pipeline import RUN_PRESETS
+        from scanbot.runconfig import RUN_PRESETS
         cfg = RUN_PRESETS[self.preset].updated(plan=self.plan, capture=self.capture, recon=self.recon)
         if self.wall_height_m is not None:
             cfg = replace(cfg, wall_height_m=float(self.wall_height_m))
@@ -71,7 +71,7 @@ class Site:
 def read_sites(path: str | Path) -> list[Site]:
     """Read and check SITES.yaml (docs/formats.md#sites). Paths are relative to the file. Whether a
     site's inputs exist is not checked here: a site with a missing input fails alone when it runs."""
-    from scanbot.pipeline import RUN_PRESETS
+    from scanbot.runconfig import RUN_PRESETS
 
     path = Path(path)
     if path.is_dir():
@@ -107,7 +107,7 @@ def read_sites(path: str | Path) -> list[Site]:
         if entry.get("config"):  # a run's config.json: its inputs and every setting, replayed
             from dataclasses import asdict as _asdict
 
-            from scanbot.pipeline import read_run_config
+            from scanbot.runconfig import read_run_config
             base, cfg, base_preset = read_run_config(path.parent / str(entry["config"]))
             entry = {"map": base.map, "image": base.image, "scene": base.scene, "world": base.world,
                      "captures": base.captures, "model_path": list(base.model_path), "preset": base_preset or "default",

@@ -280,7 +280,8 @@ def run_e2e(worlds: list[Path], out: Path, methods=E2E_METHODS, preset: str = "d
             explore_bench_dir: str | Path | None = None) -> list[dict]:
     """plan-and-scan per method on each Explore-Bench world (its map in the Explore-Bench folder's
     maps/paper/), then a table of registration verdicts and mesh quality: e2e.md and e2e.json in ``out``."""
-    from scanbot.pipeline import RUN_PRESETS, exit_code_of, plan_and_scan
+    from scanbot.pipeline import exit_code_of, plan_and_scan
+    from scanbot.runconfig import RUN_PRESETS
 
     rows = []
     import os
@@ -386,7 +387,7 @@ def _close_loop_scene(name: str, folder: Path):
     """(map yaml, scene or None, capture changes) of a close-loop bench scene."""
     from scanbot.capture.scene import merge_scenes, save_scene, scene_from_map
     from scanbot.gridmap import load_map, save_map
-    from scanbot.pipeline import default_map
+    from scanbot.runconfig import default_map
     folder.mkdir(parents=True, exist_ok=True)
     if name == "plain-corridor":
         yaml_path = save_map(_corridor_map(), folder / "corridor.yaml")
@@ -405,7 +406,8 @@ def run_close_loop(out: Path, scenes=CLOSE_LOOP_SCENES, preset: str = "demo", ma
                    progress=None) -> list[dict]:
     """plan-and-scan --close-loop on each scene (CLOSE_LOOP_SCENES); closeloop.md and closeloop.json
     in ``out``: round 0 against the final round."""
-    from scanbot.pipeline import RUN_PRESETS, exit_code_of, plan_and_scan
+    from scanbot.pipeline import exit_code_of, plan_and_scan
+    from scanbot.runconfig import RUN_PRESETS
 
     rows = []
     for k, name in enumerate(scenes):
