@@ -55,8 +55,11 @@ def test_report_on_a_mesh_made_elsewhere(perfect_run, tmp_path, capsys):
 
 
 def test_a_failed_stage_keeps_the_earlier_ones(tmp_path, capsys):
+    """A scene file that exists but does not read fails the scene stage after the plan was made (a
+    scene that does not exist at all is refused before the run folder is made: tests/test_exit_codes.py)."""
     grid = box_room(4.0, 3.0, resolution_m=0.05)
     yaml_path = save_map(grid, tmp_path / "box.yaml")
+    (tmp_path / "no.ply").write_bytes(b"ply\nthis is not a mesh\n")
     code = main(["plan-and-scan", str(yaml_path), "-o", str(tmp_path / "run"), "--scene", str(tmp_path / "no.ply"),
                  "--preset", "tiny", "-q"])
     err = capsys.readouterr().err
