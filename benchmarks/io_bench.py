@@ -42,7 +42,7 @@ def _run(cmd: list[str]) -> float:
 
 
 def write_house(root: Path, n: int, seed: int = 0) -> Path:
-    from scanbot.capture.scene import procedural_texture
+    from scanbot.scene.scene import procedural_texture
 
     sky = root / "house" / "matterport_skybox_images"
     sky.mkdir(parents=True)

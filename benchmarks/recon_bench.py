@@ -38,9 +38,9 @@ import numpy as np
 
 from scanbot import formats
 from scanbot.capture.capture import capture
-from scanbot.capture.render import CAPTURE_PRESETS
-from scanbot.capture.scene import save_scene, scene_from_map
-from scanbot.capture.sdf import scene_from_world
+from scanbot.capture.config import CAPTURE_PRESETS
+from scanbot.scene.scene import save_scene, scene_from_map
+from scanbot.scene.sdf import scene_from_world
 from scanbot.errors import ScanbotError
 from scanbot.executor import LocalExecutor
 from scanbot.geometry import invert

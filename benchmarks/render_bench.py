@@ -20,9 +20,10 @@ import numpy as np
 from PIL import Image
 
 from scanbot import formats
-from scanbot.capture.render import CaptureConfig, Renderer, apply_sensor
-from scanbot.capture.scene import scene_from_map
-from scanbot.capture.sdf import scene_from_world
+from scanbot.capture.render import Renderer, apply_sensor
+from scanbot.capture.config import CaptureConfig
+from scanbot.scene.scene import scene_from_map
+from scanbot.scene.sdf import scene_from_world
 from scanbot.geometry import level_pose
 from scanbot.gridmap import load_map
 from scanbot.plan.region import find_region

@@ -50,7 +50,7 @@ def _run(cmd: list[str]) -> float:
 
 
 def case_build(tmp: Path) -> list[list[str]]:
-    from scanbot.capture.sdf import scene_from_world
+    from scanbot.scene.sdf import scene_from_world
     from scanbot.synthetic_worlds import write_large_world
 
     world = write_large_world(tmp / "large", n_models=100, triangles_per_model=10_000)
@@ -65,9 +65,9 @@ def case_build(tmp: Path) -> list[list[str]]:
 
 
 def case_map(tmp: Path) -> list[list[str]]:
-    from scanbot.capture.scene import load_scene, merge_scenes, save_scene, scene_from_map
-    from scanbot.capture.sdf import scene_from_world
-    from scanbot.capture.slicer import map_from_scene
+    from scanbot.scene.scene import load_scene, merge_scenes, save_scene, scene_from_map
+    from scanbot.scene.sdf import scene_from_world
+    from scanbot.scene.slicer import map_from_scene
     from scanbot.plan.config import SliceConfig
     from scanbot.synthetic import office_floor
     from scanbot.synthetic_worlds import write_large_world

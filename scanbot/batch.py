@@ -133,7 +133,7 @@ def read_sites(path: str | Path) -> list[Site]:
         if not isinstance(folders, list):
             raise ScanbotError(f"{where} ({name}): model_path must be a folder or a list of folders")
         model_path = tuple(str((path.parent / str(f)).resolve()) for f in folders)
-        from scanbot.capture.render import CaptureConfig
+        from scanbot.capture.config import CaptureConfig
         from scanbot.options import coerce
         from scanbot.plan.config import PlanConfig
         from scanbot.recon.config import ReconConfig

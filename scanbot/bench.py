@@ -361,7 +361,7 @@ def _corridor_map(res: float = 0.05):
 
 def _cabinets(grid, n: int = 8, seed: int = 5):
     """Scene of ``n`` cabinets 1.2 m x 0.5 m x 1.9 m on open floor of the map, at least 2.5 m apart."""
-    from scanbot.capture.scene import Scene, merge_scenes
+    from scanbot.scene.scene import Scene, merge_scenes
     from scanbot.plan.region import find_region
     from scanbot.synthetic_worlds import box_mesh
     region = find_region(grid, 0.3, None)
@@ -385,24 +385,24 @@ def _cabinets(grid, n: int = 8, seed: int = 5):
 
 def _close_loop_scene(name: str, folder: Path):
     """(map yaml, scene or None, capture changes) of a close-loop bench scene."""
-    from scanbot.capture.scene import merge_scenes, save_scene, scene_from_map
+    from scanbot.scene.scene import merge_scenes, save_scene, scene_from_map
     from scanbot.gridmap import load_map, save_map
     from scanbot.runconfig import default_map
     folder.mkdir(parents=True, exist_ok=True)
     if name == "plain-corridor":
         yaml_path = save_map(_corridor_map(), folder / "corridor.yaml")
-        scene = save_scene(scene_from_map(load_map(yaml_path), 2.6, plain=True), folder / "plain_corridor.ply")
+        scene = save_scene(scene_from_map(load_map(yaml_path), plain=True), folder / "plain_corridor.ply")
         return yaml_path, scene, {}
     if name == "cabinets":
         grid = load_map(default_map())
-        scene = merge_scenes([scene_from_map(grid, 2.6), _cabinets(grid)], "office with cabinets")
+        scene = merge_scenes([scene_from_map(grid), _cabinets(grid)], "office with cabinets")
         return default_map(), save_scene(scene, folder / "office_cabinets.ply"), {}
     if name == "short-reach":
         return default_map(), None, {"max_range_m": 2.2}
     raise ScanbotError(f"unknown close-loop scene {name!r} (known: {', '.join(CLOSE_LOOP_SCENES)})")
 
 
-def run_close_loop(out: Path, scenes=CLOSE_LOOP_SCENES, preset: str = "demo", max_rounds: int = 3, executor=None,
+def run_close_loop(out: Path, scenes=CLOSE_LOOP_SCENES, preset: str = "demo", max_rounds: int | None = None, executor=None,
                    progress=None) -> list[dict]:
     """plan-and-scan --close-loop on each scene (CLOSE_LOOP_SCENES); closeloop.md and closeloop.json
     in ``out``: round 0 against the final round."""

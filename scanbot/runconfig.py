@@ -10,11 +10,12 @@ from pathlib import Path
 from typing import ClassVar
 
 from scanbot import __version__, formats
-from scanbot.capture.render import CAPTURE_PRESETS, CaptureConfig
+from scanbot.capture.config import CAPTURE_PRESETS, CaptureConfig
 from scanbot.errors import ConfigError, ScanbotError
 from scanbot.plan.config import PRESETS as PLAN_PRESETS
 from scanbot.plan.config import PlanConfig
 from scanbot.recon.config import RECON_PRESETS, ReconConfig
+from scanbot.scene.config import WALL_HEIGHT_M
 
 RUN_FORMAT = "scanbot.run/1"
 
@@ -27,7 +28,7 @@ class RunConfig:
     plan: PlanConfig
     capture: CaptureConfig
     recon: ReconConfig
-    wall_height_m: float = 2.6
+    wall_height_m: float = WALL_HEIGHT_M
     close_loop: bool = False
     """After the report, rounds that take the scans fixing the gaps (``_close_loop``)."""
     max_rounds: int = 2
@@ -51,7 +52,7 @@ class RunConfig:
             if key not in cls.KEYS:
                 close = difflib.get_close_matches(str(key), sorted(cls.KEYS), n=1)
                 raise ConfigError(f"{where}: unknown key {key!r}" + (f"; did you mean {close[0]!r}?" if close else ""))
-        wall, loop, rounds = d.get("wall_height_m", 2.6), d.get("close_loop", False), d.get("max_rounds", 2)
+        wall, loop, rounds = d.get("wall_height_m", WALL_HEIGHT_M), d.get("close_loop", False), d.get("max_rounds", 2)
         if isinstance(wall, bool) or not isinstance(wall, (int, float)) or not 0 < wall < 100:
             raise ConfigError(f"{where}: wall_height_m must be a number of metres, got {wall!r}")
         if not isinstance(loop, bool):

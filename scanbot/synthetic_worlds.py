@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from scanbot.capture.scene import procedural_texture
+from scanbot.scene.scene import procedural_texture
 
 
 @dataclass

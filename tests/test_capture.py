@@ -10,10 +10,11 @@ import pytest
 from conftest import SHARED_MAPS
 from scanbot import formats
 from scanbot.capture.capture import capture
-from scanbot.capture.render import CAPTURE_PRESETS, CaptureConfig, Renderer, apply_sensor, odometry_priors
-from scanbot.capture.meshes import scene_from_mesh
-from scanbot.capture.scene import box_quads, load_scene, save_scene, scene_from_map, scene_from_quads
-from scanbot.capture.sdf import scene_from_world
+from scanbot.capture.render import Renderer, apply_sensor, odometry_priors
+from scanbot.capture.config import CAPTURE_PRESETS, CaptureConfig
+from scanbot.scene.meshes import scene_from_mesh
+from scanbot.scene.scene import box_quads, load_scene, save_scene, scene_from_map, scene_from_quads
+from scanbot.scene.sdf import scene_from_world
 from scanbot.geometry import invert, level_pose, pixel_rays, pixel_to_ray, ray_to_pixel
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.planner import plan
@@ -225,7 +226,7 @@ def test_mesh_files_keep_colours_and_missing_textures_warn(tmp_path, caplog):
 
 def test_a_robot_stops_beside_a_cabinet_the_map_does_not_show_and_before_one_that_shuts_a_door(tmp_path):
     from scanbot.capture.capture import robot_poses
-    from scanbot.capture.scene import Scene, merge_scenes
+    from scanbot.scene.scene import Scene, merge_scenes
     from scanbot.gridmap import FREE, OCCUPIED, GridMap, save_map
     from scanbot.plan.region import reachable_cells
     from scanbot.synthetic_worlds import box_mesh

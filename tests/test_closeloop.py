@@ -8,7 +8,7 @@ import pytest
 
 from scanbot import formats
 from scanbot.capture.capture import capture
-from scanbot.capture.scene import save_scene, scene_from_map
+from scanbot.scene.scene import save_scene, scene_from_map
 from scanbot.cli import main
 from scanbot.gaps import gaps_of_run
 from scanbot.gridmap import FREE, OCCUPIED, GridMap, save_map

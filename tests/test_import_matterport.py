@@ -11,7 +11,7 @@ from PIL import Image
 from scanbot import formats
 from scanbot.capture.importers import matterport
 from scanbot.capture.render import Renderer
-from scanbot.capture.scene import scene_from_map
+from scanbot.scene.scene import scene_from_map
 from scanbot.cli import main
 from scanbot.geometry import level_pose, ray_to_pixel
 from scanbot.synthetic import box_room

@@ -8,7 +8,7 @@ from PIL import Image
 
 from scanbot import formats
 from scanbot.capture.render import Renderer
-from scanbot.capture.scene import box_quads, scene_from_quads
+from scanbot.scene.scene import box_quads, scene_from_quads
 from scanbot.geometry import invert, level_pose, rot_z, rotation_angle_deg
 from scanbot.recon.clouds import prepare_cloud
 from scanbot.recon.config import ReconConfig

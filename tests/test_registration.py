@@ -8,7 +8,7 @@ import pytest
 
 from scanbot import formats
 from scanbot.capture.capture import scan_poses
-from scanbot.capture.scene import box_quads, scene_from_map, scene_from_quads
+from scanbot.scene.scene import box_quads, scene_from_map, scene_from_quads
 from scanbot.geometry import invert, level_pose, pose_matrix, rot_z, rotation_angle_deg
 from scanbot.gridmap import FREE, OCCUPIED, GridMap
 from scanbot.plan.config import PlanConfig

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from scanbot import formats, runfolder
-from scanbot.capture.render import CaptureConfig
+from scanbot.capture.config import CaptureConfig
 from scanbot.cli import build_parser, main
 from scanbot.errors import Exit, ScanbotError, worst
 from scanbot.gridmap import save_map

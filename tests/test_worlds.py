@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scanbot.capture.meshes import scene_from_mesh
+from scanbot.scene.meshes import scene_from_mesh
 from scanbot.capture.render import Renderer
-from scanbot.capture.scene import box_quads, load_scene, merge_scenes, save_scene, scene_from_quads, tiles
-from scanbot.capture.sdf import scene_from_world
-from scanbot.capture.slicer import compare_maps, map_from_scene
-from scanbot.plan.config import SliceConfig
+from scanbot.scene.scene import box_quads, load_scene, merge_scenes, save_scene, scene_from_quads, tiles
+from scanbot.scene.sdf import scene_from_world
+from scanbot.scene.slicer import compare_maps, map_from_scene
+from scanbot.scene.config import SliceConfig
 from scanbot.cli import main
 from scanbot.gridmap import UNKNOWN, GridMap, load_map
 from scanbot.synthetic_worlds import FLAT_SHELF_XY, FLAT_TABLES, FLAT_WALLS_M
@@ -197,7 +197,7 @@ def test_merge_keeps_each_parts_texture():
     red[..., 0], blue[..., 2] = 255, 255
     tri = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]])
     uv = np.array([[0.1, 0.1], [0.6, 0.1], [0.1, 0.6]], np.float32)
-    from scanbot.capture.scene import Scene
+    from scanbot.scene.scene import Scene
     a = Scene(tri, np.array([[0, 1, 2]]), uv, [red], np.zeros(1, np.int32))
     b = Scene(tri + 5, np.array([[0, 1, 2]]), uv + 3.0, [blue], np.zeros(1, np.int32))  # uv repeats
     c = Scene(tri + 9, np.array([[0, 1, 2]]), vertex_colors=np.full((3, 3), 40, np.uint8))

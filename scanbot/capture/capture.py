@@ -16,8 +16,9 @@ from typing import Callable
 import numpy as np
 
 from scanbot import formats
-from scanbot.capture.render import CaptureConfig, Renderer, apply_colour, apply_sensor, odometry_priors, tripod_heights
-from scanbot.capture.scene import Scene
+from scanbot.capture.render import Renderer, apply_colour, apply_sensor, odometry_priors, tripod_heights
+from scanbot.capture.config import CaptureConfig
+from scanbot.scene.scene import Scene
 from scanbot.errors import ScanbotError
 from scanbot.executor import Executor, LocalExecutor
 from scanbot.geometry import level_pose
@@ -54,10 +55,11 @@ def robot_poses(plan_doc: dict, scene: Scene | str | Path, poses: list[np.ndarra
     far each one moved (m). A plan without a map file, or a scene that agrees with the map, moves none."""
     from scipy import ndimage
 
-    from scanbot.capture.scene import load_scene
-    from scanbot.capture.slicer import compare_maps, map_from_scene
+    from scanbot.scene.scene import load_scene
+    from scanbot.scene.slicer import compare_maps, map_from_scene
     from scanbot.gridmap import OCCUPIED, GridMap, load_map
-    from scanbot.plan.config import PlanConfig, SliceConfig
+    from scanbot.plan.config import PlanConfig
+    from scanbot.scene.config import SliceConfig
     from scanbot.plan.planner import working_map
     from scanbot.plan.region import FOUR, reachable_cells
 
@@ -137,7 +139,7 @@ def _renderer(scene: Scene | str) -> Renderer:
         path = Path(scene)
         key = (str(path.resolve()), path.stat().st_mtime_ns)
     if key not in _RENDERERS:
-        from scanbot.capture.scene import load_scene
+        from scanbot.scene.scene import load_scene
         _RENDERERS.clear()  # one scene per process at a time
         sc = scene if isinstance(scene, Scene) else load_scene(scene)
         _RENDERERS[key] = (sc, Renderer(sc))  # the scene is kept so that its id is not reused

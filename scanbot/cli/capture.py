@@ -4,14 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from scanbot.errors import ScanbotError
+from scanbot.capture.config import CAPTURE_PRESETS
 from scanbot.cli.common import _Bars, _executor, _add_backend, _prepare_out, _capture_config, _add_capture_options
+from scanbot.errors import ScanbotError
 
 
 def cmd_capture(args) -> int:
     from scanbot import formats
     from scanbot.capture.capture import capture
-    from scanbot.capture.scene import load_scene
+    from scanbot.scene.scene import load_scene
 
     cfg = _capture_config(args)
     out = Path(args.output)
@@ -67,7 +68,7 @@ def _parser_capture(sub) -> None:
     ca.add_argument("plan", metavar="PLAN.json", help="plan.json (or its folder)")
     ca.add_argument("--scene", required=True, metavar="SCENE", help="scene .ply from scanbot scene, a mesh or a .world")
     ca.add_argument("-o", "--output", required=True, metavar="OUT", help="capture folder")
-    ca.add_argument("--preset", choices=("default", "tiny", "perfect", "real-like"), default="default",
+    ca.add_argument("--preset", choices=tuple(CAPTURE_PRESETS), default="default",
                     help="default: 2048x1024 with noise, exposure changes and drift; tiny: 256x128; perfect: no "
                          "noise, no drift; real-like: like a Matterport Pro capture (range in 6.4 cm steps, "
                          "hole-filled patches, depth within 45 deg of the horizon, tripods at 0.7 and 1.55 m)")

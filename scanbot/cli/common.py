@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from scanbot.errors import ScanbotError
+from scanbot.runconfig import RUN_PRESETS
 
 log = logging.getLogger("scanbot")
 
@@ -136,7 +137,7 @@ def _ceiling(text: str) -> float | str | None:
 
 def _capture_config(args):
     """The preset's CaptureConfig with the options given on top."""
-    from scanbot.capture.render import CAPTURE_PRESETS, CaptureConfig
+    from scanbot.capture.config import CAPTURE_PRESETS, CaptureConfig
     from scanbot.options import given, updated
     return updated(CAPTURE_PRESETS[args.preset], given(args, CaptureConfig))
 
@@ -156,7 +157,7 @@ def _add_model_path(p) -> None:
 
 def _add_capture_options(p, taken: set | None = None, prefix: str = "") -> None:
     """Every CaptureConfig field as an option (scanbot/options.py); the defaults are the preset's."""
-    from scanbot.capture.render import CaptureConfig
+    from scanbot.capture.config import CaptureConfig
     from scanbot.options import add_options
     add_options(p, CaptureConfig, "capture: the simulated camera and odometry (docs/formats.md, 'Sensor model')",
                 prefix=prefix, taken=taken, defaults_from=" in the default preset")
@@ -170,4 +171,5 @@ def _add_recon_options(p, taken: set | None = None, prefix: str = "") -> None:
                 prefix=prefix, taken=taken, defaults_from=" in the default preset")
 
 
-RUN_PRESET_NAMES = ("default", "demo", "tiny", "perfect", "real-like")
+RUN_PRESET_NAMES = tuple(RUN_PRESETS)
+"""The run presets plan-and-scan and demo take (runconfig.RUN_PRESETS: one list)."""

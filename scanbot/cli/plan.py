@@ -6,9 +6,9 @@ import json
 import sys
 from pathlib import Path
 
-from scanbot.errors import Exit, ScanbotError, worst
 from scanbot.cli.common import (
     _Bars, _labelled_bar, _executor, _add_backend, _prepare_out, _minutes, _add_plan_options, _plan_config)
+from scanbot.errors import Exit, ScanbotError, worst
 
 
 def coverage_shortfall(plan) -> str | None:
@@ -208,7 +208,9 @@ def _parser_bench(sub) -> None:
                    help="plan-and-scan --close-loop (demo preset) on scenes where the first plan must fail (blank "
                         "walls, furniture the map does not show, a scanner that reaches less far than planned) "
                         "and compare round 0 with the final round")
-    b.add_argument("--max-rounds", type=int, default=3, metavar="N", help="--close-loop: most rounds (default 3)")
+    from scanbot.runconfig import RunConfig
+    b.add_argument("--max-rounds", type=int, default=None, metavar="N",
+                   help=f"--close-loop: most rounds (default {RunConfig.max_rounds}, as plan-and-scan's)")
     _add_backend(b, "--e2e, --close-loop: processes for rendering, clouds, pairs and fusion tiles (default 1)")
     b.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no tables")
     _add_plan_options(b, method=False)

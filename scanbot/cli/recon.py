@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from scanbot.errors import Exit, ScanbotError
 from scanbot.cli.common import _Bars, _executor, _add_backend, _prepare_out, _recon_config, _add_recon_options
+from scanbot.errors import Exit, ScanbotError
+from scanbot.recon.config import RECON_PRESETS
 
 
 def verdict_lines(v: dict) -> list[str]:
@@ -120,7 +121,7 @@ def _parser_recon(sub) -> None:
     rc.add_argument("captures", metavar="CAPTURES", help="capture folder (capture.json)")
     rc.add_argument("-o", "--output", required=True, metavar="OUT", help="recon folder")
     rc.add_argument("--plan", metavar="PLAN.json", help="the plan (adds line of sight between scans)")
-    rc.add_argument("--preset", choices=("default", "tiny"), default="default",
+    rc.add_argument("--preset", choices=tuple(RECON_PRESETS), default="default",
                     help="default: for 1024-2048 px panoramas; tiny: for 256 px ones (no visual check, coarse TSDF)")
     _add_recon_options(rc)
     _add_backend(rc, "processes for clouds, pairs and fusion tiles (default 1)")

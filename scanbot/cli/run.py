@@ -5,10 +5,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from scanbot.errors import Exit, ScanbotError, worst
 from scanbot.cli.common import (
     _Bars, _labelled_bar, _executor, _add_backend, _add_plan_options, _add_model_path, _add_capture_options,
     _add_recon_options, RUN_PRESET_NAMES)
+from scanbot.errors import Exit, ScanbotError, worst
+from scanbot.runconfig import RunConfig
 
 
 def _print_run_summary(run: Path, rep: dict, command: str = "plan-and-scan") -> None:
@@ -91,7 +92,7 @@ def _run_settings(args, preset_default: str = "default"):
     (its inputs and settings); otherwise a preset. Inputs and options given on the command line go on top."""
     from dataclasses import replace
 
-    from scanbot.capture.render import CaptureConfig
+    from scanbot.capture.config import CaptureConfig
     from scanbot.options import given
     from scanbot.runconfig import RUN_PRESETS, RunInputs, read_run_config
     from scanbot.plan.config import PlanConfig
@@ -268,7 +269,7 @@ def _parser_plan_and_scan(sub) -> None:
     ps.add_argument("--preset", choices=RUN_PRESET_NAMES, default=None,
                     help="default: 2048x1024 panoramas; demo: 1024x512; tiny: 256x128; perfect: no noise or drift; "
                          "real-like: 2048x1024 like a Matterport Pro capture (scanbot capture --help)")
-    ps.add_argument("--wall-height", type=float, metavar="M", help="walls extruded from the map (default 2.6)")
+    ps.add_argument("--wall-height", type=float, metavar="M", help="walls extruded from the map (default 2.6, scene/config.py's WALL_HEIGHT_M)")
     _add_backend(ps, "processes for rendering, clouds, pairs and fusion tiles (default 1)")
     ps.add_argument("--overwrite", action="store_true", help="make every stage again")
     ps.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
@@ -276,7 +277,8 @@ def _parser_plan_and_scan(sub) -> None:
                     help="after the report, find the gaps (scans not connected, floor and walls the mesh does not "
                          "reach), plan the scans that fix them, take them and reconstruct again, round by round "
                          "(RUN/rounds/<k>/; docs/formats.md, 'Rounds')")
-    ps.add_argument("--max-rounds", type=int, default=None, metavar="N", help="most close-loop rounds (default 2)")
+    ps.add_argument("--max-rounds", type=int, default=None, metavar="N",
+                    help=f"most close-loop rounds (default {RunConfig.max_rounds})")
     taken = {"output", "config", "image", "scene", "world", "model-path", "captures", "preset", "wall-height",
              "workers", "scheduler", "overwrite", "quiet", "verbose", "help", "version", "close-loop", "max-rounds"}
     _add_plan_options(ps, taken=taken, prefix="plan.")

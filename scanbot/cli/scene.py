@@ -5,14 +5,14 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from scanbot.errors import ScanbotError
 from scanbot.cli.common import _ceiling, _add_model_path
+from scanbot.errors import ScanbotError
 
 
 def cmd_scene(args) -> int:
-    from scanbot.capture.meshes import scene_from_mesh
-    from scanbot.capture.scene import save_scene, scene_from_map
-    from scanbot.capture.sdf import scene_from_world
+    from scanbot.scene.meshes import scene_from_mesh
+    from scanbot.scene.scene import save_scene, scene_from_map
+    from scanbot.scene.sdf import scene_from_world
     from scanbot.gridmap import load_map
 
     src, out = Path(args.source), Path(args.output)
@@ -52,10 +52,12 @@ def cmd_scene(args) -> int:
 
 def cmd_map(args) -> int:
     from scanbot import formats
-    from scanbot.capture.scene import load_scene
-    from scanbot.capture.slicer import compare_maps, comparison_png, map_from_scene
+    from scanbot.scene.scene import load_scene
+    from scanbot.scene.slicer import compare_maps, comparison_png, map_from_scene
     from scanbot.gridmap import load_map, save_map
-    from scanbot.plan.config import SliceConfig
+    from scanbot.options import given as given_options
+    from scanbot.options import updated
+    from scanbot.scene.config import SliceConfig
 
     out = Path(args.output)
     if out.suffix.lower() not in (".yaml", ".yml"):
@@ -69,9 +71,9 @@ def cmd_map(args) -> int:
     given = load_map(args.compare) if args.compare else None
     if given is not None and Path(args.compare).resolve() == out.resolve():
         raise ScanbotError("-o names the map given to --compare; choose another -o")
-    config = SliceConfig(resolution_m=given.resolution_m if given is not None else args.resolution,
-                         floor_z_m=args.floor_z, floor_clearance_m=args.floor_clearance,
-                         robot_height_m=args.robot_height, robot_radius_m=args.robot_radius)
+    config = updated(SliceConfig(), given_options(args, SliceConfig))
+    if given is not None:  # sliced on the compared map's grid
+        config = updated(config, {"resolution_m": given.resolution_m})
     t0 = time.perf_counter()
     scene = load_scene(args.scene, model_path=tuple(args.model_path or ()), textures=False)
     t1 = time.perf_counter()
@@ -109,7 +111,9 @@ def _parser_scene(sub) -> None:
                                     "kept). Prints the extent, so a wrong unit shows.")
     sc.add_argument("source", metavar="MAP.yaml|W.world|MESH", help="what to build the scene from")
     sc.add_argument("-o", "--output", required=True, metavar="SCENE.ply", help="scene file to write")
-    sc.add_argument("--wall-height", type=float, default=2.6, metavar="M", help="map walls' height (default 2.6)")
+    from scanbot.scene.config import WALL_HEIGHT_M
+    sc.add_argument("--wall-height", type=float, default=WALL_HEIGHT_M, metavar="M",
+                    help=f"map walls' height (default {WALL_HEIGHT_M:g})")
     sc.add_argument("--plain", action="store_true", help="flat colours: blank walls, as registration hates them")
     sc.add_argument("--seed", type=int, default=0, help="seed of the procedural textures")
     sc.add_argument("--image", metavar="IMG", help="map image to use instead of the YAML's image:")
@@ -134,19 +138,9 @@ def _parser_map(sub) -> None:
     mp.add_argument("scene", metavar="SCENE", help="scene PLY, mesh file or Gazebo .world/.sdf")
     mp.add_argument("-o", "--output", required=True, metavar="MAP.yaml",
                     help="map to write (YAML + PGM beside it; with --compare also MAP_compare.json and .png)")
-    from scanbot.plan.config import SliceConfig
-    sl = SliceConfig()
-    mp.add_argument("--resolution", type=float, default=sl.resolution_m, metavar="M",
-                    help=f"cell size (default {sl.resolution_m:g} m)")
-    mp.add_argument("--floor-z", type=float, default=sl.floor_z_m, metavar="M",
-                    help=f"height of the floor (default {sl.floor_z_m:g})")
-    mp.add_argument("--floor-clearance", type=float, default=sl.floor_clearance_m, metavar="M",
-                    help=f"surfaces lower than this above the floor are driven over (default {sl.floor_clearance_m:g} m)")
-    mp.add_argument("--robot-height", type=float, default=sl.robot_height_m, metavar="M",
-                    help=f"surfaces higher than this above the floor pass over the robot (default {sl.robot_height_m:g} m)")
-    mp.add_argument("--robot-radius", type=float, default=sl.robot_radius_m, metavar="M",
-                    help="free pockets no cell of which is this far from an obstacle are filled (default: the "
-                         f"planner's robot radius, {sl.robot_radius_m:g} m)")
+    from scanbot.options import add_options
+    from scanbot.scene.config import SliceConfig
+    add_options(mp, SliceConfig, "slicing: the robot's floor band (docs/formats.md, 'Maps from scenes')")
     mp.add_argument("--compare", metavar="MAP.yaml", help="a robot's map to compare with the scene")
     mp.add_argument("--tolerance", type=float, default=0.1, metavar="M",
                     help="disagreements within this distance of agreement are ignored (default 0.1 m)")

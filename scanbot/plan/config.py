@@ -169,28 +169,3 @@ PRESETS: dict[str, PlanConfig] = {
     "default": PlanConfig(),
     "tiny": PlanConfig(candidate_spacing_m=0.2),
 }
-
-
-@dataclass(frozen=True)
-class SliceConfig:
-    """How ``scanbot map`` slices a scene into a map for this robot (scanbot/capture/slicer.py)."""
-
-    resolution_m: float = 0.05
-    floor_z_m: float = 0.0
-    """Height of the floor in the scene (Gazebo's ground is z = 0)."""
-    floor_clearance_m: float = 0.05
-    """Surfaces lower than this above the floor are driven over (rugs, thresholds, cables)."""
-    robot_height_m: float = 1.6
-    """Surfaces higher than this above the floor pass over the robot (its mast and panoramic camera
-    reach about 1.5 m; tables, shelves and half-open doors lower than this block it)."""
-    robot_radius_m: float = PlanConfig.robot_radius_m
-    """Free pockets with no cell this far from a non-free cell are filled (the planner's robot radius)."""
-    floor_tolerance_m: float = 0.25
-    """A floor is no lower than this under ``floor_z_m``."""
-
-    def validate(self) -> None:
-        if not (self.resolution_m > 0 and math.isfinite(self.resolution_m)):
-            raise ConfigError(f"resolution must be a positive number of metres, got {self.resolution_m}")
-        if not (0 <= self.floor_clearance_m < self.robot_height_m):
-            raise ConfigError(f"need 0 <= floor clearance ({self.floor_clearance_m}) < robot height "
-                              f"({self.robot_height_m})")

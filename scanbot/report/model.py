@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from scanbot.capture.scene import Scene
+from scanbot.scene.scene import Scene
 from scanbot.geometry import transform_points
 
 OBLIQUE_ELEVATION_DEG = 40.0

@@ -23,6 +23,7 @@ from scipy import sparse
 from scanbot.errors import ScanbotError
 from scanbot.formats import atomic_path
 from scanbot.gridmap import GridMap
+from scanbot.scene.config import WALL_HEIGHT_M
 
 log = logging.getLogger(__name__)
 
@@ -323,7 +324,7 @@ def wall_rectangles(occupied: np.ndarray) -> list[tuple[int, int, int, int]]:
     return rects
 
 
-def scene_from_map(grid: GridMap, wall_height_m: float = 2.6, plain: bool = False, seed: int = 0,
+def scene_from_map(grid: GridMap, wall_height_m: float = WALL_HEIGHT_M, plain: bool = False, seed: int = 0,
                    px_per_m: float = 100.0) -> Scene:
     """Extrude the occupied cells into walls of ``wall_height_m``; add a floor and a ceiling over the
     known part of the map."""
@@ -471,12 +472,12 @@ def load_scene(path: str | Path, model_path: tuple[str | Path, ...] = (), textur
     if path.suffix.lower() in (".yaml", ".yml"):
         raise SceneError(f"{path} is a map, not a scene; build one with: scanbot scene {path} -o SCENE.ply")
     if path.suffix.lower() in (".world", ".sdf"):
-        from scanbot.capture.sdf import scene_from_world
+        from scanbot.scene.sdf import scene_from_world
         return scene_from_world(path, model_path=model_path)
     if path.suffix.lower() == ".ply":
         with open(path, "rb") as f:
             head = f.read(200)
         if f"comment {PLY_COMMENT}".encode() in head:
             return _read_scene_ply(path, textures)
-    from scanbot.capture.meshes import scene_from_mesh
+    from scanbot.scene.meshes import scene_from_mesh
     return scene_from_mesh(path, up="z" if path.suffix.lower() == ".ply" else None)

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from scanbot.capture.meshes import GREY, Textures, scene_from_mesh
-from scanbot.capture.scene import Quad, Scene, SceneError, box_quads, merge_scenes, scene_from_quads, tiles
+from scanbot.scene.meshes import GREY, Textures, scene_from_mesh
+from scanbot.scene.scene import Quad, Scene, SceneError, box_quads, merge_scenes, scene_from_quads, tiles
 from scanbot.geometry import rpy_matrix
 
 log = logging.getLogger(__name__)

@@ -17,9 +17,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy import ndimage
 
-from scanbot.capture.scene import Scene, SceneError
+from scanbot.scene.scene import Scene, SceneError
 from scanbot.gridmap import FREE, OCCUPIED, UNKNOWN, GridMap
-from scanbot.plan.config import SliceConfig
+from scanbot.scene.config import SliceConfig
 
 
 def grid_around(scene: Scene, resolution_m: float) -> GridMap:
@@ -37,7 +37,7 @@ def grid_around(scene: Scene, resolution_m: float) -> GridMap:
 def map_from_scene(scene: Scene, config: SliceConfig = SliceConfig(), like: GridMap | None = None) -> GridMap:
     """The scene sliced into a map (see the module's docstring), on the grid of ``like`` when given
     (its resolution, origin, yaw and size), else on an axis-aligned grid over the scene's footprint."""
-    from scanbot.capture.raster import floor_below, rasterise_band
+    from scanbot.scene.raster import floor_below, rasterise_band
     from scanbot.plan.region import reachable_cells, target_cells
 
     config.validate()

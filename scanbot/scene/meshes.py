@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from scanbot.capture.scene import Scene, SceneError, merge_scenes
+from scanbot.scene.scene import Scene, SceneError, merge_scenes
 
 log = logging.getLogger(__name__)
 
