@@ -65,7 +65,8 @@ def case_build(tmp: Path) -> list[list[str]]:
 
 
 def case_map(tmp: Path) -> list[list[str]]:
-    from scanbot.scene.scene import load_scene, merge_scenes, save_scene, scene_from_map
+    from scanbot.scene.scene import merge_scenes, save_scene, scene_from_map
+    from scanbot.scene.load import load_scene
     from scanbot.scene.sdf import scene_from_world
     from scanbot.scene.slicer import map_from_scene
     from scanbot.plan.config import SliceConfig

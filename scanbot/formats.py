@@ -67,11 +67,11 @@ def _temp_owner(path: Path) -> tuple[str, int] | None:
 def sweep_temps(folder: str | Path) -> int:
     """Remove the temporary files that a killed writer left behind (``atomic_path`` names), anywhere
     under ``folder``, but none that a live writer owns: on this host, one whose process still runs;
-    from another host, one touched within ``runfolder.STALE_S``. Returns how many were removed."""
+    from another host, one touched within ``owners.STALE_S``. Returns how many were removed."""
     import re
     import socket
 
-    from scanbot.runfolder import owner_alive
+    from scanbot.owners import owner_alive
     here = re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname()) or "host"
     n = 0
     for p in Path(folder).rglob(TEMP_GLOB):

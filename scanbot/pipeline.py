@@ -128,7 +128,8 @@ def plan_and_scan(map_path: Path, run: Path, config: RunConfig, scene: Path | No
 def _run_stages(inputs: RunInputs, run: Path, config: RunConfig, overwrite: bool, tick,
                 executor) -> tuple[list[StageOutcome], str | None]:
     from scanbot.capture.capture import capture as capture_stage
-    from scanbot.scene.scene import load_scene, save_scene, scene_from_map
+    from scanbot.scene.scene import save_scene, scene_from_map
+    from scanbot.scene.load import load_scene
     from scanbot.scene.sdf import scene_from_world
     from scanbot.gridmap import load_map
     from scanbot.plan.figure import save_plan_figure

@@ -19,7 +19,6 @@ import hashlib
 import json
 import logging
 import os
-import socket
 import sys
 import threading
 import time
@@ -29,14 +28,14 @@ from typing import Iterator
 
 from scanbot import __version__, formats
 from scanbot.errors import ScanbotError
+from scanbot.owners import STALE_S, owner_alive
+from scanbot.owners import host as _host
 
 log = logging.getLogger(__name__)
 
 LOCK_NAME = ".scanbot.lock"
 MANIFEST_FORMAT = "scanbot.manifest/1"
 HEARTBEAT_S = 20.0
-STALE_S = 120.0
-"""A lock (or a temporary file) of another host that has not been touched for this long has no live owner."""
 SKIP_OUTPUTS = ("cache", "tiles")
 """Sub-folders of a stage that hold its intermediate files, not its outputs (recon's cloud cache, fusion tiles)."""
 
@@ -154,27 +153,6 @@ def outputs_of(folder: Path) -> dict[str, Path]:
 
 
 # --------------------------------------------------------------------------- lock
-
-def _host() -> str:
-    return socket.gethostname()
-
-
-def pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def owner_alive(host: str, pid: int, touched: float) -> bool:
-    """Whether a lock or temporary file of (host, pid), last touched at ``touched``, may still be written."""
-    if host == _host():
-        return pid_alive(pid)
-    return time.time() - touched < STALE_S
-
 
 @contextmanager
 def locked(run: Path) -> Iterator[Path]:

@@ -13,7 +13,8 @@ from scanbot.capture.capture import capture
 from scanbot.capture.render import Renderer, apply_sensor, odometry_priors
 from scanbot.capture.config import CAPTURE_PRESETS, CaptureConfig
 from scanbot.scene.meshes import scene_from_mesh
-from scanbot.scene.scene import box_quads, load_scene, save_scene, scene_from_map, scene_from_quads
+from scanbot.scene.scene import box_quads, save_scene, scene_from_map, scene_from_quads
+from scanbot.scene.load import load_scene
 from scanbot.scene.sdf import scene_from_world
 from scanbot.geometry import invert, level_pose, pixel_rays, pixel_to_ray, ray_to_pixel
 from scanbot.plan.config import PlanConfig

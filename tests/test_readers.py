@@ -345,7 +345,7 @@ OBJ = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nvn 0 0 1\nvt 0 0\nf 1 2 3\nf 1 3 4\nf
 @given(data=st.data())
 def test_fuzz_mesh_files(fuzz_root, data):
     """OBJ text mutated, or the bytes of a PLY, GLB or COLLADA file replaced or cut, read as a scene."""
-    from scanbot.scene.scene import load_scene
+    from scanbot.scene.load import load_scene
     suffix = data.draw(st.sampled_from((".obj", ".ply", ".glb", ".dae", ".stl")))
     path = fuzz_root / f"m{suffix}"
     if suffix == ".obj":

@@ -9,7 +9,8 @@ import pytest
 
 from scanbot.scene.meshes import scene_from_mesh
 from scanbot.capture.render import Renderer
-from scanbot.scene.scene import box_quads, load_scene, merge_scenes, save_scene, scene_from_quads, tiles
+from scanbot.scene.scene import box_quads, merge_scenes, save_scene, scene_from_quads, tiles
+from scanbot.scene.load import load_scene
 from scanbot.scene.sdf import scene_from_world
 from scanbot.scene.slicer import compare_maps, map_from_scene
 from scanbot.scene.config import SliceConfig

@@ -55,7 +55,7 @@ def robot_poses(plan_doc: dict, scene: Scene | str | Path, poses: list[np.ndarra
     far each one moved (m). A plan without a map file, or a scene that agrees with the map, moves none."""
     from scipy import ndimage
 
-    from scanbot.scene.scene import load_scene
+    from scanbot.scene.load import load_scene
     from scanbot.scene.slicer import compare_maps, map_from_scene
     from scanbot.gridmap import OCCUPIED, GridMap, load_map
     from scanbot.plan.config import PlanConfig
@@ -139,7 +139,7 @@ def _renderer(scene: Scene | str) -> Renderer:
         path = Path(scene)
         key = (str(path.resolve()), path.stat().st_mtime_ns)
     if key not in _RENDERERS:
-        from scanbot.scene.scene import load_scene
+        from scanbot.scene.load import load_scene
         _RENDERERS.clear()  # one scene per process at a time
         sc = scene if isinstance(scene, Scene) else load_scene(scene)
         _RENDERERS[key] = (sc, Renderer(sc))  # the scene is kept so that its id is not reused

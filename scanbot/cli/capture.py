@@ -12,7 +12,7 @@ from scanbot.errors import ScanbotError
 def cmd_capture(args) -> int:
     from scanbot import formats
     from scanbot.capture.capture import capture
-    from scanbot.scene.scene import load_scene
+    from scanbot.scene.load import load_scene
 
     cfg = _capture_config(args)
     out = Path(args.output)

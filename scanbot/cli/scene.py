@@ -52,7 +52,7 @@ def cmd_scene(args) -> int:
 
 def cmd_map(args) -> int:
     from scanbot import formats
-    from scanbot.scene.scene import load_scene
+    from scanbot.scene.load import load_scene
     from scanbot.scene.slicer import compare_maps, comparison_png, map_from_scene
     from scanbot.gridmap import load_map, save_map
     from scanbot.options import given as given_options

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from scanbot import formats
-from scanbot.scene.scene import Scene, load_scene
+from scanbot.scene.scene import Scene
+from scanbot.scene.load import load_scene
 from scanbot.errors import ScanbotError
 from scanbot.report.html import to_html
 from scanbot.report.links import capture_dir_of, measure_links

@@ -460,24 +460,3 @@ def _read_scene_ply(path: Path, textures: bool = True) -> Scene:
         if texture_list else None
     return Scene(np.stack([vert["x"], vert["y"], vert["z"]], axis=1).astype(np.float64),
                  face["i"].astype(np.int64), uv, texture_list, ftex, cols, source)
-
-
-def load_scene(path: str | Path, model_path: tuple[str | Path, ...] = (), textures: bool = True) -> Scene:
-    """Read a scene: a scanbot scene PLY, any mesh file ``scene_from_mesh`` reads, or a Gazebo
-    ``.world``/``.sdf`` (models found through ``model_path`` and the environment's model path).
-    ``textures=False`` skips a scene PLY's texture images (for geometry-only work)."""
-    path = Path(path)
-    if not path.is_file():
-        raise SceneError(f"scene {path} does not exist")
-    if path.suffix.lower() in (".yaml", ".yml"):
-        raise SceneError(f"{path} is a map, not a scene; build one with: scanbot scene {path} -o SCENE.ply")
-    if path.suffix.lower() in (".world", ".sdf"):
-        from scanbot.scene.sdf import scene_from_world
-        return scene_from_world(path, model_path=model_path)
-    if path.suffix.lower() == ".ply":
-        with open(path, "rb") as f:
-            head = f.read(200)
-        if f"comment {PLY_COMMENT}".encode() in head:
-            return _read_scene_ply(path, textures)
-    from scanbot.scene.meshes import scene_from_mesh
-    return scene_from_mesh(path, up="z" if path.suffix.lower() == ".ply" else None)
