@@ -170,7 +170,7 @@ def export_colmap(run: Path, out: Path, progress=None, binary: bool = False) -> 
     import pycolmap
     from PIL import Image
 
-    from scanbot.recon.fuse import cam_from_face, face_images, face_size
+    from scanbot.cubefaces import cam_from_face, face_images, face_size
 
     cap, scans = _connected(run)
     size = face_size(int(cap["camera"]["width"]))

@@ -187,7 +187,7 @@ class CloudStore:
             np.savez(tmp, **feats)
 
     def put_faces(self, scan_id: str, colour: np.ndarray, z_depth: np.ndarray) -> None:
-        """The six cube faces for fusion (``fuse.face_images``), uncompressed so that a tile job maps
+        """The six cube faces for fusion (``cubefaces.face_images``), uncompressed so that a tile job maps
         them from disk instead of decoding two PNGs for every tile a scan reaches."""
         from scanbot.formats import atomic_path
         for name, arr in (("faces_rgb", colour), ("faces_z", z_depth)):

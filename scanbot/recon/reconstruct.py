@@ -70,7 +70,7 @@ def line_of_sight(rule, a_xy, b_xy) -> bool | None:
 def _prepare_job(args) -> tuple[str, int, float, list | None]:
     """One scan: its cloud, its cube faces for fusion and its lifted SIFT features into the disk cache.
     Returns its id, point count, surface noise and measured up direction ([x, y, z, sigma deg] or None)."""
-    from scanbot.recon.fuse import cube_faces
+    from scanbot.cubefaces import cube_faces
 
     capture_dir, scan, config, cache_dir, step_m, up0 = args
     store = CloudStore(Path(cache_dir), 1)
