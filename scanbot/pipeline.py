@@ -290,7 +290,7 @@ def _close_loop(run: Path, config: RunConfig, max_rounds: int, overwrite: bool, 
     round's folder, the rounds' records (also RUN/rounds.json) and the stage outcomes."""
     from scanbot.capture.capture import capture_round
     from scanbot.gaps import gaps_of_run
-    from scanbot.plan.replan import replan, taken_xy, write_round
+    from scanbot.plan.replan import plan_round, write_round
 
     scene_ply = run / formats.RUN_SCENE / formats.SCENE_PLY
     if not scene_ply.is_file():
@@ -311,11 +311,8 @@ def _close_loop(run: Path, config: RunConfig, max_rounds: int, overwrite: bool, 
         prev_plan, prev_cap, prev_rec = cur / formats.RUN_PLAN, capture_folder(cur), cur / formats.RUN_RECON
 
         def do_plan(gaps=gaps, prev_plan=prev_plan, prev_cap=prev_cap, d_plan=d_plan):
-            plan_doc = formats.read_plan(prev_plan)
-            ids = [s["id"] for s in formats.read_capture(prev_cap)["scans"]]
-            rp = replan(plan_doc, gaps, ids)
-            main = [ids.index(i) for i in gaps.components[0]] if gaps.components else []
-            write_round(rp, gaps, taken_xy(plan_doc, gaps)[main], d_plan)
+            rp, registered_xy = plan_round(prev_plan, prev_cap, gaps)
+            write_round(rp, gaps, registered_xy, d_plan)
 
         def do_capture(k=k, d_plan=d_plan, d_cap=d_cap, prev_cap=prev_cap):
             plan_doc = formats.read_plan(d_plan)

@@ -10,6 +10,7 @@ from scanbot.cli.common import (
     _add_recon_options, RUN_PRESET_NAMES)
 from scanbot.errors import Exit, ScanbotError, worst
 from scanbot.runconfig import RunConfig
+from scanbot.scene.config import WALL_HEIGHT_M
 
 
 def _print_run_summary(run: Path, rep: dict, command: str = "plan-and-scan") -> None:
@@ -139,7 +140,7 @@ def cmd_replan(args) -> int:
     from scanbot import formats
     from scanbot.gaps import gaps_of_run
     from scanbot.pipeline import ROUNDS_DIR, capture_folder, latest_round
-    from scanbot.plan.replan import replan, taken_xy, write_round
+    from scanbot.plan.replan import plan_round, write_round
 
     run = Path(args.run)
     if not run.is_dir():
@@ -155,9 +156,7 @@ def cmd_replan(args) -> int:
     if gaps.clean:
         print("  no gaps: nothing to add")
         return int(Exit.OK)
-    plan_doc = formats.read_plan(cur / formats.RUN_PLAN)
-    ids = [s["id"] for s in formats.read_capture(capture_folder(cur))["scans"]]
-    rp = replan(plan_doc, gaps, ids)
+    rp, registered_xy = plan_round(cur / formats.RUN_PLAN, capture_folder(cur), gaps)
     seconds = _time.perf_counter() - t0
     if not rp.link and not rp.cover:
         print("  no new viewpoint can fix them: " + "; ".join(rp.unfixable))
@@ -165,8 +164,7 @@ def cmd_replan(args) -> int:
     out = run / ROUNDS_DIR / str(k + 1) / formats.RUN_PLAN
     if out.exists() and any(out.iterdir()) and not args.overwrite:
         raise ScanbotError(f"{out} already exists; pass --overwrite to plan that round again")
-    main = [ids.index(i) for i in gaps.components[0]] if gaps.components else []
-    written = write_round(rp, gaps, taken_xy(plan_doc, gaps)[main], out)
+    written = write_round(rp, gaps, registered_xy, out)
     print(f"  proposes {len(rp.link) + len(rp.cover)} new viewpoint(s): {len(rp.link)} linking the components, "
           f"{len(rp.cover)} seeing the gaps; from the robot's last scan, hop rule kept with the registered scans "
           f"({rp.plan.stats['round']['hop_violations']} violations); in {seconds:.2f} s (gaps and plan)")
@@ -269,7 +267,7 @@ def _parser_plan_and_scan(sub) -> None:
     ps.add_argument("--preset", choices=RUN_PRESET_NAMES, default=None,
                     help="default: 2048x1024 panoramas; demo: 1024x512; tiny: 256x128; perfect: no noise or drift; "
                          "real-like: 2048x1024 like a Matterport Pro capture (scanbot capture --help)")
-    ps.add_argument("--wall-height", type=float, metavar="M", help="walls extruded from the map (default 2.6, scene/config.py's WALL_HEIGHT_M)")
+    ps.add_argument("--wall-height", type=float, metavar="M", help=f"walls extruded from the map (default {WALL_HEIGHT_M:g})")
     _add_backend(ps, "processes for rendering, clouds, pairs and fusion tiles (default 1)")
     ps.add_argument("--overwrite", action="store_true", help="make every stage again")
     ps.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
@@ -279,8 +277,8 @@ def _parser_plan_and_scan(sub) -> None:
                          "(RUN/rounds/<k>/; docs/formats.md, 'Rounds')")
     ps.add_argument("--max-rounds", type=int, default=None, metavar="N",
                     help=f"most close-loop rounds (default {RunConfig.max_rounds})")
-    taken = {"output", "config", "image", "scene", "world", "model-path", "captures", "preset", "wall-height",
-             "workers", "scheduler", "overwrite", "quiet", "verbose", "help", "version", "close-loop", "max-rounds"}
+    # the flags plan-and-scan has of its own: a stage's field of the same name gets the stage in front
+    taken = {s.lstrip("-") for a in ps._actions for s in a.option_strings} | {"verbose", "version"}
     _add_plan_options(ps, taken=taken, prefix="plan.")
     _add_capture_options(ps, taken=taken, prefix="capture.")
     _add_recon_options(ps, taken=taken, prefix="recon.")

@@ -421,3 +421,14 @@ def write_round(rp: RoundPlan, gaps, registered_xy: np.ndarray, out: Path) -> li
     news = Plan(method=p.method, config=p.config, viewpoints=p.viewpoints[rp.n_old - 1:], legs=p.legs[rp.n_old - 1:])
     return [formats.write_plan(p, out), formats.write_waypoints(news, out),
             save_round_figure(gaps, rp, registered_xy, out / formats.PLAN_PNG)]
+
+
+def plan_round(plan_dir: Path, capture_dir: Path, gaps) -> tuple[RoundPlan, np.ndarray]:
+    """The round plan of a run's last reconstruction (``scanbot replan`` and ``plan-and-scan
+    --close-loop`` both): ``replan`` on its plan and its scans, and the registered scans' positions
+    that ``write_round`` draws. Returns (round plan, registered scans' xy)."""
+    plan_doc = formats.read_plan(plan_dir)
+    ids = [s["id"] for s in formats.read_capture(capture_dir, check_images=False)["scans"]]
+    rp = replan(plan_doc, gaps, ids)
+    main = [ids.index(i) for i in gaps.components[0]] if gaps.components else []
+    return rp, taken_xy(plan_doc, gaps)[main]
