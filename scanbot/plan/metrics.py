@@ -81,3 +81,20 @@ def evaluate(grid: GridMap, region: Region, config: PlanConfig, viewpoints_xy_m:
         "seen_cells": int(seen.sum()),
     }
     return metrics, seen
+
+
+def coverage_shortfall(plan) -> str | None:
+    """Why a plan ends below its coverage target, in one line (None when it meets it)."""
+    m, c = plan.metrics, plan.config
+    if m["coverage"] >= c.coverage - 1e-12:
+        return None
+    a = plan.grid_resolution_m ** 2
+    parts = []
+    if m.get("unseen_unseeable_cells") is not None:
+        parts.append(f"{m['unseen_unseeable_cells'] * a:.1f} m2 no drivable position can see within "
+                     f"{c.scan_range_m:g} m")
+        parts.append(f"{m['unseen_below_gain_cells'] * a:.1f} m2 only in pieces below the minimum gain of "
+                     f"{c.min_gain_m2:g} m2 per scan" if c.min_gain_m2 > 0 else
+                     f"{m['unseen_below_gain_cells'] * a:.1f} m2 that a drivable position sees but the plan does not")
+    return (f"coverage {100 * m['coverage']:.2f} % is below the target {100 * c.coverage:g} %"
+            + (": of the rest, " + ", ".join(parts) if parts else f": {plan.stats.get('cover_stop', '')}"))
