@@ -26,6 +26,31 @@ def grid_from_rows(rows: list[str], res: float = 0.1) -> GridMap:
     return GridMap(np.ascontiguousarray(np.flipud(occ)), res)
 
 
+def alcove_grid() -> GridMap:
+    """A 2 m x 2 m room with a nook behind a 10 cm slit that no drivable position sees into: a plan's
+    coverage target of 100 % cannot be met (exit code 3)."""
+    from scanbot.synthetic import box_room
+    occ = box_room(2.0, 2.0, resolution_m=0.05).occupancy.copy()
+    top = occ.shape[0] - 8
+    occ[top:top + 2, 20:26] = FREE
+    occ[top + 2:top + 8, 14:32] = OCCUPIED
+    occ[top + 2:top + 7, 15:31] = FREE
+    return GridMap(occ, 0.05)
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """plan-and-scan of a 5 m x 3 m room at the tiny preset (256 x 128 panoramas), made once for every
+    test module that reads a finished run (the report, the viewer)."""
+    from scanbot.gridmap import save_map
+    from scanbot.pipeline import RUN_PRESETS, plan_and_scan
+    from scanbot.synthetic import box_room
+    root = tmp_path_factory.mktemp("tiny_run")
+    yaml_path = save_map(box_room(5.0, 3.0, resolution_m=0.05), root / "map" / "box.yaml")
+    plan_and_scan(yaml_path, root / "run", RUN_PRESETS["tiny"])
+    return root / "run"
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import grid_from_rows
+from conftest import alcove_grid, grid_from_rows
 from scanbot.errors import ConfigError
 from scanbot.gridmap import FREE, OCCUPIED, UNKNOWN, GridMap, save_map
 from scanbot.plan.bound import lower_bound
@@ -404,13 +404,7 @@ def test_start_falls_back_to_the_largest_open_area():
 # --------------------------------------------------------------------------- the command
 
 def test_plan_exit_code_says_the_target_was_missed(tmp_path):
-    g = box_room(2.0, 2.0, resolution_m=0.05)
-    occ = g.occupancy.copy()
-    top = occ.shape[0] - 8
-    occ[top:top + 2, 20:26] = FREE
-    occ[top + 2:top + 8, 14:32] = OCCUPIED
-    occ[top + 2:top + 7, 15:31] = FREE
-    save_map(GridMap(occ, 0.05), tmp_path / "alcove.yaml")
+    save_map(alcove_grid(), tmp_path / "alcove.yaml")
     save_map(box_room(3.0, 2.0, 0.05), tmp_path / "room.yaml")
     run = lambda *a: subprocess.run([sys.executable, "-m", "scanbot.cli", "plan", *a],  # noqa: E731
                                     capture_output=True, text=True)

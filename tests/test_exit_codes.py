@@ -5,9 +5,10 @@ a site or a method failing alone: tests/test_batch.py and tests/test_bench.py.)"
 import json
 
 import pytest
+from conftest import alcove_grid
 
 from scanbot.cli import main
-from scanbot.gridmap import FREE, OCCUPIED, GridMap, save_map
+from scanbot.gridmap import save_map
 from scanbot.pipeline import RUN_PRESETS, plan_and_scan
 from scanbot.synthetic import box_room
 
@@ -61,13 +62,7 @@ def test_made_is_0_and_a_missed_target_is_3_or_4(box, tmp_path, capsys):
     run = root / "run"
     # plan: 0; 3 when the coverage target cannot be met (a nook behind a 10 cm slit is seen from nowhere)
     assert main(["plan", str(yaml_path), "-o", str(tmp_path / "plan")]) == 0
-    g = box_room(2.0, 2.0, resolution_m=0.05)
-    occ = g.occupancy.copy()
-    top = occ.shape[0] - 8
-    occ[top:top + 2, 20:26] = FREE
-    occ[top + 2:top + 8, 14:32] = OCCUPIED
-    occ[top + 2:top + 7, 15:31] = FREE
-    nook = save_map(GridMap(occ, 0.05), tmp_path / "nook.yaml")
+    nook = save_map(alcove_grid(), tmp_path / "nook.yaml")
     assert main(["plan", str(nook), "-o", str(tmp_path / "nook"), "--coverage", "1.0", "-q"]) == 3
     # scene, map, capture, recon, report, export, replan: 0 on the perfect run
     assert main(["scene", str(yaml_path), "-o", str(tmp_path / "s.ply")]) == 0

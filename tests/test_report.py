@@ -11,18 +11,12 @@ import pytest
 from scanbot import formats
 from scanbot.cli import main
 from scanbot.geometry import level_pose
-from scanbot.gridmap import save_map
-from scanbot.pipeline import RUN_PRESETS, plan_and_scan
 from scanbot.report.links import link_error, strength
-from scanbot.synthetic import box_room
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    root = tmp_path_factory.mktemp("report")
-    yaml_path = save_map(box_room(5.0, 3.0, resolution_m=0.05), root / "map" / "box.yaml")
-    plan_and_scan(yaml_path, root / "run", RUN_PRESETS["tiny"])
-    return root / "run"
+@pytest.fixture
+def run(tiny_run):
+    return tiny_run
 
 
 def _plane(n: int, sigma: float, rng) -> dict:

@@ -11,9 +11,6 @@ import pytest
 
 from scanbot import formats
 from scanbot.cli import main
-from scanbot.gridmap import save_map
-from scanbot.pipeline import RUN_PRESETS, plan_and_scan
-from scanbot.synthetic import box_room
 from scanbot.view import decimated, read_run, serve
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -21,12 +18,9 @@ BROWSER_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-r
                 "--disable-component-update", "--disable-sync"]
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    root = tmp_path_factory.mktemp("view")
-    yaml_path = save_map(box_room(4.0, 3.0, resolution_m=0.05), root / "map" / "box.yaml")
-    plan_and_scan(yaml_path, root / "run", RUN_PRESETS["tiny"])
-    return root / "run"
+@pytest.fixture
+def run(tiny_run):
+    return tiny_run
 
 
 def _free_port() -> int:
