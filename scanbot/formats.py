@@ -142,7 +142,7 @@ def read_plan(path: str | Path) -> dict:
     doc = read_document(path, PLAN_FORMAT, {"params": dict, "viewpoints": list, "legs": list, "metrics": dict})
 
     def finite(v) -> bool:
-        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        return finite_number(v)
 
     for k, vp in enumerate(doc["viewpoints"]):
         if not isinstance(vp, dict) or not finite(vp.get("x")) or not finite(vp.get("y")):
@@ -262,12 +262,18 @@ def write_capture(folder: Path, doc: dict) -> Path:
     return write_json(Path(folder) / CAPTURE_JSON, doc)
 
 
+def finite_number(v) -> bool:
+    """A JSON number that is a finite float (not a boolean; an integer too large for a float is not)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    return abs(v) < 1e308 if isinstance(v, int) else math.isfinite(v)
+
+
 def _matrix4(value, what: str) -> None:
     """A finite 4 x 4 rigid transform (rows of numbers, last row 0 0 0 1, rotation orthonormal), or a
     ScanbotError naming ``what``."""
     ok = isinstance(value, list) and len(value) == 4 and all(
-        isinstance(r, list) and len(r) == 4 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in r)
-        for r in value)
+        isinstance(r, list) and len(r) == 4 and all(finite_number(v) for v in r) for r in value)
     t = np.asarray(value, dtype=float) if ok else None
     if t is None or not np.isfinite(t).all():
         raise ScanbotError(f"{what} must be a 4x4 matrix of finite numbers")
@@ -279,8 +285,7 @@ def _matrix4(value, what: str) -> None:
 
 
 def _positive(value, what: str, integer: bool = False) -> None:
-    if isinstance(value, bool) or not isinstance(value, int if integer else (int, float)) \
-            or not math.isfinite(value) or value <= 0:
+    if not finite_number(value) or (integer and not isinstance(value, int)) or value <= 0:
         raise ScanbotError(f"{what} must be a positive {'whole ' if integer else ''}number, got {value!r}")
 
 
@@ -312,7 +317,7 @@ def read_capture(folder: str | Path, check_images: bool = True) -> dict:
         if not isinstance(drift, dict):
             raise ScanbotError(f"{path}: 'prior_drift' must be an object")
         for key, v in drift.items():
-            if key != "model" and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0):
+            if key != "model" and (not finite_number(v) or v < 0):
                 raise ScanbotError(f"{path}: prior_drift.{key} must be a number >= 0, got {v!r}")
     seen: set[str] = set()
     size = (cam["width"], cam["height"])

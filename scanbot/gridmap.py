@@ -146,8 +146,8 @@ def _number(meta: dict, key: str, path: Path, default=None) -> float:
         return float(default)
     try:
         val = float(meta[key])
-    except (TypeError, ValueError):
-        raise MapError(f"map {path}: {key!r} must be a number, got {meta[key]!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise MapError(f"map {path}: {key!r} must be a number, got {str(meta[key])[:40]!r}") from None
     return val
 
 
@@ -187,7 +187,7 @@ def load_map(yaml_path: str | Path, image: str | Path | None = None) -> GridMap:
         raise MapError(f"map {path}: origin must be [x, y, yaw], got {origin!r}")
     try:
         ox, oy, yaw = (float(v) for v in origin)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise MapError(f"map {path}: origin must be three numbers [x, y, yaw], got {origin!r}") from None
     if not (math.isfinite(ox) and math.isfinite(oy)):
         raise MapError(f"map {path}: origin x and y must be finite, got {origin!r}")

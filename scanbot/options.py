@@ -178,8 +178,8 @@ def coerce(cls, changes: dict, where: str) -> dict:
     def number(name: str, value, integer: bool):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where}: {name} must be {'a whole number' if integer else 'a number'}, got {value!r}")
-        if not math.isfinite(value):
-            raise ConfigError(f"{where}: {name} must be a finite number, got {value!r}")
+        if not math.isfinite(float(value) if abs(value) < 1e308 else math.inf):  # huge ints too
+            raise ConfigError(f"{where}: {name} must be a finite number, got {value!r}"[:300])
         if integer and float(value) != int(value):
             raise ConfigError(f"{where}: {name} must be a whole number, got {value!r}")
         return int(value) if integer else float(value)

@@ -209,7 +209,7 @@ def serve(view: RunView, host: str = "127.0.0.1", port: int = 8080):
     handles: dict[str, list] = {}
     if view.mesh_faces is not None:
         v, f, c = decimated(view.mesh_vertices, view.mesh_faces, view.mesh_colours, BROWSER_TRIANGLES)
-        state = {"v": v, "f": f, "c": c, "full": False}
+        state = {"v": v, "f": f, "c": c}
 
         def show_mesh(ceiling: bool) -> None:
             faces = state["f"] if ceiling else below(state["v"], state["f"], view.ceiling_cut_m)

@@ -105,6 +105,7 @@ def test_a_misspelt_setting_in_a_config_names_the_closest_one(tmp_path, capsys):
 # --------------------------------------------------------------------------- fuzzing
 
 LEAF = st.one_of(st.none(), st.booleans(), st.integers(min_value=-2 ** 70, max_value=2 ** 70),
+                 st.integers(min_value=-10 ** 400, max_value=10 ** 400),
                  st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=12))
 ANY = st.recursive(LEAF, lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=8), c, max_size=4),
                    max_leaves=10)
