@@ -350,6 +350,8 @@ def _visual(vis: ET.Element, world_from_visual: np.ndarray, here: Path, b: _Buil
         b.quads += box_quads(pos, _numbers(g.findtext("size"), 3, [1.0, 1.0, 1.0]), rot, "wall", top=True)
     elif kind == "plane":
         normal = _numbers(g.findtext("normal"), 3, [0.0, 0.0, 1.0])
+        if np.linalg.norm(normal) < 1e-9:
+            raise SceneError(f"plane normal {g.findtext('normal')!r} has no direction")
         size = _numbers(g.findtext("size"), 2, [100.0, 100.0])
         b.planes.append((world_from_visual, np.asarray(normal, float), (size[0], size[1])))
     elif kind in ("cylinder", "sphere", "capsule", "ellipsoid"):

@@ -139,7 +139,7 @@ def rigid(m, path: Path, scan_id: str) -> np.ndarray:
     """A 4 x 4 world_from_cam from a nested list, or a one-line error naming the file and the scan."""
     try:
         m = np.asarray(m, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ScanbotError(f"{path}: scan {scan_id!r}: the pose is not a 4 x 4 matrix of numbers (ragged rows?)") from None
     if m.shape != (4, 4):
         raise ScanbotError(f"{path}: scan {scan_id!r}: the pose must be 4 x 4 or x/y/z/yaw_deg, got shape {m.shape}")

@@ -147,7 +147,7 @@ def read_connectivity(path: Path) -> dict[str, np.ndarray]:
             raise ScanbotError(f"{where}: image_id {pid!r} appears twice")
         try:
             m = np.asarray(entry["pose"], dtype=float).reshape(4, 4)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise ScanbotError(f"{where} ({pid}): pose must be 16 numbers (a row-major 4 x 4)") from None
         r = m[:3, :3]
         if not (np.all(np.isfinite(m)) and np.allclose(r.T @ r, np.eye(3), atol=1e-3)
