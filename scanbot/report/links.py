@@ -143,7 +143,12 @@ def measure_links(recon, reg: dict, poses_doc: dict, limit_m: float | None = Non
 
     recon = Path(recon)
     cfg_path = recon / formats.RECON_CONFIG
-    config = ReconConfig.from_dict(json.loads(cfg_path.read_text())) if cfg_path.is_file() else ReconConfig()
+    config = ReconConfig()
+    if cfg_path.is_file():  # the settings the pairs were judged with (an older folder's unknown keys aside)
+        from dataclasses import fields
+        known = {f.name for f in fields(ReconConfig)}
+        config = ReconConfig.from_dict({k: v for k, v in json.loads(cfg_path.read_text()).items() if k in known},
+                                       str(cfg_path))
     step_m = depth_step_of(reg)
     noise = [v for v in (reg.get("noise_m_per_scan") or {}).values() if v is not None]
     limit = float(limit_m) if limit_m is not None else link_limit(noise, step_m)
