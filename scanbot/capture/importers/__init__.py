@@ -146,7 +146,9 @@ def rigid(m, path: Path, scan_id: str) -> np.ndarray:
     r = m[:3, :3]
     if not (np.all(np.isfinite(m)) and np.allclose(m[3], [0, 0, 0, 1])):
         raise ScanbotError(f"{path}: scan {scan_id!r}: the pose's last row must be 0 0 0 1")
-    if not (np.allclose(r.T @ r, np.eye(3), atol=1e-4) and np.linalg.det(r) > 0):
+    with np.errstate(over="ignore", invalid="ignore"):  # huge entries: not a rotation, said below
+        rotation = np.allclose(r.T @ r, np.eye(3), atol=1e-4) and np.linalg.det(r) > 0
+    if not rotation:
         raise ScanbotError(f"{path}: scan {scan_id!r}: the pose's rotation is not a rotation "
                            f"(det {np.linalg.det(r):.3g}); singular or scaled matrices are not poses")
     return m

@@ -150,8 +150,10 @@ def read_connectivity(path: Path) -> dict[str, np.ndarray]:
         except (TypeError, ValueError, OverflowError):
             raise ScanbotError(f"{where} ({pid}): pose must be 16 numbers (a row-major 4 x 4)") from None
         r = m[:3, :3]
-        if not (np.all(np.isfinite(m)) and np.allclose(r.T @ r, np.eye(3), atol=1e-3)
-                and np.linalg.det(r) > 0 and np.allclose(m[3], [0, 0, 0, 1])):
+        with np.errstate(over="ignore", invalid="ignore"):  # huge entries: not a rotation, said below
+            rigid = (np.all(np.isfinite(m)) and np.allclose(r.T @ r, np.eye(3), atol=1e-3)
+                     and np.linalg.det(r) > 0 and np.allclose(m[3], [0, 0, 0, 1]))
+        if not rigid:
             raise ScanbotError(f"{where} ({pid}): pose is not a rigid transform")
         world_from_cam = np.eye(4)
         world_from_cam[:3, :3] = r @ CV_FROM_CAM
