@@ -401,6 +401,16 @@ def read_poses(path: str | Path) -> dict:
     return doc
 
 
+def capture_dir_of(registration: dict) -> Path | None:
+    """The capture folder a recon folder was made from (registration.json's ``capture_dir``; for an
+    older folder, the folder holding its panoramas' ``rgb/``), or None when it is gone."""
+    first = next(iter((registration.get("capture_images") or {}).values()), None)
+    for c in (registration.get("capture_dir"), str(Path(first[0]).parent.parent) if first else None):
+        if c and (Path(c) / CAPTURE_JSON).is_file():
+            return Path(c)
+    return None
+
+
 def read_registration(path: str | Path) -> dict:
     """registration.json (its checks: the verdict and the pair list that reports read)."""
     path = Path(path)

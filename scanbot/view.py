@@ -65,7 +65,6 @@ def read_run(run: str | Path, round_k: int | None = None) -> RunView:
     """The viewer's content of a run folder (or a bare recon folder); one-line errors."""
     import open3d as o3d
 
-    from scanbot.report.links import capture_dir_of
     from scanbot.report.report import ceiling_cut
 
     run = Path(run)
@@ -79,7 +78,7 @@ def read_run(run: str | Path, round_k: int | None = None) -> RunView:
     reg = formats.read_registration(rec) if (rec / formats.REGISTRATION_JSON).is_file() else None
     held = {e["id"]: e for e in (reg or {}).get("verdict", {}).get("scans", [])}
     images = (reg or {}).get("capture_images") or {}
-    cap_dir = capture_dir_of(reg) if reg else None
+    cap_dir = formats.capture_dir_of(reg) if reg else None
     cap = formats.read_capture(cap_dir, check_images=False) if cap_dir else None
     rel = {s["id"]: cap_dir / s["rgb"] for s in cap["scans"]} if cap else {}
     by_id = {}

@@ -98,19 +98,6 @@ def link_limit(noise_m: list[float], step_m: float, sigmas: float = DEFAULT_LINK
     return float(sigmas * np.sqrt(2 * n ** 2 + step_m ** 2 / 6.0))
 
 
-def capture_dir_of(reg: dict):
-    """The capture folder a recon folder was made from (registration.json's ``capture_dir``; for an
-    older folder, the folder holding its panoramas' ``rgb/``), or None when it is gone."""
-    from pathlib import Path
-
-    from scanbot import formats
-    cands = [reg.get("capture_dir")] + [str(Path(v[0]).parent.parent) for v in (reg.get("capture_images") or {}).values()][:1]
-    for c in cands:
-        if c and (Path(c) / formats.CAPTURE_JSON).is_file():
-            return Path(c)
-    return None
-
-
 def depth_step_of(reg: dict) -> float:
     """The capture's range step (registration.json's ``depth_step_m``, else the capture's, else 1 mm)."""
     import json
@@ -118,7 +105,7 @@ def depth_step_of(reg: dict) -> float:
     from scanbot import formats
     if reg.get("depth_step_m"):
         return float(reg["depth_step_m"])
-    cap = capture_dir_of(reg)
+    cap = formats.capture_dir_of(reg)
     depth = json.loads((cap / formats.CAPTURE_JSON).read_text()).get("depth", {}) if cap else {}
     return float(depth.get("step_m", depth.get("unit_m", formats.DEPTH_UNIT_M)))
 

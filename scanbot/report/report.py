@@ -16,7 +16,7 @@ from scanbot.scene.scene import Scene
 from scanbot.scene.load import load_scene
 from scanbot.errors import ScanbotError
 from scanbot.report.html import to_html
-from scanbot.report.links import capture_dir_of, measure_links
+from scanbot.report.links import measure_links
 from scanbot.report.metrics import mesh_quality, mesh_statistics, pose_errors
 from scanbot.report.model import render_oblique, splat_oblique, splat_top, surface_spread
 
@@ -242,7 +242,7 @@ def make_report(out: Path, mesh_path: Path | None, truth_path: Path | None = Non
         stages = run / formats.STAGE_LOG
         doc["stages_s"] = json.loads(stages.read_text()) if stages.is_file() else {}
     elif reg is not None:
-        cap_dir = capture_dir_of(reg)
+        cap_dir = formats.capture_dir_of(reg)
     if cap_dir is not None and (cap_dir / formats.CAPTURE_JSON).is_file():
         cap = formats.read_capture(cap_dir)
         if plan_doc is None:
