@@ -360,9 +360,9 @@ def test_bound_never_exceeds_the_exhaustive_optimum(rows):
     assert S.shape[0] <= 40  # small enough for brute force
     need = int(np.ceil(cfg.coverage * region.n_region_targets - 1e-9))
     opt = exhaustive_minimum(S, region.region_targets.ravel(), need)
-    bound, _ = lower_bound(S, region.region_targets.ravel(), need)
+    bound = lower_bound(S, region.region_targets.ravel(), need).value
     assert 1 <= bound <= opt
-    assert cover.lower_bound <= opt
+    assert cover.bound.value <= opt
     assert len(cover.cells) >= opt
 
 

@@ -31,7 +31,8 @@ def _print_plan_summary(plan, out: Path, written: list[Path]) -> None:
             "largest open area": "the most open spot of the largest region ((0, 0) is in no main drivable region)"}
          .get(r.get("start_source"), r.get("start_source", ""))),
         f"  viewpoints   {m['n_viewpoints']} ({m['n_steiner']} Steiner)"
-        + (f"; lower bound {m['lower_bound']}, gap {100 * m['gap']:.0f} %" if m.get("lower_bound") else ""),
+        + (f"; lower bound {m['lower_bound']} ({m.get('lower_bound_how') or 'proven'}), gap {100 * m['gap']:.0f} %"
+           if m.get("lower_bound") else ""),
         f"  coverage     {100 * m['coverage']:.2f} % (target {100 * c.coverage:g} %)"
         + (f"; {100 * m['coverage_raw']:.2f} % of the map's targets before cleaning"
            if cl is not None and m.get("coverage_raw") is not None else ""),

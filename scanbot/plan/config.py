@@ -25,9 +25,9 @@ class PlanConfig:
         "gkvm_variance_threshold": "gkvm-threshold", "gkvm_max_viewpoints": "gkvm-budget",
         "nbv_lambda_per_m": "nbv-lambda", "thorough_time_s": "thorough-time"}
     """Command-line spelling of the fields (scanbot/options.py); the rest are the field names with dashes."""
-    CHOICES: ClassVar[dict] = {"method": METHOD_NAMES, "effort": ("fast", "thorough")}
+    CHOICES: ClassVar[dict] = {"method": METHOD_NAMES, "effort": ("fast", "thorough"), "certificate": ("hop", "cover")}
     METAVARS: ClassVar[dict] = {"start_xy_m": "X,Y"}
-    DERIVED: ClassVar[frozenset] = frozenset({"eta_resolved", "clean_sliver_resolved_m"})
+    DERIVED: ClassVar[frozenset] = frozenset({"eta_resolved", "clean_sliver_resolved_m", "certificate_resolved"})
     """Keys ``to_dict`` adds for the reader (resolved values); ``from_dict`` skips them."""
 
     method: str = "scanbot"
@@ -63,6 +63,11 @@ class PlanConfig:
     """thorough: the number of moves of the search (each about as costly as the local search)."""
     thorough_time_s: float = 60.0
     """thorough: no move begins after this many seconds of search."""
+    certificate: str | None = None
+    """The proven lower bound on the viewpoints (plan.json ``lower_bound``, plan/bound.py): "hop", the
+    set-cover LP with the hop rule's rows (2-6 s on a 25 m x 25 m floor at 0.1 m, 2 cores); "cover", the
+    set-cover LP alone (a tenth of a second; looser where the hop rule binds: corridors, open rooms).
+    None (auto): hop for a thorough plan, cover for a fast one."""
     prune: bool = True
     """After the greedy cover, drop viewpoints whose scans are redundant (keeps the hop chain)."""
     clean: bool = True
@@ -127,6 +132,8 @@ class PlanConfig:
                 raise ConfigError(f"{name} must be a positive number, got {val!r}")
         if not (math.isfinite(self.nbv_lambda_per_m) and self.nbv_lambda_per_m >= 0):
             raise ConfigError(f"nbv_lambda_per_m must be >= 0, got {self.nbv_lambda_per_m!r}")
+        if self.certificate not in (None, "hop", "cover"):
+            raise ConfigError(f"certificate must be hop or cover, got {self.certificate!r}")
         if self.effort not in ("fast", "thorough"):
             raise ConfigError(f"effort must be fast or thorough, got {self.effort!r}")
         if not (isinstance(self.thorough_moves, int) and self.thorough_moves >= 0):
@@ -151,11 +158,18 @@ class PlanConfig:
     def clean_sliver_resolved_m(self) -> float:
         return self.robot_radius_m if self.clean_sliver_m is None else self.clean_sliver_m
 
+    @property
+    def certificate_resolved(self) -> str:
+        if self.certificate is not None:
+            return self.certificate
+        return "hop" if self.effort == "thorough" else "cover"
+
     def to_dict(self) -> dict:
         d = asdict(self)
         d["start_xy_m"] = list(self.start_xy_m) if self.start_xy_m is not None else None
         d["eta_resolved"] = self.eta_resolved
         d["clean_sliver_resolved_m"] = self.clean_sliver_resolved_m
+        d["certificate_resolved"] = self.certificate_resolved
         return d
 
     @classmethod

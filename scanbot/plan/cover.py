@@ -29,7 +29,7 @@ import numpy as np
 from scipy import ndimage, sparse
 
 from scanbot.gridmap import GridMap
-from scanbot.plan.bound import lower_bound
+from scanbot.plan.bound import Bound, hop_rows, lower_bound
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.hop import HopRule
 from scanbot.plan.region import EIGHT, Region
@@ -73,9 +73,7 @@ class CoverResult:
     stop_reason: str
     n_relays: int = 0
     seeable: np.ndarray | None = None  # (H, W) bool, the region targets some candidate sees
-    lower_bound: int = 0               # proven: fewer candidates cannot see as much (plan/bound.py)
-    lower_bound_dual: float = 0.0
-    bound_time_s: float = 0.0
+    bound: Bound = Bound(0, 0.0, "none")  # proven: no plan of fewer candidates sees as much (plan/bound.py)
     moves: int = 0                     # moves of a thorough plan's search (PlanConfig.effort)
     alternatives: list = field(default_factory=list)  # thorough: other covers to order and repair ((V, 2) cells)
 
@@ -133,12 +131,10 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
                  len(alternatives))
     h, w = grid.shape
     seeable = (np.diff(problem.seers.indptr) > 0).reshape(h, w)
-    t_b = time.perf_counter()
-    bound, dual = lower_bound(problem.S, region.region_targets.ravel(), min(problem.need, best.n_cov), problem.seers)
     return CoverResult(cells=to_cells(best), seen_count=problem.seen_count(best.chosen), n_candidates=problem.n_c,
                        lattice_stride=problem.s, stop_reason=best.stop, n_relays=best.relays, seeable=seeable,
-                       lower_bound=bound, lower_bound_dual=dual, bound_time_s=time.perf_counter() - t_b,
-                       moves=len(runs) - 1, alternatives=alternatives)
+                       bound=problem.bound(min(problem.need, best.n_cov)), moves=len(runs) - 1,
+                       alternatives=alternatives)
 
 
 @dataclass
@@ -189,6 +185,19 @@ class CoverProblem:
         self.lat_drive[ciy // s, cix // s] = True
         self.lat_cand = np.full(lat_shape, -1, dtype=np.int64)  # lattice cell -> candidate
         self.lat_cand[ciy // s, cix // s] = np.arange(n_c)
+
+    def bound(self, n_needed: int) -> Bound:
+        """The certificate (plan/bound.py, ``PlanConfig.certificate``): no plan of fewer candidates sees
+        ``n_needed`` target cells (with "hop": and keeps the hop rule)."""
+        t0 = time.perf_counter()
+        hop = None
+        if self.config.certificate_resolved == "hop":
+            res = self.grid.resolution_m
+            hop = hop_rows(self.S, self.cix, self.ciy, self.grid.shape, self.config.scan_range_m / res,
+                           self.config.max_hop_m / res, self.grid.free)
+        b = lower_bound(self.S, self.region.region_targets.ravel(), n_needed, self.seers, hop)
+        log.info("lower bound %d (%s), %.2f s", b.value, b.how, time.perf_counter() - t0)
+        return Bound(b.value, b.dual, b.how, time.perf_counter() - t0)
 
     def without_branch(self, chosen: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
         """The viewpoints of ``chosen`` (candidate indices) without one branch of BRANCH_VIEWPOINTS of a

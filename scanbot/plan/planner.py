@@ -115,6 +115,7 @@ def finish_plan(grid: GridMap, region: Region, config: PlanConfig, method: str, 
     bound = (stats or {}).get("lower_bound")
     metrics["lower_bound"] = bound or None
     metrics["gap"] = (len(cells) / bound - 1.0) if bound else None
+    metrics["lower_bound_how"] = (stats or {}).get("lower_bound_how") if bound else None
     if seeable is not None:  # why the rest is unseen: nothing drivable sees it, or only below the min gain
         unseen = region.region_targets & ~seen
         metrics["unseen_unseeable_cells"] = int((unseen & ~seeable).sum())

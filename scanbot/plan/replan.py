@@ -376,7 +376,7 @@ def _cover(rule: HopRule, grid, drivable: np.ndarray, config, cand: np.ndarray, 
         if len(fresh):
             add_counts(gain, seers.indptr, seers.indices, fresh, -1)
         link_to(cand[k])
-    return chosen, lower_bound(S, targets.ravel(), min(n_seen, enough), seers)[0]
+    return chosen, lower_bound(S, targets.ravel(), min(n_seen, enough), seers).value
 
 
 def save_round_figure(gaps, rp: RoundPlan, registered_xy: np.ndarray, path: Path) -> Path:

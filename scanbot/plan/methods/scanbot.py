@@ -29,8 +29,8 @@ def plan_scanbot(grid: GridMap, region: Region, config: PlanConfig, progress=Non
     stats = {"candidates": cover.n_candidates, "lattice_stride": cover.lattice_stride,
              "cover_stop": cover.stop_reason, "relays": cover.n_relays, "moves": cover.moves,
              "tours_compared": 1 + len(cover.alternatives), "cover_time_s": t_cover,
-             "tour_time_s": t_tour, "lower_bound": cover.lower_bound, "lower_bound_dual": cover.lower_bound_dual,
-             "bound_time_s": cover.bound_time_s, **rstats}
+             "tour_time_s": t_tour, "lower_bound": cover.bound.value, "lower_bound_dual": cover.bound.dual,
+             "lower_bound_how": cover.bound.how, "bound_time_s": cover.bound.time_s, **rstats}
     return Tour(roadmap.cells[seq], kinds, stats, seeable=cover.seeable)
 
 
