@@ -9,7 +9,8 @@ imported), so "plan s" is the planner's own time and "peak MB" the child's peak 
 runs use the defaults a user gets (`PlanConfig()`: cleaning on, minimum gain 0.25 m2).
 
 1. The paper's six maps. Targets: coverage >= 99 %, no hop violations, viewpoints <= the paper's,
-   planning < 1 s (aim 0.5 s); the gap to the lower bound is printed. Aim (issue 14): 55 / 46 / 31 /
+   planning < 1 s (aim 0.5 s); the gap to the lower bound is printed, and each map is planned once more
+   with `--certificate hop` for the hop rule's certificate (target: gap <= 40 %, issue 30). Aim (issue 14): 55 / 46 / 31 /
    54 / 67 / 75 viewpoints. Then the same maps with `--effort thorough` (its defaults: 150 moves, at most
    60 s of them), against the default plan (skip with --no-thorough).
 2. Real-style maps: clean floors (the paper's maps, generated office floors at 0.03-0.1 m) and the same
@@ -98,6 +99,7 @@ def child(spec: dict) -> dict:
             "coverage_raw": m["coverage_raw"], "n": m["n_viewpoints"], "steiner": m["n_steiner"],
             "hops": m["hop_violations"], "length": m["path_length_m"], "time": m["planning_time_s"],
             "wall": wall, "area": p.region["target_area_m2"], "bound": m["lower_bound"], "gap": m["gap"],
+            "bound_how": m.get("lower_bound_how"), "bound_s": p.stats.get("bound_time_s", 0.0),
             "unseeable_m2": m.get("unseen_unseeable_cells", 0) * grid.resolution_m ** 2,
             "below_gain_m2": m.get("unseen_below_gain_cells", 0) * grid.resolution_m ** 2,
             "cleaned_m2": (p.cleaning.cleaned_cells * grid.resolution_m ** 2) if p.cleaning else 0.0,
@@ -121,20 +123,28 @@ def paper_section(paper_maps: list[tuple[str, dict]], results: dict) -> bool:
     """Section 1; each map's figures go into ``results`` by name (section 1b compares with them)."""
     print("## 1. The paper's six maps (0.1 m), defaults")
     print()
-    table(["map", "coverage %", "viewpoints (Steiner)", "paper", "aim", "lower bound", "gap", "hop viol.",
-           "path m", "plan s", "paper s", "peak MB"])
+    print("lower bound / gap: the default plan's certificate (set cover); hop certificate: the same plan with "
+          "`--certificate hop` (set cover + hop rule), its bound, the gap to the plan's viewpoints, and the "
+          "seconds the bound took (included in that run's plan s, not in this table's).")
+    print()
+    table(["map", "coverage %", "viewpoints (Steiner)", "paper", "aim", "lower bound / gap", "hop certificate / gap / s",
+           "hop viol.", "path m", "plan s", "paper s", "peak MB"])
     ok = True
     total = {"n": 0, "paper": 0, "aim": 0}
     for name, base in paper_maps:
         r = results[name] = run_child({"base": base})
-        if "error" in r:
-            print(f"| {name} | – | – | – | – | – | – | – | – | – | – | {r['error']} |")
+        hop = run_child({"base": base, "config": {"certificate": "hop"}})
+        if "error" in r or "error" in hop:
+            print(f"| {name} | – | – | – | – | – | – | – | – | – | – | {r.get('error', hop.get('error'))} |")
             ok = False
             continue
         paper = PAPER.get(name)
+        hop_gap = hop["n"] / hop["bound"] - 1 if hop["bound"] else float("nan")
         print(f"| {name} | {100 * r['coverage']:.2f} | {r['n']} ({r['steiner']}) | {paper[1] if paper else '–'} "
-              f"| {AIM.get(name, '–')} | {r['bound']} | {100 * r['gap']:.0f} % | {r['hops']} | {r['length']:.1f} "
+              f"| {AIM.get(name, '–')} | {r['bound']} / {100 * r['gap']:.0f} % "
+              f"| {hop['bound']} / {100 * hop_gap:.0f} % / {hop['bound_s']:.1f} | {r['hops']} | {r['length']:.1f} "
               f"| {r['time']:.2f} | {paper[2] if paper else '–'} | {r['peak_mb']:.0f} |")
+        ok &= hop["n"] == r["n"] and hop_gap <= 0.40
         total["n"] += r["n"]
         total["paper"] += paper[1] if paper else 0
         total["aim"] += AIM.get(name, 0)
@@ -150,7 +160,7 @@ def thorough_section(paper_maps: list[tuple[str, dict]], results: dict) -> bool:
     print("## 1b. The paper's six maps with --effort thorough")
     print()
     table(["map", "default: viewpoints", "thorough: viewpoints (Steiner)", "aim", "coverage %", "hop viol.",
-           "moves", "plan s"])
+           "lower bound / gap", "moves", "plan s"])
     ok = True
     total = {"fast": 0, "thorough": 0, "aim": 0}
     for name, base in paper_maps:
@@ -161,13 +171,13 @@ def thorough_section(paper_maps: list[tuple[str, dict]], results: dict) -> bool:
             ok = False
             continue
         print(f"| {name} | {fast['n']} | {r['n']} ({r['steiner']}) | {AIM.get(name, '–')} | {100 * r['coverage']:.2f} "
-              f"| {r['hops']} | {r['moves']} | {r['time']:.1f} |")
+              f"| {r['hops']} | {r['bound']} / {100 * r['gap']:.0f} % | {r['moves']} | {r['time']:.1f} |")
         total["fast"] += fast["n"]
         total["thorough"] += r["n"]
         total["aim"] += AIM.get(name, 0)
         ok &= r["coverage"] >= 0.99 and r["hops"] == 0 and r["time"] < 60.0 + 5.0
     if paper_maps:
-        print(f"| all | {total['fast']} | {total['thorough']} | {total['aim']} | | | | |")
+        print(f"| all | {total['fast']} | {total['thorough']} | {total['aim']} | | | | | |")
     print()
     return ok
 

@@ -8,6 +8,7 @@ graph (OR-Tools), each leg expanded back into its A* path later.
   straight line; other pairs (two sides of a wall) get the shortest chain of such legs. Since chained
   legs are real drivable paths, every cost is an upper bound on the true A* cost, and it is exact for
   the short pairs a good tour uses.
+* The order: ``plan/tsp.py`` (OR-Tools; large tours in parts).
 * Repair: walk the TSP order; a viewpoint with no earlier scan within max hop and in line of sight
   gets a detour from the last scan: tau_v, the shortest path in the visibility graph G_v, or tau_r,
   the shortest path in the roadmap G_r (G_v plus Delaunay edges that stay in drivable space, up to
@@ -102,43 +103,6 @@ def _link_components(finder, cells, res, legs, g) -> None:
             legs[key] = p
             if p is not None:
                 break
-
-
-def solve_open_tsp(cost_m: np.ndarray, start: int | None, time_limit_s: float) -> list[int]:
-    """Order of all nodes as an open path: from ``start`` (or from anywhere when None) to anywhere.
-
-    The free ends are a dummy node with zero cost to and from every node."""
-    n = len(cost_m)
-    if n <= 2:
-        first = 0 if start is None else start
-        return [first] + [i for i in range(n) if i != first]
-    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
-
-    big = np.zeros((n + 1, n + 1), dtype=np.int64)
-    big[:n, :n] = np.rint(cost_m * 1000).astype(np.int64)  # millimetres
-    dummy = n
-    if start is None:
-        manager = pywrapcp.RoutingIndexManager(n + 1, 1, dummy)
-    else:
-        manager = pywrapcp.RoutingIndexManager(n + 1, 1, [start], [dummy])
-    routing = pywrapcp.RoutingModel(manager)
-    cb = routing.RegisterTransitMatrix(big.tolist())
-    routing.SetArcCostEvaluatorOfAllVehicles(cb)
-    params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-    if time_limit_s > 0:
-        params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
-        params.time_limit.FromMilliseconds(int(time_limit_s * 1000))
-    else:
-        params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GREEDY_DESCENT
-    sol = routing.SolveWithParameters(params)
-    if sol is None:
-        raise PlanError("the TSP solver found no tour")
-    order, idx = [], routing.Start(0)
-    while not routing.IsEnd(idx):
-        order.append(manager.IndexToNode(idx))
-        idx = sol.Value(routing.NextVar(idx))
-    return [i for i in order if i != dummy]
 
 
 @dataclass

@@ -10,7 +10,8 @@ from scanbot.gridmap import GridMap
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.paths import PathFinder
 from scanbot.plan.region import Region
-from scanbot.plan.tour import path_costs, solve_open_tsp
+from scanbot.plan.tour import path_costs
+from scanbot.plan.tsp import solve_open_tsp
 
 
 @dataclass
