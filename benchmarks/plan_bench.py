@@ -24,8 +24,9 @@ runs use the defaults a user gets (`PlanConfig()`: cleaning on, minimum gain 0.2
    (`--clean-glimpse` 0.75 and 1, the step off): what cleaning's step 2 trades, raw coverage against
    scans and cleaned coverage (informative; the targets are judged on the defaults; skip with
    --no-tradeoff).
-3. A 50 m x 30 m floor at 0.05 m (600,000 cells): plan < 60 s and < 4 GB. Then, with no target, a
-   100 m x 80 m floor at 0.05 m (3.2 million cells, about 1,800 scans), to show how planning scales.
+3. A 50 m x 30 m floor at 0.05 m (600,000 cells): plan < 60 s and < 4 GB. Then a 100 m x 80 m floor at
+   0.05 m (3.2 million cells, about 1,800 scans): < 90 s (issue 30).
+4. Every real SLAM map of ../shared/data/real_maps at the defaults (skip with --no-real-maps).
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_MAPS = HERE.parent.parent / "shared" / "data" / "explore_bench" / "maps"
+REAL_MAPS = HERE.parent.parent / "shared" / "data" / "real_maps"
 
 # The paper's own figures (Scanning Bot, IROS 2025, Tables I-II; maps/paper/README.md):
 # coverage %, viewpoints, planning time s on a 16-core Ryzen 9.
@@ -271,6 +273,25 @@ def tradeoff_section(paper_maps: list[tuple[str, dict]], runs: dict) -> None:
     print()
 
 
+def real_maps_section(folder: Path) -> None:
+    """Section 4: every real SLAM map of ../shared/data/real_maps (held out: no rule was fitted to them), at
+    the defaults. Informative here (issue 29 judges them); the seconds per 1,000 m2 of target is the
+    planner's speed on real maps."""
+    print("## 4. Real SLAM maps (`../shared/data/real_maps`), defaults")
+    print()
+    table(["map", "res m", "target m2", "viewpoints (Steiner)", "coverage %", "lower bound / gap", "hop viol.",
+           "plan s", "s per 1,000 m2"])
+    for y in sorted(folder.glob("*/*.yaml")):
+        r = run_child({"base": {"kind": "yaml", "yaml": str(y)}})
+        if "error" in r:
+            print(f"| {y.parent.name} | – | {r['error']} |")
+            continue
+        print(f"| {y.parent.name} | {r['res']:g} | {r['area']:.0f} | {r['n']} ({r['steiner']}) | {100 * r['coverage']:.2f} "
+              f"| {r['bound']} / {100 * r['gap']:.0f} % | {r['hops']} | {r['time']:.2f} "
+              f"| {1000 * r['time'] / max(r['area'], 1e-9):.2f} |", flush=True)
+    print()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--maps", type=Path, default=DEFAULT_MAPS, help="Explore-Bench maps folder (paper/, blueprints/)")
@@ -279,6 +300,8 @@ def main() -> int:
     ap.add_argument("--no-paper", action="store_true", help="skip the paper's maps")
     ap.add_argument("--no-thorough", action="store_true", help="skip the paper's maps with --effort thorough")
     ap.add_argument("--no-tradeoff", action="store_true", help="skip section 2b (the glimpse step's trade-off)")
+    ap.add_argument("--real-maps", type=Path, default=REAL_MAPS, help="real SLAM maps folder (one map per subfolder)")
+    ap.add_argument("--no-real-maps", action="store_true", help="skip section 4 (the real SLAM maps)")
     ap.add_argument("--seeds", type=int, default=2, help="noise seeds per real-style floor (default 2)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -313,18 +336,19 @@ def main() -> int:
         print("## 3. Large floor")
         print()
         table(["map", "cells", "coverage %", "viewpoints", "lower bound / gap", "plan s", "peak MB"])
-        for width, height, judged in ((50.0, 30.0, True), (100.0, 80.0, False)):
-            name = f"office {width:.0f}x{height:.0f} m @ 0.05" + ("" if judged else " (no target)")
+        for width, height, limit_s in ((50.0, 30.0, 60.0), (100.0, 80.0, 90.0)):
+            name = f"office {width:.0f}x{height:.0f} m @ 0.05"
             r = run_child({"base": {"kind": "office", "width": width, "height": height, "res": 0.05}})
             if "error" in r:
                 print(f"| {name} | – | {r['error']} |")
-                ok &= not judged
+                ok = False
                 continue
             print(f"| {name} | {r['cells']:,} | {100 * r['coverage']:.2f} | {r['n']} "
                   f"| {r['bound']} / {100 * r['gap']:.0f} % | {r['time']:.2f} | {r['peak_mb']:.0f} |")
-            if judged:
-                ok &= r["coverage"] >= 0.99 and r["hops"] == 0 and r["time"] < 60 and r["peak_mb"] < 4096
+            ok &= r["coverage"] >= 0.99 and r["hops"] == 0 and r["time"] < limit_s and r["peak_mb"] < 4096
         print()
+    if not args.no_real_maps and args.real_maps.is_dir():
+        real_maps_section(args.real_maps)
     print("all targets met" if ok else "some targets missed (see the tables)")
     return 0
 

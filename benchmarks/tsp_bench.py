@@ -107,8 +107,11 @@ def solve_pyvrp(cost: np.ndarray) -> list[int]:
                              depots=[pyvrp.Depot(location=0)], vehicle_types=[pyvrp.VehicleType()],
                              distance_matrices=[m], duration_matrices=[np.zeros_like(m)])
     res = pyvrp.solve(data, stop=MaxIterations(1000), seed=0, display=False)
-    return [a.idx - 1 for a in res.best.routes()[0].schedule() if a.is_client()]
+    return [a.idx for a in res.best.routes()[0].schedule() if a.is_client()]  # a client's idx: its place in clients
 
+
+SLOW = {"fast_tsp": 1000, "pyvrp": 1000}
+"""Solvers run only up to this many stops unless --all (fast_tsp's convergence rule took 67 s on 689 stops)."""
 
 SOLVERS = {
     "ortools": (None, lambda c: __import__("scanbot.plan.tsp", fromlist=["x"]).solve_open_tsp(c, None, 0.0)),
@@ -123,6 +126,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="70x50,100x80", help="floors W x H in metres (default 70x50,100x80)")
     ap.add_argument("--solvers", default=",".join(SOLVERS), help=f"default {','.join(SOLVERS)}")
+    ap.add_argument("--all", action="store_true", help="run the slow solvers on every size too (SLOW)")
     args = ap.parse_args()
     print(f"# open TSP of the scan order, on {platform.node()}: 2 cores, Python {platform.python_version()}")
     print()
@@ -136,6 +140,9 @@ def main() -> int:
             module, solve = SOLVERS[name]
             if module is not None and importlib.util.find_spec(module) is None:
                 print(f"| {size} m | {len(cost)} | {name} | not installed | | |")
+                continue
+            if not args.all and len(cost) > SLOW.get(name, len(cost)):
+                print(f"| {size} m | {len(cost)} | {name} | skipped (over {SLOW[name]} stops; --all) | | |")
                 continue
             t0 = time.perf_counter()
             order = solve(cost)

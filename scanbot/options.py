@@ -210,7 +210,7 @@ def coerce(cls, changes: dict, where: str) -> dict:
             raise ConfigError(f"{where}: {name} must be a string, got {value!r}")
         else:
             out[name] = value
-        if s["choices"] and out[name] not in s["choices"]:
+        if s["choices"] and out[name] is not None and out[name] not in s["choices"]:
             raise ConfigError(f"{where}: {name} must be one of {', '.join(s['choices'])}, got {value!r}")
     return out
 
