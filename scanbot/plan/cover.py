@@ -59,6 +59,11 @@ first, then the one that sees more) of at most ALTERNATIVE_SLACK viewpoints more
 the plain run's: the hop repair may add fewer Steiner scans to one of them. Each costs a tour (0.1-0.2 s
 on the paper's maps)."""
 
+HOP_PAIR_BUDGET = 1.0e8
+"""The hop rule's certificate compares every candidate with each candidate within the hop limit (plan/bound.py,
+about 0.1 s per million pairs on 2 cores at 0.1 m); over this many pairs the set-cover bound stands alone
+(the paper's maps: 2-3 x 10^7)."""
+
 VISIBLE_SET_BUDGET = 80_000_000
 """Upper bound on the stored visible-set entries (about 5 bytes each, twice): the lattice is thinned
 until the candidates fit, which keeps a 600,000-cell map well under 4 GB."""
@@ -193,8 +198,13 @@ class CoverProblem:
         hop = None
         if self.config.certificate_resolved == "hop":
             res = self.grid.resolution_m
-            hop = hop_rows(self.S, self.cix, self.ciy, self.grid.shape, self.config.scan_range_m / res,
-                           self.config.max_hop_m / res, self.grid.free)
+            pairs = self.n_c * math.pi * (self.config.max_hop_m / (res * self.s)) ** 2
+            if pairs <= HOP_PAIR_BUDGET:
+                hop = hop_rows(self.S, self.cix, self.ciy, self.grid.shape, self.config.scan_range_m / res,
+                               self.config.max_hop_m / res, self.grid.free)
+            else:
+                log.info("lower bound: %.2g candidate pairs within the hop limit, over the hop rows' budget of "
+                         "%.2g: the set-cover bound alone", pairs, HOP_PAIR_BUDGET)
         b = lower_bound(self.S, self.region.region_targets.ravel(), n_needed, self.seers, hop)
         log.info("lower bound %d (%s), %.2f s", b.value, b.how, time.perf_counter() - t0)
         return Bound(b.value, b.dual, b.how, time.perf_counter() - t0)
