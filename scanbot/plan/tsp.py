@@ -1,6 +1,7 @@
 """The open TSP of the scan order (paper Sec. IV-C): OR-Tools routing, and a decomposition for large tours.
 
-* Up to ``PART`` stops: one OR-Tools solve, its local search to a local optimum (``solve_path``).
+* Up to ``PART`` stops: OR-Tools from two first tours, each local search to a local optimum, the shorter
+  kept (``solve_path``).
 * More: OR-Tools' local search costs about n^3 (690 stops 10 s, 1,823 stops over 400 s), so the stops are
   cut into parts of at most ``PART`` by farthest-point clustering in the path costs (drivable metres, so a
   part does not reach through a wall), the parts ordered by an open TSP over the shortest costs between
@@ -28,8 +29,15 @@ TSP_OPERATORS = ("use_two_opt", "use_or_opt", "use_relocate")
 visits, several vehicles or large neighbourhoods; on one vehicle that visits every node they find nothing
 but cost time. Measured on the 690-stop tour of a 70 m x 50 m floor at 5 cm in one piece: every operator
 from the path-cheapest-arc start 28.5 s, 1,935 m; these three 15.4 s, 1,935 m; from the
-global-cheapest-arc start 10.6 s, 1,839 m; Lin-Kernighan on top 11.4 s, 1,831 m."""
+global-cheapest-arc start 10.6 s, 1,839 m; Lin-Kernighan on top 11.4 s, 1,831 m. On the paper's six maps
+these three give the same tours as every operator."""
 _BOOL_FALSE = 2  # OR-Tools' OptionalBoolean
+
+FIRST_SOLUTIONS = ("PATH_CHEAPEST_ARC", "GLOBAL_CHEAPEST_ARC")
+"""OR-Tools' first tours, each improved by the local search; the shorter result is kept (ties: the
+first). Neither wins everywhere: on the paper's six maps the path-cheapest-arc start gave up to 8 % shorter
+tours (loop_with_corridor 136.8 m against 148.6 m), on the 690-stop tour in one piece the global one did
+(1,839 m against 1,935 m)."""
 
 
 def solve_open_tsp(cost_m: np.ndarray, start: int | None, time_limit_s: float = 0.0) -> list[int]:
@@ -110,13 +118,21 @@ def _length(cost_m: np.ndarray, order: list[int]) -> float:
 
 
 def solve_path(cost_m: np.ndarray, start: int | None, end: int | None, time_limit_s: float = 0.0) -> list[int]:
-    """One OR-Tools solve: every node once, from ``start`` to ``end`` (None: free; a free end is a dummy
-    node with zero cost to and from every node). Three nodes or fewer: every order is tried."""
+    """Every node once, from ``start`` to ``end`` (None: free): the shorter of OR-Tools' solves from the
+    FIRST_SOLUTIONS. Three nodes or fewer: every order is tried."""
     n = len(cost_m)
     if n <= 3:
         orders = [list(p) for p in itertools.permutations(range(n))
                   if (start is None or p[0] == start) and (end is None or p[-1] == end)]
         return min(orders, key=lambda o: _length(cost_m, o))
+    tours = [_ortools_path(cost_m, start, end, first, time_limit_s) for first in FIRST_SOLUTIONS]
+    return min(tours, key=lambda o: _length(cost_m, o))
+
+
+def _ortools_path(cost_m: np.ndarray, start: int | None, end: int | None, first: str, time_limit_s: float) -> list[int]:
+    """One OR-Tools solve from the ``first`` tour (a FirstSolutionStrategy name); a free end is a dummy node
+    with zero cost to and from every node."""
+    n = len(cost_m)
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
     free_end = start is None or end is None
@@ -128,7 +144,7 @@ def solve_path(cost_m: np.ndarray, start: int | None, end: int | None, time_limi
     routing = pywrapcp.RoutingModel(manager)
     routing.SetArcCostEvaluatorOfAllVehicles(routing.RegisterTransitMatrix(big.tolist()))
     params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.GLOBAL_CHEAPEST_ARC
+    params.first_solution_strategy = getattr(routing_enums_pb2.FirstSolutionStrategy, first)
     ops = params.local_search_operators
     for f in ops.DESCRIPTOR.fields:  # one vehicle, every node visited: only the tour's own moves apply
         if f.name.startswith("use_") and f.name not in TSP_OPERATORS:
