@@ -281,8 +281,15 @@ def real_maps_section(folder: Path) -> None:
     print()
     table(["map", "res m", "target m2", "viewpoints (Steiner)", "coverage %", "lower bound / gap", "hop viol.",
            "plan s", "s per 1,000 m2"])
+    import yaml as yamllib
+
     for y in sorted(folder.glob("*/*.yaml")):
-        r = run_child({"base": {"kind": "yaml", "yaml": str(y)}})
+        named = Path(str(yamllib.safe_load(y.read_text()).get("image", "")))
+        named = named if named.is_absolute() else y.parent / named
+        # a YAML that names an image by an absolute path from its author's machine (jsk_eng2_1f, see the
+        # folder's README): the image of that name beside it, as --image would be given
+        image = str(y.parent / named.name) if not named.is_file() and (y.parent / named.name).is_file() else None
+        r = run_child({"base": {"kind": "yaml", "yaml": str(y), "image": image}})
         if "error" in r:
             print(f"| {y.parent.name} | – | {r['error']} |")
             continue
