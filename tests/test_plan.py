@@ -205,8 +205,12 @@ def test_thorough_effort_keeps_the_rules_never_adds_scans_and_repeats():
     assert len(a.viewpoints) <= len(fast.viewpoints)  # the plain run is among the covers compared
     assert a.stats["tours_compared"] >= 2
     assert np.array_equal(a.xy_m, b.xy_m)  # the search is seeded: the same map gives the same plan
-    # the bound does not depend on the effort: it is a property of the map and the candidates
-    assert a.metrics["lower_bound"] == fast.metrics["lower_bound"] <= len(a.viewpoints)
+    # the bound does not depend on the search, only on the map, the candidates and the certificate (auto:
+    # the hop rule's for a thorough plan, never below the set cover's)
+    hop = plan(grid, PlanConfig(certificate="hop"))
+    assert fast.metrics["lower_bound"] <= a.metrics["lower_bound"] == hop.metrics["lower_bound"] <= len(a.viewpoints)
+    assert a.config.to_dict()["certificate_resolved"] == "hop" and fast.config.to_dict()["certificate_resolved"] == "cover"
+    assert a.metrics["lower_bound_how"] in ("set cover + hop rule", "set cover")
     with pytest.raises(ConfigError):
         PlanConfig(effort="exhaustive")
 

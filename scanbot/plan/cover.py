@@ -183,6 +183,7 @@ class CoverProblem:
         cand_mask[ciy, cix] = True
         self.rule = HopRule.of_grid(grid, config.max_hop_m)
         self.hop = self.rule.region_kernel(cand_mask)
+        self._hop_of: dict[int, np.ndarray] = {}  # hop_candidates, per candidate once (a search asks again)
         self.cand_id = np.full(h * w, -1, dtype=np.int64)
         self.cand_id[ciy * w + cix] = np.arange(n_c)
         self.lat_shape = lat_shape = ((h + s - 1) // s, (w + s - 1) // s)
@@ -190,6 +191,14 @@ class CoverProblem:
         self.lat_drive[ciy // s, cix // s] = True
         self.lat_cand = np.full(lat_shape, -1, dtype=np.int64)  # lattice cell -> candidate
         self.lat_cand[ciy // s, cix // s] = np.arange(n_c)
+
+    def hop_candidates(self, k: int) -> np.ndarray:
+        """The candidates linked to candidate k (its share of the hop region H)."""
+        hc = self._hop_of.get(k)
+        if hc is None:
+            hc = self.cand_id[self.hop.seen([self.cix[k]], [self.ciy[k]])]
+            hc = self._hop_of[k] = hc[hc >= 0]
+        return hc
 
     def bound(self, n_needed: int) -> Bound:
         """The certificate (plan/bound.py, ``PlanConfig.certificate``): no plan of fewer candidates sees
@@ -240,7 +249,7 @@ class CoverProblem:
         viewpoints and covers the rest from the edge of their hop region."""
         config, region, S, seers = self.config, self.region, self.S, self.seers
         cix, ciy, s, n_c, lat_shape = self.cix, self.ciy, self.s, self.n_c, self.lat_shape
-        hop, cand_id, lat_drive, lat_cand = self.hop, self.cand_id, self.lat_drive, self.lat_cand
+        lat_drive, lat_cand = self.lat_drive, self.lat_cand
         max_s, penalty, min_gain, need = self.max_s, self.penalty, self.min_gain, self.need
 
         def noisy(g: np.ndarray) -> np.ndarray:
@@ -270,9 +279,7 @@ class CoverProblem:
             n_cov += len(new)
             if len(new):
                 add_counts(gain, seers.indptr, seers.indices, new, -1)
-            hop_cells = hop.seen([cix[k]], [ciy[k]])
-            hc = cand_id[hop_cells]
-            hc = hc[hc >= 0]
+            hc = self.hop_candidates(k)
             ly, lx = ciy[hc] // s, cix[hc] // s
             in_hop[ly, lx] = True
             in_h[hc] = True
