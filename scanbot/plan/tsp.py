@@ -1,8 +1,8 @@
 """The open TSP of the scan order (paper Sec. IV-C): OR-Tools routing, and a decomposition for large tours.
 
-* Up to ``PART`` stops: OR-Tools from two first tours, each local search to a local optimum, the shorter
-  kept (``solve_path``).
-* More: OR-Tools' local search costs about n^3 (690 stops 10 s, 1,823 stops over 400 s), so the stops are
+* Up to ``PART`` stops: OR-Tools from two first tours, each with its local search (OR-Tools' default
+  operators) to a local optimum, the shorter kept (``solve_path``).
+* More: OR-Tools' local search costs about n^3 (690 stops 11-30 s, 1,823 stops over 400 s), so the stops are
   cut into parts of at most ``PART`` by farthest-point clustering in the path costs (drivable metres, so a
   part does not reach through a wall), the parts ordered by an open TSP over the shortest costs between
   them, each part's path solved from the stop where the previous part left it to the stop nearest the
@@ -22,22 +22,14 @@ import numpy as np
 from scanbot.errors import PlanError
 
 PART = 200
-"""Most stops solved in one piece (about 0.5 s each on 2 cores; a window is as large)."""
-
-TSP_OPERATORS = ("use_two_opt", "use_or_opt", "use_relocate")
-"""OR-Tools' local search operators kept for the tour. The rest serve pickups and deliveries, optional
-visits, several vehicles or large neighbourhoods; on one vehicle that visits every node they find nothing
-but cost time. Measured on the 690-stop tour of a 70 m x 50 m floor at 5 cm in one piece: every operator
-from the path-cheapest-arc start 28.5 s, 1,935 m; these three 15.4 s, 1,935 m; from the
-global-cheapest-arc start 10.6 s, 1,839 m; Lin-Kernighan on top 11.4 s, 1,831 m. On the paper's six maps
-these three give the same tours as every operator."""
-_BOOL_FALSE = 2  # OR-Tools' OptionalBoolean
+"""Most stops solved in one piece (about 0.3 s from each first tour on 2 cores; a window is as large)."""
 
 FIRST_SOLUTIONS = ("PATH_CHEAPEST_ARC", "GLOBAL_CHEAPEST_ARC")
 """OR-Tools' first tours, each improved by the local search; the shorter result is kept (ties: the
-first). Neither wins everywhere: on the paper's six maps the path-cheapest-arc start gave up to 8 % shorter
-tours (loop_with_corridor 136.8 m against 148.6 m), on the 690-stop tour in one piece the global one did
-(1,839 m against 1,935 m)."""
+first). Neither wins everywhere: on the paper's six maps the path-cheapest-arc start gave up to 9 % shorter
+tours (loop_with_corridor 137.8 m against 151.7 m), the global one up to 6 % shorter (corner 132.9 m
+against 141.0 m), and on the 690-stop tour in one piece the global one did
+(1,839 m against 1,935 m with its 2-opt, or-opt and relocate alone)."""
 
 
 def solve_open_tsp(cost_m: np.ndarray, start: int | None, time_limit_s: float = 0.0) -> list[int]:
@@ -145,10 +137,6 @@ def _ortools_path(cost_m: np.ndarray, start: int | None, end: int | None, first:
     routing.SetArcCostEvaluatorOfAllVehicles(routing.RegisterTransitMatrix(big.tolist()))
     params = pywrapcp.DefaultRoutingSearchParameters()
     params.first_solution_strategy = getattr(routing_enums_pb2.FirstSolutionStrategy, first)
-    ops = params.local_search_operators
-    for f in ops.DESCRIPTOR.fields:  # one vehicle, every node visited: only the tour's own moves apply
-        if f.name.startswith("use_") and f.name not in TSP_OPERATORS:
-            setattr(ops, f.name, _BOOL_FALSE)
     if time_limit_s > 0:
         params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
         params.time_limit.FromMilliseconds(int(time_limit_s * 1000))
