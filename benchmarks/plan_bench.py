@@ -11,7 +11,7 @@ runs use the defaults a user gets (`PlanConfig()`: cleaning on, minimum gain 0.2
 1. The paper's six maps. Targets: coverage >= 99 %, no hop violations, viewpoints <= the paper's,
    planning < 1 s (aim 0.5 s); the gap to the lower bound is printed, and each map is planned once more
    with `--certificate hop` for the hop rule's certificate (target: gap <= 40 %, issue 30). Aim (issue 14): 55 / 46 / 31 /
-   54 / 67 / 75 viewpoints. Then the same maps with `--effort thorough` (its defaults: 150 moves, at most
+   54 / 67 / 75 viewpoints. Then the same maps with `--effort thorough` (its defaults: 250 moves, at most
    60 s of them), against the default plan (skip with --no-thorough).
 2. Real-style maps: clean floors (the paper's maps, generated office floors at 0.03-0.1 m) and the same
    floors through `scanbot.synthetic.robot_noise` (speckle, spray fans through doors and glass, ragged

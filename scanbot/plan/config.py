@@ -59,7 +59,7 @@ class PlanConfig:
     """fast: one greedy cover and its local search (about a second on a 25 m x 25 m floor at 0.1 m).
     thorough: then an iterated local search (thorough_moves moves, each cutting a branch of the hop graph
     and covering the hole again), keeping the plan with the fewest scans (seconds to a minute)."""
-    thorough_moves: int = 150
+    thorough_moves: int = 250
     """thorough: the number of moves of the search (each about as costly as the local search)."""
     thorough_time_s: float = 60.0
     """thorough: no move begins after this many seconds of search."""
