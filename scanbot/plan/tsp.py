@@ -1,13 +1,14 @@
 """The open TSP of the scan order (paper Sec. IV-C): OR-Tools routing, and a decomposition for large tours.
 
-* Up to ``PART`` stops: OR-Tools from two first tours, each with its local search (OR-Tools' default
-  operators) to a local optimum, the shorter kept (``solve_path``).
+* Up to ``PART`` stops: one OR-Tools solve from the path-cheapest-arc tour, its local search (OR-Tools'
+  default operators) to a local optimum.
 * More: OR-Tools' local search costs about n^3 (690 stops 11-30 s, 1,823 stops over 400 s), so the stops are
   cut into parts of at most ``PART`` by farthest-point clustering in the path costs (drivable metres, so a
   part does not reach through a wall), the parts ordered by an open TSP over the shortest costs between
   them, each part's path solved from the stop where the previous part left it to the stop nearest the
   next part, and then windows of ``PART`` consecutive stops of the joined tour, half a window apart,
-  solved again with their two ends fixed and kept where shorter (that mends the seams).
+  solved again with their two ends fixed and kept where shorter (that mends the seams). Each part and
+  window is solved from both FIRST_SOLUTIONS and the shorter kept.
 
 Every step is a local optimum of a deterministic search: the same costs give the same tour on any
 machine (no wall-clock limit, unless ``time_limit_s`` asks for guided local search).
@@ -25,8 +26,10 @@ PART = 200
 """Most stops solved in one piece (about 0.3 s from each first tour on 2 cores; a window is as large)."""
 
 FIRST_SOLUTIONS = ("PATH_CHEAPEST_ARC", "GLOBAL_CHEAPEST_ARC")
-"""OR-Tools' first tours, each improved by the local search; the shorter result is kept (ties: the
-first). Neither wins everywhere: on the paper's six maps the path-cheapest-arc start gave up to 9 % shorter
+"""OR-Tools' first tours of a part or a window, each improved by the local search; the shorter result is
+kept (ties: the first). A tour in one piece keeps the first alone: the shorter TSP tour is not always the
+shorter plan, since the hop repair adds its detours afterwards (on the paper's corner map the global
+start's 6 % shorter tour gave a 171 m plan path against 159 m). Neither wins everywhere: on the paper's six maps the path-cheapest-arc start gave up to 9 % shorter
 tours (loop_with_corridor 137.8 m against 151.7 m), the global one up to 6 % shorter (corner 132.9 m
 against 141.0 m), and on the 690-stop tour in one piece the global one did
 (1,839 m against 1,935 m with its 2-opt, or-opt and relocate alone)."""
@@ -36,7 +39,7 @@ def solve_open_tsp(cost_m: np.ndarray, start: int | None, time_limit_s: float = 
     """Order of all nodes as an open path: from ``start`` (or from anywhere when None) to anywhere."""
     n = len(cost_m)
     if n <= PART:
-        return solve_path(cost_m, start, None, time_limit_s)
+        return solve_path(cost_m, start, None, time_limit_s, FIRST_SOLUTIONS[:1])
     parts = _parts(cost_m, start)
     between = np.array([[cost_m[np.ix_(a, b)].min() if i != j else 0.0 for j, b in enumerate(parts)]
                         for i, a in enumerate(parts)])
@@ -109,15 +112,16 @@ def _length(cost_m: np.ndarray, order: list[int]) -> float:
     return float(cost_m[order[:-1], order[1:]].sum()) if len(order) > 1 else 0.0
 
 
-def solve_path(cost_m: np.ndarray, start: int | None, end: int | None, time_limit_s: float = 0.0) -> list[int]:
+def solve_path(cost_m: np.ndarray, start: int | None, end: int | None, time_limit_s: float = 0.0,
+               firsts: tuple[str, ...] = FIRST_SOLUTIONS) -> list[int]:
     """Every node once, from ``start`` to ``end`` (None: free): the shorter of OR-Tools' solves from the
-    FIRST_SOLUTIONS. Three nodes or fewer: every order is tried."""
+    ``firsts``. Three nodes or fewer: every order is tried."""
     n = len(cost_m)
     if n <= 3:
         orders = [list(p) for p in itertools.permutations(range(n))
                   if (start is None or p[0] == start) and (end is None or p[-1] == end)]
         return min(orders, key=lambda o: _length(cost_m, o))
-    tours = [_ortools_path(cost_m, start, end, first, time_limit_s) for first in FIRST_SOLUTIONS]
+    tours = [_ortools_path(cost_m, start, end, first, time_limit_s) for first in firsts]
     return min(tours, key=lambda o: _length(cost_m, o))
 
 
