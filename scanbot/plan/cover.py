@@ -61,7 +61,7 @@ on the paper's maps)."""
 
 HOP_PAIR_BUDGET = 1.0e8
 """The hop rule's certificate compares every candidate with each candidate within the hop limit (plan/bound.py,
-about 0.1 s per million pairs on 2 cores at 0.1 m); over this many pairs the set-cover bound stands alone
+about 0.15-0.2 s per million pairs on 2 cores at 0.1 m); over this many pairs the set-cover bound stands alone
 (the paper's maps: 2-3 x 10^7)."""
 
 VISIBLE_SET_BUDGET = 80_000_000
