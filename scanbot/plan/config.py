@@ -65,7 +65,7 @@ class PlanConfig:
     """thorough: no move begins after this many seconds of search."""
     certificate: str | None = None
     """The proven lower bound on the viewpoints (plan.json ``lower_bound``, plan/bound.py): "hop", the
-    set-cover LP with the hop rule's rows (2-6 s on a 25 m x 25 m floor at 0.1 m, 2 cores); "cover", the
+    set-cover LP with the hop rule's rows (3-8 s on a 25 m x 25 m floor at 0.1 m, 2 cores); "cover", the
     set-cover LP alone (a tenth of a second; looser where the hop rule binds: corridors, open rooms).
     None (auto): hop for a thorough plan, cover for a fast one."""
     prune: bool = True
