@@ -110,11 +110,16 @@ def solve_pyvrp(cost: np.ndarray) -> list[int]:
     return [a.idx for a in res.best.routes()[0].schedule() if a.is_client()]  # a client's idx: its place in clients
 
 
+def solve_ours(cost: np.ndarray) -> list[int]:
+    from scanbot.plan.tsp import solve_open_tsp
+    return solve_open_tsp(cost, None)
+
+
 SLOW = {"fast_tsp": 1000, "pyvrp": 1000}
 """Solvers run only up to this many stops unless --all (fast_tsp's convergence rule took 67 s on 689 stops)."""
 
 SOLVERS = {
-    "ortools": (None, lambda c: __import__("scanbot.plan.tsp", fromlist=["x"]).solve_open_tsp(c, None, 0.0)),
+    "ortools": (None, solve_ours),
     "ortools-all": (None, solve_ortools_all),
     "elkai": ("elkai", solve_elkai),
     "fast_tsp": ("fast_tsp", solve_fast_tsp),

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from dataclasses import dataclass
 
 import numba as nb
@@ -60,7 +59,7 @@ class Bound:
     value: int          # at least this many viewpoints
     dual: float         # the dual point's value (value = ceil(dual))
     how: str            # "set cover" | "set cover + hop rule" | "none"
-    time_s: float = 0.0
+    time_s: float = 0.0  # set by the caller that times it (cover.CoverProblem.bound)
 
 
 # --------------------------------------------------------------------------- dual ascent
@@ -112,7 +111,6 @@ def lower_bound(S: sparse.csr_matrix, target_flat: np.ndarray, n_needed: int,
     target cells that count. seers : S transposed to CSR, when the caller has it. hop : the hop rule's
     rows (``hop_rows``), or None for the set-cover bound alone.
     """
-    t0 = time.perf_counter()
     if n_needed <= 0:
         return Bound(0, 0.0, "none")
     if seers is None:
@@ -151,7 +149,7 @@ def lower_bound(S: sparse.csr_matrix, target_flat: np.ndarray, n_needed: int,
         log.debug("bound: alpha %g, cap %.4g: %.3f", pa[q], pt[q], value)
         if value > best:
             best, best_how = value, ("set cover + hop rule" if pa[q] > 0 else "set cover")
-    return Bound(max(1, int(math.ceil(best - 1e-9))), best, best_how, time.perf_counter() - t0)
+    return Bound(max(1, int(math.ceil(best - 1e-9))), best, best_how)
 
 
 # --------------------------------------------------------------------------- the hop rule's rows
@@ -171,7 +169,6 @@ class HopRows:
     leaf_of_region: np.ndarray  # (n_regions,) -1 unless the region is a leaf tile: then its leaf index
     region_key: np.ndarray     # (n_regions,) int64 key of each region (level, tile row, tile column)
     n_cand: int
-    time_s: float
 
     def _key(self, level, ty, tx):
         big = np.int64(1 << 20)
@@ -237,7 +234,6 @@ def hop_rows(S: sparse.csr_matrix, cix: np.ndarray, ciy: np.ndarray, shape: tupl
              range_cells: float, hop_cells: float, free: np.ndarray) -> HopRows:
     """The hop rule's rows for candidates at cells (cix, ciy) with visible sets S (flat cell columns).
     ``free``: the cells sight passes through (the hop rule's line of sight)."""
-    t0 = time.perf_counter()
     h, w = shape
     rad = int(math.floor(range_cells + 1e-9))
     n_words = (2 * rad + 1 + 63) // 64
@@ -279,7 +275,7 @@ def hop_rows(S: sparse.csr_matrix, cix: np.ndarray, ciy: np.ndarray, shape: tupl
     leaf_of_region = np.full(len(region_key), -1, dtype=np.int64)
     leaf_of_region[level == 0] = np.arange(int((level == 0).sum()))
     return HopRows(tile, levels, w, rows.astype(np.int64), np.concatenate(cands), g_all, own_all, c,
-                   leaf_of_region, region_key, n, time.perf_counter() - t0)
+                   leaf_of_region, region_key, n)
 
 
 @nb.njit(cache=True)

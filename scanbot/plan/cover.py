@@ -22,7 +22,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numba as nb
 import numpy as np
@@ -215,8 +215,9 @@ class CoverProblem:
                 log.info("lower bound: %.2g candidate pairs within the hop limit, over the hop rows' budget of "
                          "%.2g: the set-cover bound alone", pairs, HOP_PAIR_BUDGET)
         b = lower_bound(self.S, self.region.region_targets.ravel(), n_needed, self.seers, hop)
-        log.info("lower bound %d (%s), %.2f s", b.value, b.how, time.perf_counter() - t0)
-        return Bound(b.value, b.dual, b.how, time.perf_counter() - t0)
+        b = replace(b, time_s=time.perf_counter() - t0)
+        log.info("lower bound %d (%s), %.2f s", b.value, b.how, b.time_s)
+        return b
 
     def without_branch(self, chosen: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
         """The viewpoints of ``chosen`` (candidate indices) without one branch of BRANCH_VIEWPOINTS of a
