@@ -233,13 +233,11 @@ def draw_map_figure(map_path: Path, name: str, runs: list[Run], out: Path, confi
 
     from scanbot.plan.figure import draw_on
     from scanbot.plan.metrics import seen_cells, viewpoint_cells
-    from scanbot.plan.planner import working_map
-    from scanbot.plan.region import find_region
+    from scanbot.plan.planner import working_region
 
     try:
         grid: GridMap = load_map(map_path)
-        work, cleaning = working_map(grid, config)
-        region = find_region(work, config.robot_radius_m, config.start_xy_m, quiet=True)
+        work, cleaning, region = working_region(grid, config, quiet=True)
     except ScanbotError:
         return None
     n = len(runs)

@@ -168,7 +168,7 @@ def test_repair_pulls_a_visible_viewpoint_forward():
     region = find_region(grid, cfg.robot_radius_m, None)
     y = grid.shape[0] // 2
     cells = np.array([[10, y], [30, y], [50, y], [70, y]])
-    roadmap = build_roadmap(grid, region.drivable, cfg, cells)
+    roadmap = build_roadmap(grid, region, cfg, cells)
     seq, stats = repair_order(grid, cfg, roadmap, [0, 2, 1, 3])
     assert seq == [0, 1, 2, 3] and stats["detours_v"] == 1
 
@@ -179,7 +179,7 @@ def test_repair_inserts_steiner_viewpoints_on_the_roadmap():
     cfg = PlanConfig(eta=0.5)
     region = find_region(grid, cfg.robot_radius_m, None)
     cells = np.array([[15, 15], [55, 15], [35, 55]])
-    roadmap = build_roadmap(grid, region.drivable, cfg, cells)
+    roadmap = build_roadmap(grid, region, cfg, cells)
     seq, stats = repair_order(grid, cfg, roadmap, [0, 1, 2])
     assert stats["detours_r"] == 2 and stats["unrepaired"] == 0
     steiner = [s for s in seq if s >= roadmap.n_viewpoints]

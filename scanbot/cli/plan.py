@@ -37,6 +37,10 @@ def _print_plan_summary(plan, out: Path, written: list[Path]) -> None:
         + (f"; {100 * m['coverage_raw']:.2f} % of the map's targets before cleaning"
            if cl is not None and m.get("coverage_raw") is not None else ""),
         f"  hop rule     {m['hop_violations']} violations (max hop {c.max_hop_m:g} m)",
+        ("" if cl is None or not cl.made_free.any() else
+         f"  obstacles    {m.get('viewpoints_near_obstacles', 0)} viewpoints within {c.robot_radius_m:g} m of an "
+         f"obstacle of the map as given; {len(m.get('legs_past_obstacles', []))} legs pass one where no path "
+         "keeps clear (speckle that cleaning freed for sight, magenta in plan.png)"),
         f"  path         {m['path_length_m']:.1f} m",
         f"  scan time    {_minutes(m['est_scan_time_s'])} ({m['n_viewpoints']} x {c.capture_time_s:g} s"
         f" + {m['path_length_m']:.0f} m at {c.speed_mps:g} m/s)",

@@ -84,16 +84,17 @@ class CoverResult:
 
 
 def candidate_lattice(region: Region, grid: GridMap, config: PlanConfig, n_offsets: int):
-    """Drivable cells on a lattice of stride s; s grows until the visible sets fit the budget."""
+    """Stance cells (drivable, clear of the input map's obstacles) on a lattice of stride s; s grows
+    until the visible sets fit the budget."""
     s = max(1, int(round(config.candidate_spacing_m / grid.resolution_m)))
-    n_drive = int(region.drivable.sum())
+    n_drive = int(region.stance.sum())
     per = min(n_offsets, max(region.n_region_targets, 1))
     while n_drive / (s * s) * per > VISIBLE_SET_BUDGET:
         s += 1
-    lat = np.zeros_like(region.drivable)
-    lat[::s, ::s] = region.drivable[::s, ::s]
+    lat = np.zeros_like(region.stance)
+    lat[::s, ::s] = region.stance[::s, ::s]
     if not lat.any():  # a region thinner than the lattice: take all its cells
-        s, lat = 1, region.drivable.copy()
+        s, lat = 1, region.stance.copy()
     iy, ix = np.nonzero(lat)
     return s, ix.astype(np.int64), iy.astype(np.int64)
 

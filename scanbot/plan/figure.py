@@ -11,6 +11,7 @@ from scanbot.gridmap import GridMap
 
 DROPPED_RGB = (1.0, 0.55, 0.1)
 MADE_FREE_RGB = (0.1, 0.75, 0.95)
+PAST_OBSTACLE_RGB = (0.85, 0.0, 0.75)
 
 
 def map_rgb(grid: GridMap, seen: np.ndarray | None = None, cleaning=None) -> np.ndarray:
@@ -52,9 +53,11 @@ def draw_map(ax, grid: GridMap, img: np.ndarray, crop_to_known: bool = True) -> 
 
 
 def draw_on(ax, grid: GridMap, xy: np.ndarray, kinds: list[str], legs: list[np.ndarray],
-            seen: np.ndarray | None, title: str, numbers: bool = True, approach=None, cleaning=None) -> None:
+            seen: np.ndarray | None, title: str, numbers: bool = True, approach=None, cleaning=None,
+            past_obstacles: list[int] = ()) -> None:
     """Draw one plan on a matplotlib axis, in map-frame metres (the map turned by its origin's yaw).
-    ``grid`` is the map as given; ``cleaning`` (or None) marks what map cleaning changed."""
+    ``grid`` is the map as given; ``cleaning`` (or None) marks what map cleaning changed;
+    ``past_obstacles``: the legs that pass an obstacle of the map as given (drawn magenta)."""
     draw_map(ax, grid, map_rgb(grid, seen, cleaning))
     if cleaning is not None and cleaning.cleaned_cells:
         a = grid.resolution_m ** 2
@@ -64,6 +67,9 @@ def draw_on(ax, grid: GridMap, xy: np.ndarray, kinds: list[str], legs: list[np.n
             ax.plot([], [], "s", color=MADE_FREE_RGB, label=f"speckle made free ({cleaning.made_free.sum() * a:.2f} m2)")
     for leg in legs:
         ax.plot(leg[:, 0], leg[:, 1], "-", color="#1f5fbf", lw=1.0, alpha=0.9)
+    for k, leg in enumerate(legs[i] for i in past_obstacles):
+        ax.plot(leg[:, 0], leg[:, 1], "-", color=PAST_OBSTACLE_RGB, lw=2.0, zorder=2,
+                label=f"leg past an obstacle of the map ({len(past_obstacles)})" if k == 0 else None)
     if approach is not None and len(approach) > 1:
         ax.plot(approach[:, 0], approach[:, 1], ":", color="#1f5fbf", lw=1.0)
     kinds = np.asarray(kinds)
@@ -98,7 +104,8 @@ def save_plan_figure(grid: GridMap, plan, path: str | Path) -> Path:
     aspect = (np.ptp(cy) + 4 * grid.resolution_m) / max(np.ptp(cx) + 4 * grid.resolution_m, grid.resolution_m)
     fig, ax = plt.subplots(figsize=(8, float(np.clip(8 * aspect + 0.8, 3, 12))), dpi=150)
     draw_on(ax, grid, plan.xy_m, [v.kind for v in plan.viewpoints], plan.legs, plan.seen, title,
-            approach=plan.approach, cleaning=plan.cleaning)
+            approach=plan.approach, cleaning=plan.cleaning,
+            past_obstacles=plan.metrics.get("legs_past_obstacles", []))
     ax.set_xlabel("x (m)", fontsize=7)
     ax.set_ylabel("y (m)", fontsize=7)
     ax.legend(loc="upper right", fontsize=6, framealpha=0.8)

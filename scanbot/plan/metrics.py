@@ -35,7 +35,9 @@ def hop_violations(grid: GridMap, cells: np.ndarray, max_hop_m: float) -> list[i
 
 
 def leg_collisions(grid: GridMap, drivable: np.ndarray, legs_m: list[np.ndarray]) -> list[int]:
-    """Indices of legs with a segment that leaves the drivable (inflated free) space."""
+    """Indices of legs with a segment that leaves the drivable (inflated free) space. With the region's
+    stance cells for ``drivable``: the legs that pass within the robot radius of an obstacle of the map as
+    given (speckle that cleaning freed, where no path keeps clear of it)."""
     bad = []
     for k, leg in enumerate(legs_m):
         c = viewpoint_cells(grid, leg)
@@ -66,6 +68,8 @@ def evaluate(grid: GridMap, region: Region, config: PlanConfig, viewpoints_xy_m:
     inside = grid.contains(cells[:, 0], cells[:, 1]) if len(cells) else np.zeros(0, bool)
     on_drive = np.zeros(len(cells), dtype=bool)
     on_drive[inside] = region.drivable[cells[inside, 1], cells[inside, 0]]
+    on_stance = np.zeros(len(cells), dtype=bool)
+    on_stance[inside] = region.stance[cells[inside, 1], cells[inside, 0]]
     length = path_length_m(legs_m)
     n = len(cells)
     metrics = {
@@ -77,6 +81,11 @@ def evaluate(grid: GridMap, region: Region, config: PlanConfig, viewpoints_xy_m:
         "hop_violations": len(hop_violations(grid, cells, config.max_hop_m)),
         "leg_collisions": len(leg_collisions(grid, region.drivable, legs_m)),
         "unreachable_viewpoints": int((~on_drive).sum()),
+        "viewpoints_near_obstacles": int((on_drive & ~on_stance).sum()),
+        # the legs (indices) that pass within the robot radius of an obstacle of the map as given: speckle
+        # that cleaning freed where no path keeps clear of it (a speck in a doorway)
+        "legs_past_obstacles": (leg_collisions(grid, region.stance, legs_m)
+                                if region.stance is not region.drivable else []),
         "target_cells": int(region.n_region_targets),
         "seen_cells": int(seen.sum()),
     }

@@ -3,6 +3,10 @@
 The drivable mask is the planning region's reachable cells (free, clearance >= robot radius).
 A* is 8-connected and never cuts a corner: a diagonal step needs both side cells drivable, so every
 step's segment touches only drivable cells (closed squares, as in ``visibility.segment_clear``).
+
+Cells to ``avoid`` (drivable cells near an obstacle of the input map that cleaning freed, see
+region.Region.stance) cost ``AVOID_COST`` times their length more: a path leaves the cells it
+should keep to only where no other path exists, and then for as short a stretch as it can.
 """
 
 from __future__ import annotations
@@ -16,13 +20,16 @@ import numpy as np
 from scanbot.plan.visibility import segment_clear
 
 SQRT2 = math.sqrt(2.0)
+AVOID_COST = 1e6
+"""Extra cost per cell of length in an avoided cell: more than any path on a map is long, so a path
+through avoided cells is taken only when there is none without them."""
 
 
 @nb.njit(cache=True)
-def _astar(drivable, sx, sy, gx, gy, g_buf, parent, stamp, run, max_cells):
-    """A* from (sx, sy) to (gx, gy). Returns path length in cells (inf if none, or if every path is
-    longer than ``max_cells``: the search stops once no open node can lead to a shorter one); fills
-    ``parent``.
+def _astar(drivable, avoid, sx, sy, gx, gy, g_buf, parent, stamp, run, max_cells):
+    """A* from (sx, sy) to (gx, gy). Returns the path's cost in cells (its length, plus AVOID_COST per
+    cell of length in ``avoid`` cells; inf if none, or if every path costs more than ``max_cells``: the
+    search stops once no open node can lead to a cheaper one); fills ``parent``.
 
     g_buf, parent, stamp : (H*W,) scratch arrays reused between calls; ``run`` marks fresh entries.
     """
@@ -62,6 +69,8 @@ def _astar(drivable, sx, sy, gx, gy, g_buf, parent, stamp, run, max_cells):
             nb_ = ny * w + nx
             if stamp[nb_] == closed_run:
                 continue
+            if avoid[ny, nx] or (k >= 4 and (avoid[cy, nx] or avoid[ny, cx])):  # a step touching one
+                step *= 1.0 + AVOID_COST
             ng = gcur + step
             if stamp[nb_] != run or ng < g_buf[nb_]:
                 stamp[nb_] = run
@@ -92,27 +101,36 @@ def _string_pull(drivable, xs, ys):
 
 
 class PathFinder:
-    """A* queries on one drivable mask, with scratch memory allocated once."""
+    """A* queries on one drivable mask (and the cells of it to avoid), with scratch memory allocated once."""
 
-    def __init__(self, drivable: np.ndarray):
+    def __init__(self, drivable: np.ndarray, avoid: np.ndarray | None = None):
         self.drivable = np.ascontiguousarray(drivable, dtype=np.bool_)
+        self.avoid = (np.zeros_like(self.drivable) if avoid is None
+                      else np.ascontiguousarray(avoid & self.drivable, dtype=np.bool_))
+        self._keep_to = ~self.avoid & self.drivable if avoid is not None and self.avoid.any() else None
         n = self.drivable.size
         self._g = np.zeros(n, dtype=np.float64)
         self._parent = np.zeros(n, dtype=np.int64)
         self._stamp = np.zeros(n, dtype=np.int64)
         self._run = 0
 
+    @classmethod
+    def for_region(cls, region) -> "PathFinder":
+        """Paths over a planning region's drivable cells (region.Region) that keep to its stance cells
+        wherever they can."""
+        return cls(region.drivable, region.drivable & ~region.stance)
+
     def path(self, a: tuple[int, int], b: tuple[int, int], max_cells: float = math.inf) -> np.ndarray | None:
-        """Shortest drivable path from cell a to cell b as a polyline of cells, (K, 2) int (ix, iy),
-        shortened by line of sight; None when b cannot be reached (or only by a cell path longer than
-        ``max_cells``)."""
+        """Cheapest drivable path from cell a to cell b as a polyline of cells, (K, 2) int (ix, iy),
+        shortened by line of sight (over cells not avoided, or the path's own); None when b cannot be
+        reached (or only by a cell path costing more than ``max_cells``)."""
         (ax, ay), (bx, by) = (int(a[0]), int(a[1])), (int(b[0]), int(b[1]))
         if not (self.drivable[ay, ax] and self.drivable[by, bx]):
             return None
         if (ax, ay) == (bx, by):
             return np.array([[ax, ay], [bx, by]], dtype=np.int64)
         self._run += 1
-        length = _astar(self.drivable, ax, ay, bx, by, self._g, self._parent, self._stamp, self._run,
+        length = _astar(self.drivable, self.avoid, ax, ay, bx, by, self._g, self._parent, self._stamp, self._run,
                         float(max_cells))
         if not np.isfinite(length):
             return None
@@ -124,7 +142,13 @@ class PathFinder:
             node = self._parent[node]
         chain = np.array(chain[::-1], dtype=np.int64)
         xs, ys = chain % w, chain // w
-        keep = np.array(_string_pull(self.drivable, xs, ys), dtype=np.int64)
+        if self._keep_to is None:
+            keep = np.array(_string_pull(self.drivable, xs, ys), dtype=np.int64)
+        else:  # the path's own avoided cells join the cells a shortcut may cross, for this path only
+            own = ~self._keep_to[ys, xs]
+            self._keep_to[ys[own], xs[own]] = True
+            keep = np.array(_string_pull(self._keep_to, xs, ys), dtype=np.int64)
+            self._keep_to[ys[own], xs[own]] = False
         return np.stack([xs[keep], ys[keep]], axis=1)
 
 

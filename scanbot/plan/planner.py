@@ -80,6 +80,21 @@ def working_map(grid: GridMap, config: PlanConfig) -> tuple[GridMap, Cleaning | 
     return cleaning.grid, cleaning
 
 
+def working_region(grid: GridMap, config: PlanConfig, quiet: bool = False) -> tuple[GridMap, Cleaning | None, Region]:
+    """The working map (``working_map``) and its planning region, whose stance cells keep clear of every
+    obstacle of ``grid`` as given (cleaning frees speckle for sight, never for the tripod)."""
+    work, cleaning = working_map(grid, config)
+    try:
+        region = find_region(work, config.robot_radius_m, config.start_xy_m, quiet=quiet,
+                             obstacles=grid.occupied if cleaning is not None else None)
+    except PlanError as exc:
+        if cleaning is None or not cleaning.dropped.any():
+            raise
+        raise PlanError(f"{exc} after map cleaning ignored {int(cleaning.dropped.sum())} free cells narrower than "
+                        f"{cleaning.sliver_cells * grid.resolution_m:g} m; try --no-clean or a smaller --clean-sliver") from None
+    return work, cleaning, region
+
+
 def raw_coverage(raw: GridMap, config: PlanConfig, xy_m: np.ndarray) -> float | None:
     """Coverage of the target cells of the map as given (before cleaning), with sight on that map."""
     try:
@@ -94,7 +109,7 @@ def finish_plan(grid: GridMap, region: Region, config: PlanConfig, method: str, 
                 kinds: list[str], t0: float, stats: dict | None = None, raw: GridMap | None = None,
                 cleaning: Cleaning | None = None, seeable: np.ndarray | None = None) -> Plan:
     """Shared tail of every method: A* legs between consecutive viewpoint cells, metrics, the record."""
-    finder = PathFinder(region.drivable)
+    finder = PathFinder.for_region(region)
     legs = []
     for a, b in zip(cells[:-1], cells[1:]):
         p = finder.path(tuple(a), tuple(b))
@@ -136,14 +151,7 @@ def plan(grid: GridMap, config: PlanConfig = PlanConfig(), progress: Progress | 
     from scanbot.plan.methods import METHODS
 
     t0 = time.perf_counter()
-    work, cleaning = working_map(grid, config)
-    try:
-        region = find_region(work, config.robot_radius_m, config.start_xy_m)
-    except PlanError as exc:
-        if cleaning is None or not cleaning.dropped.any():
-            raise
-        raise PlanError(f"{exc} after map cleaning ignored {int(cleaning.dropped.sum())} free cells narrower than "
-                        f"{cleaning.sliver_cells * grid.resolution_m:g} m; try --no-clean or a smaller --clean-sliver") from None
+    work, cleaning, region = working_region(grid, config)
     tour = METHODS[config.method](work, region, config, progress)
     result = finish_plan(work, region, config, config.method, tour.cells, tour.kinds, t0, tour.stats,
                          raw=grid, cleaning=cleaning, seeable=tour.seeable)

@@ -9,6 +9,9 @@ Definitions (fixed in DEVELOPERS.md, restated in docs/formats.md):
   cut corners, so diagonal-only links are no links). The region is the component of the start
   (``--start``, or else ``default_start``: where a SLAM robot started, or the largest region). Its targets are the target cells of the free components
   that the region touches; every other target is "left out" and reported.
+* stance: the drivable cells where the tripod may stand, clear by the robot radius of every obstacle
+  cell of the map *as given* (``obstacles``): map cleaning may free a table leg for sight, never for a
+  stance. Legs prefer these cells too and leave them only where no other path exists (plan/paths.py).
 """
 
 from __future__ import annotations
@@ -56,6 +59,7 @@ class Region:
     reachable: np.ndarray       # every reachable cell of the map
     targets: np.ndarray         # every target cell of the map (the fixed definition)
     drivable: np.ndarray        # reachable cells of the planning region (the robot's inflated free space)
+    stance: np.ndarray          # drivable cells clear of the input map's obstacles by the robot radius
     region_targets: np.ndarray  # target cells the plan must see
     start_cell: tuple[int, int] | None
     n_regions: int
@@ -68,9 +72,10 @@ class Region:
 
 
 def find_region(grid: GridMap, robot_radius_m: float, start_xy_m: tuple[float, float] | None,
-                quiet: bool = False) -> Region:
+                quiet: bool = False, obstacles: np.ndarray | None = None) -> Region:
     """Pick the region to plan. Raises PlanError for an empty free space or a bad start.
-    ``quiet``: no warnings (for a second look at a map already planned)."""
+    ``quiet``: no warnings (for a second look at a map already planned). ``obstacles``: (H, W) bool,
+    the obstacle cells of the map as given, when ``grid`` is its cleaned version (default: ``grid``'s)."""
     if not grid.free.any():
         raise PlanError(f"map {grid.source or '(in memory)'} has no free cells: nothing to scan")
     clr = clearance_m(grid)
@@ -110,6 +115,12 @@ def find_region(grid: GridMap, robot_radius_m: float, start_xy_m: tuple[float, f
     else:
         start_cell, region_label, source = default_start(grid, reach, labels, free_lab, clr)
     drivable = labels == region_label
+    stance = drivable
+    if obstacles is not None and (obstacles & grid.free).any():
+        stance = drivable & (ndimage.distance_transform_edt(~obstacles) * grid.resolution_m >= robot_radius_m - 1e-9)
+        if not stance.any():
+            raise PlanError(f"no drivable cell is {robot_radius_m} m clear of the obstacles of the map as given "
+                            "(map cleaning freed them for sight only): check the map or try --no-clean")
 
     touched = np.unique(free_lab[drivable])
     region_targets = np.isin(free_lab, touched[touched > 0]) & targets
@@ -120,7 +131,7 @@ def find_region(grid: GridMap, robot_radius_m: float, start_xy_m: tuple[float, f
             "(%s: %.1f m2 of targets), leaving out %.1f m2 of targets elsewhere", n_regions, robot_radius_m,
             "--start" if start_xy_m is not None else source, region_targets.sum() * grid.resolution_m ** 2,
             left_out * grid.resolution_m ** 2)
-    return Region(clearance_m=clr, reachable=reach, targets=targets, drivable=drivable,
+    return Region(clearance_m=clr, reachable=reach, targets=targets, drivable=drivable, stance=stance,
                   region_targets=region_targets, start_cell=start_cell, n_regions=int(n_regions),
                   left_out_targets=left_out, start_source="given" if start_xy_m is not None else source)
 

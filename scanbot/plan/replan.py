@@ -93,11 +93,11 @@ def replan(plan_doc: dict, gaps, scan_ids: list[str]) -> RoundPlan:
     xy_old = taken_xy(plan_doc, gaps)
     ix, iy = grid.world_to_cell(xy_old[:, 0], xy_old[:, 1])
     old_cells = np.stack([ix, iy], axis=1)
-    region = find_region(grid, config.robot_radius_m, None)
+    region = find_region(grid, config.robot_radius_m, None, obstacles=gaps.given_obstacles)
     rule = HopRule.of_grid(grid, config.max_hop_m)
     s = max(1, int(round(LINK_SPACING_M / res)))
-    lat = np.zeros_like(region.drivable)
-    lat[::s, ::s] = region.drivable[::s, ::s]
+    lat = np.zeros_like(region.stance)
+    lat[::s, ::s] = region.stance[::s, ::s]
     ciy, cix = np.nonzero(lat)
     cand = np.stack([cix, ciy], axis=1).astype(np.int64)
     index = {sid: k for k, sid in enumerate(scan_ids)}
@@ -221,7 +221,7 @@ def _round_plan(grid, region, config, plan_doc: dict, last: np.ndarray, new: lis
     to_m = lambda c: np.stack(grid.cell_to_world(c[:, 0], c[:, 1]), axis=1)  # noqa: E731
     xy_old = planned_xy(plan_doc)
     legs = [np.asarray(leg["path"], dtype=float).reshape(-1, 2) for leg in plan_doc["legs"]]
-    finder = PathFinder(region.drivable)
+    finder = PathFinder.for_region(region)
     dy, dx = np.nonzero(region.drivable)
     tree = cKDTree(np.stack([dx, dy], axis=1).astype(float))
     here = np.array(grid.world_to_cell(*last), dtype=np.int64)

@@ -118,9 +118,9 @@ class Roadmap:
     gr: sparse.csr_matrix
 
 
-def _steiner_chain(grid: GridMap, drivable: np.ndarray, config: PlanConfig, rule: HopRule, a, b):
+def _steiner_chain(grid: GridMap, stance: np.ndarray, config: PlanConfig, rule: HopRule, a, b):
     """Cells strictly between a and b, evenly spaced and snapped, so that every hop is <= max hop and
-    in sight. None if no such chain of <= 16 nodes stays on drivable cells."""
+    in sight. None if no such chain of <= 16 nodes stands on stance cells (region.Region.stance)."""
     res = grid.resolution_m
     length = math.hypot(b[0] - a[0], b[1] - a[1]) * res
     m = max(math.ceil(length / config.max_hop_m - 1e-9) - 1, 0)
@@ -131,12 +131,15 @@ def _steiner_chain(grid: GridMap, drivable: np.ndarray, config: PlanConfig, rule
         t = np.arange(1, k + 1) / (k + 1)
         mid = np.rint(np.asarray(a)[None, :] + t[:, None] * (np.asarray(b) - np.asarray(a))[None, :]).astype(np.int64)
         chain = np.vstack([np.asarray(a)[None], mid, np.asarray(b)[None]]).astype(np.int64)
-        if drivable[mid[:, 1], mid[:, 0]].all() and rule.linked(chain[:-1], chain[1:]).all():
+        if stance[mid[:, 1], mid[:, 0]].all() and rule.linked(chain[:-1], chain[1:]).all():
             return mid
     return None
 
 
-def build_roadmap(grid: GridMap, drivable: np.ndarray, config: PlanConfig, cells: np.ndarray) -> Roadmap:
+def build_roadmap(grid: GridMap, region: Region, config: PlanConfig, cells: np.ndarray) -> Roadmap:
+    """G_r over the viewpoint ``cells``: G_v, plus the Delaunay edges that stay on the region's drivable
+    cells, each cut by Steiner scans on its stance cells."""
+    drivable = region.drivable
     v = len(cells)
     rule = HopRule.of_grid(grid, config.max_hop_m)
     gv = rule.adjacency(cells).tocoo()
@@ -163,7 +166,7 @@ def build_roadmap(grid: GridMap, drivable: np.ndarray, config: PlanConfig, cells
             ok = segments_clear(drivable, cells[e[:, 0], 0], cells[e[:, 0], 1], cells[e[:, 1], 0], cells[e[:, 1], 1])
             e = e[ok]
         for i, j in e:
-            mid = _steiner_chain(grid, drivable, config, rule, cells[i], cells[j])
+            mid = _steiner_chain(grid, region.stance, config, rule, cells[i], cells[j])
             if mid is None:
                 continue
             ids = [int(i)]

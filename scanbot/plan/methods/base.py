@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import ndimage
 
 from scanbot.gridmap import GridMap
 from scanbot.plan.config import PlanConfig
@@ -34,7 +35,7 @@ def tsp_order(grid: GridMap, region: Region, config: PlanConfig, cells: np.ndarr
     if euclidean:
         cost = np.hypot(*(nodes[:, None, :] - nodes[None, :, :]).transpose(2, 0, 1)) * grid.resolution_m
     else:
-        cost = path_costs(PathFinder(region.drivable), nodes, grid.resolution_m, config.max_hop_m, {})
+        cost = path_costs(PathFinder.for_region(region), nodes, grid.resolution_m, config.max_hop_m, {})
     start = None if region.start_cell is None else len(cells)
     order = [i for i in solve_open_tsp(cost, start, config.tsp_time_limit_s) if i < len(cells)]
     return cells[order]
@@ -43,7 +44,9 @@ def tsp_order(grid: GridMap, region: Region, config: PlanConfig, cells: np.ndarr
 def cut_path(path_cells: np.ndarray, spacing_cells: float, drivable: np.ndarray) -> np.ndarray:
     """Viewpoints every ``spacing_cells`` along a polyline of cells (the first point included), as
     the paper cuts the coverage paths of BCD and CLCPP into 2 m segments. Each sample snaps to the
-    nearest drivable cell of the segment it lies on. Returns (V, 2) int, consecutive duplicates dropped."""
+    nearer end of the segment it lies on when it rounds off ``drivable`` (the cells a scan may stand
+    on), and to the nearest such cell when that end is off it too. Returns (V, 2) int, consecutive
+    duplicates dropped."""
     p = np.asarray(path_cells, dtype=float)
     if len(p) == 0:
         return np.zeros((0, 2), dtype=np.int64)
@@ -57,11 +60,16 @@ def cut_path(path_cells: np.ndarray, spacing_cells: float, drivable: np.ndarray)
         t = np.where(seg[k] > 0, (at - s[k]) / np.where(seg[k] > 0, seg[k], 1), 0)[:, None]
         pts = p[k] + t * (p[k + 1] - p[k])
     out = []
+    nearest = None
     for (x, y), kk in zip(pts, k):
         c = (int(round(x)), int(round(y)))
         if not drivable[c[1], c[0]]:  # rounding left the drivable segment: take its nearer end
             a, b = p[kk], p[min(kk + 1, len(p) - 1)]
             c = tuple(int(v) for v in (a if np.hypot(*(a - (x, y))) <= np.hypot(*(b - (x, y))) else b))
+        if not drivable[c[1], c[0]]:  # the path passes cells a scan may not stand on
+            if nearest is None:
+                nearest = ndimage.distance_transform_edt(~drivable, return_distances=False, return_indices=True)
+            c = (int(nearest[1][c[1], c[0]]), int(nearest[0][c[1], c[0]]))
         if not out or out[-1] != c:
             out.append(c)
     return np.array(out, dtype=np.int64).reshape(-1, 2)

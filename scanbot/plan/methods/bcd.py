@@ -67,7 +67,7 @@ def sweep(cell: dict[int, tuple[int, int]], lane_cells: int, start_up: bool) -> 
 def plan_bcd(grid: GridMap, region: Region, config: PlanConfig, progress=None) -> Tour:
     lane = max(int(round((config.lane_spacing_m or config.scan_range_m) / grid.resolution_m)), 1)
     cells = decompose(region.drivable)
-    finder = PathFinder(region.drivable)
+    finder = PathFinder.for_region(region)
     # visit cells nearest-first from the start (or from the first cell's corner)
     here = np.array(region.start_cell) if region.start_cell is not None else None
     todo = list(range(len(cells)))
@@ -83,7 +83,7 @@ def plan_bcd(grid: GridMap, region: Region, config: PlanConfig, progress=None) -
         pieces.append(join_paths(finder, lanes))
         here = pieces[-1][-1]
     path = join_paths(finder, pieces)
-    vps = cut_path(path, config.max_hop_m / grid.resolution_m, region.drivable)
+    vps = cut_path(path, config.max_hop_m / grid.resolution_m, region.stance)
     return Tour(vps, ["cover"] * len(vps), {"bcd_cells": len(cells), "lane_spacing_cells": lane,
                                               "coverage_path_m": float(np.hypot(*np.diff(path, axis=0).T).sum()
                                                                        * grid.resolution_m)})

@@ -45,7 +45,7 @@ def offset_tracks(region: Region, first_m: float, lane_m: float) -> list[list[np
 def plan_contour(grid: GridMap, region: Region, config: PlanConfig, progress=None) -> Tour:
     lane = config.lane_spacing_m or config.scan_range_m
     levels = offset_tracks(region, max(config.robot_radius_m, lane / 2), lane)
-    finder = PathFinder(region.drivable)
+    finder = PathFinder.for_region(region)
     here = np.array(region.start_cell) if region.start_cell is not None else None
     pieces = []
     for tracks in levels:
@@ -63,9 +63,9 @@ def plan_contour(grid: GridMap, region: Region, config: PlanConfig, progress=Non
             here = pieces[-1][-1]
     path = join_paths(finder, pieces)
     if len(path) == 0:  # no track fits: one scan at the most open cell
-        k = np.argmax(np.where(region.drivable, region.clearance_m, -1))
+        k = np.argmax(np.where(region.stance, region.clearance_m, -1))
         path = np.array([[k % grid.shape[1], k // grid.shape[1]]], dtype=np.int64)
-    vps = cut_path(path, config.max_hop_m / grid.resolution_m, region.drivable)
+    vps = cut_path(path, config.max_hop_m / grid.resolution_m, region.stance)
     return Tour(vps, ["cover"] * len(vps),
                 {"tracks": sum(len(t) for t in levels), "levels": len(levels),
                  "coverage_path_m": float(np.hypot(*np.diff(path, axis=0).T).sum() * grid.resolution_m)})

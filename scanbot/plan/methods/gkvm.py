@@ -49,9 +49,9 @@ def plan_gkvm(grid: GridMap, region: Region, config: PlanConfig, progress=None) 
     res = grid.resolution_m
     s_c = max(1, int(round(max(config.candidate_spacing_m, MIN_CANDIDATE_SPACING_M) / res)))
     s_t = max(1, int(round(TEST_SPACING_M / res)))
-    lat = np.zeros_like(region.drivable)
-    lat[::s_c, ::s_c] = region.drivable[::s_c, ::s_c]
-    cy, cx = np.nonzero(lat if lat.any() else region.drivable)
+    lat = np.zeros_like(region.stance)
+    lat[::s_c, ::s_c] = region.stance[::s_c, ::s_c]
+    cy, cx = np.nonzero(lat if lat.any() else region.stance)
     ty, tx = np.nonzero(region.region_targets[::s_t, ::s_t])
     tx, ty = tx * s_t, ty * s_t
     cells = np.stack([cx, cy], axis=1).astype(np.int64)

@@ -40,6 +40,6 @@ def order_and_repair(grid: GridMap, region: Region, config: PlanConfig, cells: n
     ordered = tsp_order(grid, region, config, cells)
     index = {tuple(c): i for i, c in enumerate(cells)}
     order = [index[tuple(c)] for c in ordered]
-    roadmap = build_roadmap(grid, region.drivable, config, cells)
+    roadmap = build_roadmap(grid, region, config, cells)
     seq, rstats = repair_order(grid, config, roadmap, order)
     return roadmap, seq, rstats
