@@ -48,6 +48,11 @@ class GridMap:
     """The YAML it was read from ('' when made in memory)."""
     image_source: str = ""
     """The image it was read from."""
+    wall_evidence: np.ndarray | None = None
+    """(H, W) bool or None, grid order: unknown cells (trinary mode) whose grey is darker than the image's
+    unknown background, its most common unknown grey. A probability map draws its walls so, and an
+    anti-aliased drawing its wall edges: evidence of a wall, where the background is space nobody saw.
+    None when the image's unknown cells are all one grey (map_saver's trinary output)."""
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -138,6 +143,22 @@ def occupancy_from_grey(grey: np.ndarray, alpha: np.ndarray | None, *, negate: b
     return out
 
 
+def wall_evidence(grey: np.ndarray, occ: np.ndarray, negate: bool) -> np.ndarray | None:
+    """(H, W) bool, image order: the unknown pixels darker (more likely occupied) than the unknown
+    background, the most common grey among the unknown pixels; None when they are all one grey."""
+    unknown = occ == UNKNOWN
+    if not unknown.any():
+        return None
+    value = np.rint(255.0 - grey if negate else grey)[unknown]
+    levels, counts = np.unique(value, return_counts=True)
+    if len(levels) < 2:
+        return None
+    background = levels[np.argmax(counts)]
+    out = np.zeros(grey.shape, dtype=bool)
+    out[unknown] = value < background
+    return out if out.any() else None
+
+
 def _number(meta: dict, key: str, path: Path, default=None) -> float:
     if key not in meta:
         if default is None:
@@ -223,6 +244,7 @@ def load_map(yaml_path: str | Path, image: str | Path | None = None) -> GridMap:
 
     kw = dict(negate=negate, occupied_thresh=occ_t, free_thresh=free_t, mode=mode)
     occ = occupancy_from_grey(grey, alpha, **kw)
+    evidence = wall_evidence(grey, occ, negate) if mode == "trinary" else None
     if grey_with_alpha is not None and mode == "trinary":
         # map_server averages the alpha channel into the grey in trinary mode. That turns the
         # unknown grey 205 into free (217.5), which scanbot never allows, so alpha is left out.
@@ -233,7 +255,8 @@ def load_map(yaml_path: str | Path, image: str | Path | None = None) -> GridMap:
                         "call %d cells free that scanbot keeps non-free", path, n_diff)
     return GridMap(occupancy=np.ascontiguousarray(np.flipud(occ)), resolution_m=res,
                    origin_x_m=ox, origin_y_m=oy, origin_yaw_rad=yaw, source=str(path),
-                   image_source=str(img_path))
+                   image_source=str(img_path),
+                   wall_evidence=None if evidence is None else np.ascontiguousarray(np.flipud(evidence)))
 
 
 # --------------------------------------------------------------------------- writing

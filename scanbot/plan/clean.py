@@ -102,13 +102,16 @@ GLIMPSE_RAYS = 64
 
 
 def glimpses(free: np.ndarray, occupied: np.ndarray, unknown: np.ndarray, range_cells: float,
-             share: float = 0.5) -> np.ndarray:
+             share: float = 0.5, evidence: np.ndarray | None = None) -> np.ndarray:
     """(H, W) bool: free cells from which more than ``share`` of ``GLIMPSE_RAYS`` directions run into
     unknown space within ``range_cells``: space the laser glimpsed through a door or glass, not floor.
-    Along a ray the first cell that is not free decides: occupied, or unknown beside an occupied cell (a
-    wall drawn grey with black in it, as probability maps draw walls), is a wall; other unknown is
-    open. A ray that stays in free space decides nothing. Cells outside the image are open."""
-    wall = occupied | (unknown & ndimage.binary_dilation(occupied, structure=np.ones((3, 3), dtype=bool)))
+    Along a ray the first cell that is not free decides: a wall is an occupied cell, an unknown cell the
+    image draws darker than its unknown background (``evidence``, GridMap.wall_evidence: a wall a
+    probability map or an anti-aliased drawing draws mid-grey), or an unknown cell beside either (the
+    grey blur of such a wall); other unknown is open. A ray that stays in free space decides nothing.
+    Cells outside the image are open."""
+    seed = occupied if evidence is None else occupied | (unknown & evidence)
+    wall = seed | (unknown & ndimage.binary_dilation(seed, structure=np.ones((3, 3), dtype=bool)))
     # a ray ends open in a cell that is neither free nor wall, or off the image, and (stepping half a
     # cell) always right after a free cell: in an 8-neighbour of a free cell. A free cell farther than
     # the range (plus a cell's rounding) from every such end cannot be a glimpse, and is not traced
@@ -216,7 +219,8 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float, ro
     free1 = free | made_free
 
     # 2. glimpses: free cells that look mostly into unknown space (spray fans through doors and glass)
-    glimpse = glimpses(free1, grid.occupied & ~made_free, grid.unknown & ~made_free, range_m / res, glimpse_share)
+    glimpse = glimpses(free1, grid.occupied & ~made_free, grid.unknown & ~made_free, range_m / res, glimpse_share,
+                       grid.wall_evidence)
     free1 &= ~glimpse
     glimpsed = grid.free & glimpse
 
