@@ -79,6 +79,42 @@ def make_grid(spec: dict):
     return grid
 
 
+def lidar_child(spec: dict) -> dict:
+    """A generated floor (the truth) planned clean, then mapped by the simulated lidar (scanbot.lidar) and
+    planned on the robot's map; that plan judged on the truth. Returns both plans' figures."""
+    import time
+
+    from scanbot.lidar import LidarModel, lidar_map
+    from scanbot.plan.config import PlanConfig
+    from scanbot.plan.metrics import judge_on_truth
+    from scanbot.plan.planner import plan
+    from scanbot.synthetic import office_floor
+
+    plan(office_floor(8.0, 6.0, resolution_m=0.1, seed=0), PlanConfig())  # warm-up, as child()
+    base = spec["base"]
+    truth = office_floor(base["width"], base["height"], base["res"], seed=base["seed"])
+    cfg = PlanConfig()
+    clean = plan(truth, cfg)
+    t0 = time.perf_counter()
+    run = lidar_map(truth, seed=base["seed"], model=LidarModel(image=spec["image"]))
+    t_map = time.perf_counter() - t0
+    p = plan(run.grid, cfg)
+    world = run.world
+    camera = judge_on_truth(world.truth, cfg, p.xy_m, p.legs, sight=world.camera_truth)
+    desks = judge_on_truth(world.truth, cfg, p.xy_m, p.legs)
+    clean_true = judge_on_truth(world.truth, cfg, clean.xy_m, clean.legs, sight=world.camera_truth)
+    if spec.get("figure"):
+        from scanbot.plan.figure import save_plan_figure
+        save_plan_figure(run.grid, p, spec["figure"])
+    a = truth.resolution_m ** 2
+    return {"clean_n": len(clean.viewpoints), "clean_true_coverage": clean_true["true_coverage"],
+            "n": len(p.viewpoints), "coverage": p.metrics["coverage"], "time": p.metrics["planning_time_s"],
+            "map_s": t_map, "area": p.region["target_area_m2"], "true_area": camera["true_target_m2"],
+            "dropped_m2": p.cleaning.dropped.sum() * a, "legs_past": len(p.metrics["legs_past_obstacles"]),
+            **camera, "hops_with_desks": desks["true_hop_violations"],
+            "coverage_with_desks": desks["true_coverage"]}
+
+
 def child(spec: dict) -> dict:
     """Plan one map (in this process) and return its figures."""
     import time
@@ -114,6 +150,47 @@ def run_child(spec: dict) -> dict:
     if r.returncode != 0:
         return {"error": (r.stderr.strip().splitlines() or ["failed"])[-1]}
     return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def lidar_section(seeds: int, figures: Path | None) -> bool:
+    """Section 2c (issue 29): generated office floors (the truth) mapped by the simulated lidar of
+    scanbot.lidar, planned at the defaults, judged on the truth."""
+    print("## 2c. Lidar-simulated floors (`scanbot.lidar`), defaults, judged on the truth")
+    print()
+    print("The truth is the generated floor. A simulated 2D lidar (270 deg, 0.5 deg, 8 m) drives through every room "
+          "and builds the robot's map by log-odds mapping from drifting poses, with windows and glass partitions, "
+          "tables seen as legs, moving chairs and lost grazing returns; the map is saved as map_saver would "
+          "(trinary 0/205/254, or a raw probability image) and read back. Coverage and hop rule are measured with "
+          "the truth's sight at camera height (walls and glass block it, desks do not; the figures with desks "
+          "blocking as well are beside them); collisions are viewpoints within the robot radius of a true "
+          "obstacle (desks and glass included) and legs leaving the truth's drivable cells. Targets: true "
+          "coverage >= 98.5 %, scans <= 1.15 x the clean floor's plan, 0 hop violations and 0 collisions in the truth.")
+    print()
+    table(["floor", "image", "seed", "clean plan: VPs / true cov. %", "robot map: VPs (x clean)", "true cov. %",
+           "true hop viol. (with desks)", "VP / leg collisions", "legs past specks", "target m2 / true m2",
+           "cleaned m2", "map s", "plan s"])
+    ok = True
+    for name, base in (("office 24x16 @ 0.05", {"width": 24.0, "height": 16.0, "res": 0.05}),
+                       ("office 40x28 @ 0.1", {"width": 40.0, "height": 28.0, "res": 0.1})):
+        for image in ("trinary", "probability"):
+            for seed in range(1, seeds + 2):
+                fig = str(figures / f"lidar_{name.split()[1]}_{image}_{seed}.png") if figures else None
+                r = run_child({"lidar": True, "base": {**base, "seed": seed}, "image": image, "figure": fig})
+                if "error" in r:
+                    print(f"| {name} | {image} | {seed} | {r['error']} |")
+                    ok = False
+                    continue
+                ratio = r["n"] / max(r["clean_n"], 1)
+                print(f"| {name} | {image} | {seed} | {r['clean_n']} / {100 * r['clean_true_coverage']:.2f} "
+                      f"| {r['n']} ({ratio:.2f}) | {100 * r['true_coverage']:.2f} "
+                      f"| {r['true_hop_violations']} ({r['hops_with_desks']}) "
+                      f"| {r['true_viewpoint_collisions']} / {r['true_leg_collisions']} | {r['legs_past']} "
+                      f"| {r['area']:.0f} / {r['true_area']:.0f} | {r['dropped_m2']:.0f} | {r['map_s']:.1f} "
+                      f"| {r['time']:.2f} |", flush=True)
+                ok &= (r["true_coverage"] >= 0.985 and ratio <= 1.15 and r["true_hop_violations"] == 0
+                       and r["true_viewpoint_collisions"] == 0 and r["true_leg_collisions"] == 0)
+    print()
+    return ok
 
 
 def table(head: list[str]) -> None:
@@ -309,11 +386,15 @@ def main() -> int:
     ap.add_argument("--no-tradeoff", action="store_true", help="skip section 2b (the glimpse step's trade-off)")
     ap.add_argument("--real-maps", type=Path, default=REAL_MAPS, help="real SLAM maps folder (one map per subfolder)")
     ap.add_argument("--no-real-maps", action="store_true", help="skip section 4 (the real SLAM maps)")
-    ap.add_argument("--seeds", type=int, default=2, help="noise seeds per real-style floor (default 2)")
+    ap.add_argument("--seeds", type=int, default=2, help="noise seeds per real-style floor (default 2; the "
+                    "lidar-simulated floors take one more)")
+    ap.add_argument("--no-lidar", action="store_true", help="skip section 2c (the lidar-simulated floors)")
+    ap.add_argument("--figures", type=Path, help="write plan.png of every lidar-simulated floor and real map here")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        print(json.dumps(child(json.loads(args.child))))
+        spec = json.loads(args.child)
+        print(json.dumps(lidar_child(spec) if spec.get("lidar") else child(spec)))
         return 0
 
     paper_maps = []
@@ -339,6 +420,10 @@ def main() -> int:
         ok &= real_section(paper_maps, args.seeds, runs)
         if not args.no_tradeoff:
             tradeoff_section(paper_maps, runs)
+    if not args.no_lidar:
+        if args.figures:
+            args.figures.mkdir(parents=True, exist_ok=True)
+        ok &= lidar_section(args.seeds, args.figures)
     if not args.no_large:
         print("## 3. Large floor")
         print()

@@ -53,7 +53,6 @@ FURNITURE_RGB = (0.80, 0.68, 0.50)
 @dataclass
 class Gaps:
     grid: object                     # the working map (GridMap) the plan was made on
-    given_obstacles: np.ndarray | None = None  # (H, W) bool, the obstacle cells of the map as given (before cleaning)
     targets: np.ndarray              # (H, W) bool, the plan's region target cells
     reconstructed: np.ndarray        # (H, W) bool, target cells with mesh surface over them, or closed in
     regions: list[dict] = field(default_factory=list)      # unreconstructed target regions worth a scan
@@ -72,6 +71,7 @@ class Gaps:
     blind: list[str] = field(default_factory=list)
     coverage_target: float = 1.0     # the plan's: the share of target cells the model must reconstruct
     scan_xy: np.ndarray | None = None  # (N, 2) where each scan was taken, as recon estimated it (poses.json)
+    given_obstacles: np.ndarray | None = None  # (H, W) bool, what a stance keeps clear of (planner.stance_obstacles)
 
     @property
     def clean(self) -> bool:
@@ -145,13 +145,13 @@ def find_gaps(plan_doc: dict, registration: dict, poses_doc: dict, mesh_vertices
     """The gaps of a run (module docstring). ``mesh_vertices`` (N, 3) in the map frame."""
     from scanbot.gridmap import load_map
     from scanbot.plan.config import PlanConfig
-    from scanbot.plan.planner import working_region
+    from scanbot.plan.planner import stance_obstacles, working_region
 
     if not plan_doc.get("map"):
         raise ScanbotError("the plan names no map: gaps are measured against the map the plan was made on")
     config = PlanConfig.from_dict(plan_doc["params"])
     given = load_map(plan_doc["map"])
-    grid, _, region = working_region(given, config)
+    grid, cleaning, region = working_region(given, config)
     targets = region.region_targets
     h, w = grid.shape
     res = grid.resolution_m
@@ -207,7 +207,7 @@ def find_gaps(plan_doc: dict, registration: dict, poses_doc: dict, mesh_vertices
                   and p.get("overlap", 0.0) >= DEGENERATE_OVERLAP}
     failed = [{**f, "degenerate": (f["source"], f["target"]) in degenerate}
               for f in verdict.get("hop_pairs_rejected", [])]
-    return Gaps(grid=grid, given_obstacles=given.occupied, targets=targets, reconstructed=reconstructed & targets,
+    return Gaps(grid=grid, given_obstacles=stance_obstacles(given, cleaning), targets=targets, reconstructed=reconstructed & targets,
                 regions=[r for r, _ in found], uncovered=uncovered, wall_cells=walls,
                 wall_holes=[{"cells": r["cells"], "length_m": round(r["cells"] * res, 3), "centre_xy_m": r["centre_xy_m"],
                              "bbox_xy_m": r["bbox_xy_m"]} for r, _ in holes], hole_cells=hole_cells,

@@ -48,11 +48,20 @@ class GridMap:
     """The YAML it was read from ('' when made in memory)."""
     image_source: str = ""
     """The image it was read from."""
-    wall_evidence: np.ndarray | None = None
-    """(H, W) bool or None, grid order: unknown cells (trinary mode) whose grey is darker than the image's
-    unknown background, its most common unknown grey. A probability map draws its walls so, and an
-    anti-aliased drawing its wall edges: evidence of a wall, where the background is space nobody saw.
-    None when the image's unknown cells are all one grey (map_saver's trinary output)."""
+    grey_evidence: np.ndarray | None = None
+    """(H, W) int8 or None, grid order: what the image's grey says of its unknown cells (trinary mode).
+    +1 where the grey is more than halfway darker from the unknown background (the most common unknown
+    grey) to the occupied threshold: a wall as a probability map or an anti-aliased drawing draws it;
+    -1 where it is more than halfway lighter to the free threshold: floor the laser crossed too few times
+    to call free; 0 elsewhere. None when no unknown cell differs so (map_saver's trinary output)."""
+
+    @property
+    def wall_evidence(self) -> np.ndarray | None:
+        return None if self.grey_evidence is None else self.grey_evidence > 0
+
+    @property
+    def free_evidence(self) -> np.ndarray | None:
+        return None if self.grey_evidence is None else self.grey_evidence < 0
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -143,9 +152,11 @@ def occupancy_from_grey(grey: np.ndarray, alpha: np.ndarray | None, *, negate: b
     return out
 
 
-def wall_evidence(grey: np.ndarray, occ: np.ndarray, negate: bool) -> np.ndarray | None:
-    """(H, W) bool, image order: the unknown pixels darker (more likely occupied) than the unknown
-    background, the most common grey among the unknown pixels; None when they are all one grey."""
+def grey_evidence(grey: np.ndarray, occ: np.ndarray, negate: bool, occupied_thresh: float,
+                  free_thresh: float) -> np.ndarray | None:
+    """(H, W) int8, image order (GridMap.grey_evidence): +1 for the unknown pixels more than halfway
+    darker from the unknown background (the most common grey among the unknown pixels) to the occupied
+    threshold, -1 for those more than halfway lighter to the free threshold; None when there are none."""
     unknown = occ == UNKNOWN
     if not unknown.any():
         return None
@@ -154,8 +165,12 @@ def wall_evidence(grey: np.ndarray, occ: np.ndarray, negate: bool) -> np.ndarray
     if len(levels) < 2:
         return None
     background = levels[np.argmax(counts)]
-    out = np.zeros(grey.shape, dtype=bool)
-    out[unknown] = value < background
+    # halfway from the background to the occupied threshold: the grey noise of merged or compressed
+    # images (a few levels around the background) is no evidence
+    occupied_value, free_value = 255.0 * (1.0 - occupied_thresh), 255.0 * (1.0 - free_thresh)
+    out = np.zeros(grey.shape, dtype=np.int8)
+    out[unknown] = np.where(value < (background + occupied_value) / 2.0, 1,
+                            np.where(value > (background + free_value) / 2.0, -1, 0))
     return out if out.any() else None
 
 
@@ -244,7 +259,7 @@ def load_map(yaml_path: str | Path, image: str | Path | None = None) -> GridMap:
 
     kw = dict(negate=negate, occupied_thresh=occ_t, free_thresh=free_t, mode=mode)
     occ = occupancy_from_grey(grey, alpha, **kw)
-    evidence = wall_evidence(grey, occ, negate) if mode == "trinary" else None
+    evidence = grey_evidence(grey, occ, negate, occ_t, free_t) if mode == "trinary" else None
     if grey_with_alpha is not None and mode == "trinary":
         # map_server averages the alpha channel into the grey in trinary mode. That turns the
         # unknown grey 205 into free (217.5), which scanbot never allows, so alpha is left out.
@@ -256,7 +271,7 @@ def load_map(yaml_path: str | Path, image: str | Path | None = None) -> GridMap:
     return GridMap(occupancy=np.ascontiguousarray(np.flipud(occ)), resolution_m=res,
                    origin_x_m=ox, origin_y_m=oy, origin_yaw_rad=yaw, source=str(path),
                    image_source=str(img_path),
-                   wall_evidence=None if evidence is None else np.ascontiguousarray(np.flipud(evidence)))
+                   grey_evidence=None if evidence is None else np.ascontiguousarray(np.flipud(evidence)))
 
 
 # --------------------------------------------------------------------------- writing

@@ -36,7 +36,7 @@ import numba as nb
 import numpy as np
 from scipy import ndimage
 
-from scanbot.gridmap import UNKNOWN, GridMap, load_map
+from scanbot.gridmap import FREE, UNKNOWN, GridMap, load_map
 
 EIGHT = np.ones((3, 3), dtype=bool)
 
@@ -50,7 +50,7 @@ class LidarModel:
     ray_step_deg: float = 0.5
     scan_every_m: float = 0.25       # a scan per this much driving
     waypoint_spacing_m: float = 2.0  # the exploration visits a lattice of this spacing (every room)
-    drive_radius_m: float = 0.35     # the mapping robot keeps this far from the truth's obstacles
+    drive_radius_m: float = 0.3      # the mapping robot keeps this far from the truth's obstacles
     range_sigma_m: float = 0.015     # plus 1 % of the range
     grazing_deg: float = 70.0        # returns start to be lost beyond this incidence
     window_share: float = 0.35       # share of the outer walls' length that is glass
@@ -76,6 +76,14 @@ class LidarWorld:
     solid: np.ndarray    # cells that return the laser (walls, glass excluded; table legs)
     glass: np.ndarray    # truth obstacle cells the laser passes
     tables: np.ndarray   # truth obstacle cells of free-standing furniture (only their legs are solid)
+
+    @property
+    def camera_truth(self) -> GridMap:
+        """The truth as the camera sees it, over the tables (walls and glass block sight; desks do not)."""
+        occ = self.truth.occupancy.copy()
+        occ[self.tables] = FREE
+        return GridMap(occ, self.truth.resolution_m, self.truth.origin_x_m, self.truth.origin_y_m,
+                       self.truth.origin_yaw_rad, source=f"{self.truth.source} (tables free for sight)")
 
 
 @dataclass(frozen=True)
@@ -338,4 +346,4 @@ def _save_and_load(truth: GridMap, L: np.ndarray, touched: np.ndarray, model: Li
                                        sort_keys=False))
         grid = load_map(path)
     return GridMap(grid.occupancy, grid.resolution_m, grid.origin_x_m, grid.origin_y_m, grid.origin_yaw_rad,
-                   source=f"{truth.source} through a simulated lidar", wall_evidence=grid.wall_evidence)
+                   source=f"{truth.source} through a simulated lidar", grey_evidence=grid.grey_evidence)

@@ -451,7 +451,8 @@ def test_glimpses_skip_only_cells_that_cannot_be_glimpses(seed, share):
     from scipy import ndimage
     g = robot_noise(office_floor(12.0, 8.0, resolution_m=0.05, seed=seed), seed=seed)
     free, occ, unk = g.free, g.occupied, g.unknown
-    fast = glimpses(free, occ, unk, 40.0, share)
+    fast, first = glimpses(free, occ, unk, 40.0, share)
+    np.testing.assert_array_equal(fast, first)                     # one round
     wall = occ | (unk & ndimage.binary_dilation(occ, structure=np.ones((3, 3), dtype=bool)))
     ang = np.arange(GLIMPSE_RAYS) * (2 * np.pi / GLIMPSE_RAYS)
     every = _glimpses(free, free, wall, np.cos(ang), np.sin(ang), 40.0, share)

@@ -66,6 +66,8 @@ class Cleaning:
     glimpsed: np.ndarray        # of them, the cells dropped as glimpses (step 2)
     speck_m: float
     sliver_cells: int
+    furniture: np.ndarray | None = None  # cells under furniture seen as legs (``furniture``): no stance
+    fans: np.ndarray | None = None       # of the glimpses, the fans peeled back to their mouths (glass, doors)
 
     @property
     def cleaned_cells(self) -> int:
@@ -78,6 +80,8 @@ class Cleaning:
                 "specks_made_free_cells": int(self.made_free.sum()),
                 "free_dropped_cells": int(self.dropped.sum()),
                 "glimpse_cells": int(self.glimpsed.sum()),
+                "furniture_cells": int(self.furniture.sum()) if self.furniture is not None else 0,
+                "fan_cells": int(self.fans.sum()) if self.fans is not None else 0,
                 "cleaned_cells": self.cleaned_cells,
                 "cleaned_area_m2": self.cleaned_cells * a}
 
@@ -97,31 +101,75 @@ def sliver_cells(sliver_m: float, resolution_m: float) -> int:
     return max(n, 3)
 
 
+WALL_GAP_M = 0.3
+"""A gap in a wall no wider than this is no opening (glimpse test): a wall that the laser grazed comes out
+dotted, with unknown between its dots; doors and windows are wider."""
+FAN_DEPTH_M = 2.0
+"""Free space peeled after the first round of the glimpse test is a fan when it lies deeper than this
+behind its mouth onto the floor that is left (area over the mouth's length). Measured on the nine real
+maps of ../shared/data/real_maps (docs/formats.md, "Map cleaning"): the pieces peeled along a wide
+front (a probability map's sparsely crossed floor) are 0.18-0.96 m deep, the one fan behind a door
+(jsk_eng2_1f's hall) 6.0 m."""
+MAX_GLIMPSE_ROUNDS = 1000
+"""The glimpse test repeats until no cell is a glimpse (at most this often)."""
+
 GLIMPSE_RAYS = 64
 """Directions looked along from each free cell by ``glimpses``."""
 
 
 def glimpses(free: np.ndarray, occupied: np.ndarray, unknown: np.ndarray, range_cells: float,
-             share: float = 0.5, evidence: np.ndarray | None = None) -> np.ndarray:
-    """(H, W) bool: free cells from which more than ``share`` of ``GLIMPSE_RAYS`` directions run into
-    unknown space within ``range_cells``: space the laser glimpsed through a door or glass, not floor.
+             share: float = 0.5, evidence: np.ndarray | None = None, crossed: np.ndarray | None = None,
+             wall_gap_cells: float = 2.0, rounds: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(glimpses, those of the first round), (H, W) bool: free cells from which more than ``share`` of
+    ``GLIMPSE_RAYS`` directions run into unknown space within ``range_cells``: space the laser glimpsed
+    through a door or glass, not floor.
+
     Along a ray the first cell that is not free decides: a wall is an occupied cell, an unknown cell the
     image draws darker than its unknown background (``evidence``, GridMap.wall_evidence: a wall a
-    probability map or an anti-aliased drawing draws mid-grey), or an unknown cell beside either (the
-    grey blur of such a wall); other unknown is open. A ray that stays in free space decides nothing.
-    Cells outside the image are open."""
+    probability map or an anti-aliased drawing draws mid-grey), or an unknown cell within half
+    ``wall_gap_cells`` of either (the blur of such a wall, the gaps of a dotted one); other unknown is
+    open. A ray goes on through unknown cells the image draws lighter than its background (``crossed``,
+    GridMap.free_evidence: floor the laser crossed too few times to call free). A ray that stays in free
+    space decides nothing. Cells outside the image are open.
+
+    With ``rounds`` > 1 the test repeats, up to that often or until no cell is a glimpse, on the free
+    cells that touch the cells the last round found: those are the edge of the unknown now, so a fan is
+    peeled from its open edge back to its mouth, where the floor behind keeps more than half the rays."""
     seed = occupied if evidence is None else occupied | (unknown & evidence)
-    wall = seed | (unknown & ndimage.binary_dilation(seed, structure=np.ones((3, 3), dtype=bool)))
-    # a ray ends open in a cell that is neither free nor wall, or off the image, and (stepping half a
-    # cell) always right after a free cell: in an 8-neighbour of a free cell. A free cell farther than
-    # the range (plus a cell's rounding) from every such end cannot be a glimpse, and is not traced
-    eight = np.ones((3, 3), dtype=bool)
-    free_p = np.pad(free, 1, constant_values=False)
-    ends = ndimage.binary_dilation(free_p, structure=eight) & np.pad(~free & ~wall, 1, constant_values=True)
-    near_open = ndimage.distance_transform_edt(~ends)[1:-1, 1:-1] <= range_cells + 2.0 if ends.any() \
+    near_wall = ndimage.distance_transform_edt(~seed) <= wall_gap_cells / 2.0 + 0.5 if seed.any() \
         else np.zeros_like(free)
+    crossed = np.zeros_like(free) if crossed is None else crossed & unknown
+    free = free.copy()
+    wall = seed | (~free & ~crossed & near_wall)  # a free cell peeled beside a wall is that wall's
     ang = np.arange(GLIMPSE_RAYS) * (2 * np.pi / GLIMPSE_RAYS)
-    return _glimpses(free & near_open, free, wall, np.cos(ang), np.sin(ang), float(range_cells), float(share))
+    cos, sin = np.cos(ang), np.sin(ang)
+    # a ray ends open in a cell that is neither passable nor wall, or off the image, and (stepping half a
+    # cell) always right after a passable cell: in an 8-neighbour of one. A free cell farther than the
+    # range (plus a cell's rounding) from every such end cannot be a glimpse, and is not traced
+    passable = free | crossed
+    eight = np.ones((3, 3), dtype=bool)
+    ends = ndimage.binary_dilation(np.pad(passable, 1, constant_values=False), structure=eight) & \
+        np.pad(~passable & ~wall, 1, constant_values=True)
+    todo = free & (ndimage.distance_transform_edt(~ends)[1:-1, 1:-1] <= range_cells + 2.0) if ends.any() \
+        else np.zeros_like(free)
+    found = np.zeros_like(free)
+    first = None
+    for _ in range(max(rounds, 1)):
+        g = _glimpses(todo, passable, wall, cos, sin, float(range_cells), float(share))
+        if first is None:
+            first = g
+        if not g.any():
+            break
+        found |= g
+        free &= ~g
+        passable &= ~g
+        wall |= g & near_wall
+        # the next round tests the free cells that touch the cells just peeled: the new edge
+        ys, xs = np.nonzero(g)
+        y0, y1, x0, x1 = max(ys.min() - 1, 0), ys.max() + 2, max(xs.min() - 1, 0), xs.max() + 2
+        todo = np.zeros_like(free)
+        todo[y0:y1, x0:x1] = ndimage.binary_dilation(g[y0:y1, x0:x1], structure=eight) & free[y0:y1, x0:x1]
+    return found, first
 
 
 @nb.njit(cache=True, parallel=True)
@@ -219,9 +267,29 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float, ro
     free1 = free | made_free
 
     # 2. glimpses: free cells that look mostly into unknown space (spray fans through doors and glass)
-    glimpse = glimpses(free1, grid.occupied & ~made_free, grid.unknown & ~made_free, range_m / res, glimpse_share,
-                       grid.wall_evidence)
+    # repeated on what is left: the cells a glimpse hid are the edge of the unknown now, so a fan is
+    # peeled from its open edge back to its door, where the floor behind keeps more than half the rays
+    glimpse, first = glimpses(free1, grid.occupied & ~made_free, grid.unknown & ~made_free, range_m / res,
+                              glimpse_share, grid.wall_evidence, grid.free_evidence, WALL_GAP_M / res,
+                              MAX_GLIMPSE_ROUNDS)
     free1 &= ~glimpse
+    # what the later rounds peeled is a fan only where it lies deep behind a narrow mouth onto the floor
+    # that is left; peeled along a wide front, it is floor seen sparsely (a probability map's ray texture)
+    later = glimpse & ~first
+    if later.any():
+        lab, n_lab = ndimage.label(later, structure=np.ones((3, 3), dtype=bool))
+        mouth = lab * (ndimage.binary_dilation(free1, structure=np.ones((3, 3), dtype=bool)) & later)
+        area = np.bincount(lab.ravel(), minlength=n_lab + 1) * res * res
+        front = np.bincount(mouth.ravel(), minlength=n_lab + 1) * res
+        depth = area / np.maximum(front, res)
+        keep = depth < FAN_DEPTH_M
+        keep[0] = False
+        back = keep[lab]
+        glimpse &= ~back
+        free1 |= back
+        fans = later & ~back
+    else:
+        fans = later
     glimpsed = grid.free & glimpse
 
     # 3. slivers: open the free space with the disk (cells outside the map count as non-free)
@@ -238,7 +306,56 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float, ro
     cleaned = GridMap(occupancy=occ, resolution_m=res, origin_x_m=grid.origin_x_m,
                       origin_y_m=grid.origin_y_m, origin_yaw_rad=grid.origin_yaw_rad, source=grid.source)
     return Cleaning(grid=cleaned, made_free=made_free, dropped=dropped, glimpsed=glimpsed, speck_m=speck_m,
+                    furniture=furniture(grid.occupied & made_free, res) & opened, fans=fans,
                     sliver_cells=n)
+
+
+FURNITURE_LINK_M = 1.8
+"""Specks within this of each other may be the legs of one table (a desk is up to 1.8 m long)."""
+FURNITURE_MAX_LEGS = 16
+FURNITURE_MAX_M2 = 4.0
+
+
+def furniture(specks: np.ndarray, resolution_m: float) -> np.ndarray:
+    """(H, W) bool: the cells under furniture that a planar lidar sees as legs. ``specks``: the obstacle
+    cells of the map as given that cleaning freed for sight. Their pieces (8-connected) are grouped when
+    within ``FURNITURE_LINK_M`` of each other; a group of 2 to ``FURNITURE_MAX_LEGS`` pieces whose convex
+    hull holds at most ``FURNITURE_MAX_M2`` is a table or a chair, and its hull is furniture: a camera
+    sees over it, a tripod does not stand under it. Larger groups are clutter, not one thing."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import ConvexHull, QhullError, cKDTree
+
+    out = np.zeros_like(specks)
+    lab, n = ndimage.label(specks, structure=np.ones((3, 3), dtype=bool))
+    if n < 2:
+        return out
+    centres = np.array(ndimage.center_of_mass(specks, lab, range(1, n + 1)))  # (n, 2) rows, cols
+    pairs = cKDTree(centres).query_pairs(FURNITURE_LINK_M / resolution_m, output_type="ndarray")
+    if not len(pairs):
+        return out
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, group = connected_components(graph, directed=False)
+    sizes = np.bincount(group)
+    for g in np.flatnonzero((sizes >= 2) & (sizes <= FURNITURE_MAX_LEGS)):
+        pts = centres[group == g]
+        y0, x0 = np.floor(pts.min(axis=0)).astype(int)
+        y1, x1 = np.ceil(pts.max(axis=0)).astype(int) + 1
+        yy, xx = np.mgrid[y0:y1, x0:x1]
+        cells = np.stack([yy.ravel(), xx.ravel()], axis=1).astype(float)
+        try:
+            hull = ConvexHull(pts)
+            if hull.volume * resolution_m ** 2 > FURNITURE_MAX_M2:
+                continue
+            eq = hull.equations  # a . p + b <= 0 inside
+            inside = (cells @ eq[:, :2].T + eq[:, 2] <= 0.5).all(axis=1)
+        except QhullError:  # the legs on one line: the cells along it
+            a, b = pts[0], pts[np.argmax(((pts - pts[0]) ** 2).sum(axis=1))]
+            d = b - a
+            t = np.clip(((cells - a) @ d) / max(d @ d, 1e-12), 0, 1)
+            inside = np.hypot(*(cells - (a + t[:, None] * d)).T) <= 0.75
+        out[yy.ravel()[inside], xx.ravel()[inside]] = True
+    return out
 
 
 def diagonal_leaks(free: np.ndarray) -> np.ndarray:

@@ -93,22 +93,24 @@ def evaluate(grid: GridMap, region: Region, config: PlanConfig, viewpoints_xy_m:
 
 
 def judge_on_truth(truth: GridMap, config: PlanConfig, viewpoints_xy_m: np.ndarray,
-                   legs_m: list[np.ndarray]) -> dict:
+                   legs_m: list[np.ndarray], sight: GridMap | None = None) -> dict:
     """A plan made on a robot's map, judged on the true floor (``truth``, the same map frame): the
-    coverage of the truth's region targets with sight on the truth, the hop pairs the truth blocks,
-    the viewpoints within the robot radius of a true obstacle (or off the true floor) and the legs
-    that leave the truth's drivable cells."""
+    coverage of the truth's region targets, the hop pairs the truth blocks (both with sight on
+    ``sight``, default the truth: e.g. the truth without its desks, which a camera sees over), the
+    viewpoints within the robot radius of a true obstacle (or off the true floor) and the legs that
+    leave the truth's drivable cells."""
     from scanbot.plan.region import find_region
 
+    sight = truth if sight is None else sight
     region = find_region(truth, config.robot_radius_m, config.start_xy_m, quiet=True)
     cells = viewpoint_cells(truth, viewpoints_xy_m)
     inside = truth.contains(cells[:, 0], cells[:, 1]) if len(cells) else np.zeros(0, bool)
-    seen = seen_cells(truth, region.region_targets, cells, config.scan_range_m)
+    seen = seen_cells(sight, region.region_targets, cells, config.scan_range_m)
     on = np.zeros(len(cells), dtype=bool)
     on[inside] = region.reachable[cells[inside, 1], cells[inside, 0]]
     return {"true_target_m2": region.n_region_targets * truth.resolution_m ** 2,
             "true_coverage": float(seen.sum() / max(region.n_region_targets, 1)),
-            "true_hop_violations": len(hop_violations(truth, cells, config.max_hop_m)),
+            "true_hop_violations": len(hop_violations(sight, cells, config.max_hop_m)),
             "true_viewpoint_collisions": int((~on).sum()),
             "true_leg_collisions": len(leg_collisions(truth, region.reachable, legs_m))}
 

@@ -80,13 +80,20 @@ def working_map(grid: GridMap, config: PlanConfig) -> tuple[GridMap, Cleaning | 
     return cleaning.grid, cleaning
 
 
+def stance_obstacles(grid: GridMap, cleaning: Cleaning | None) -> np.ndarray | None:
+    """(H, W) bool, what a tripod keeps the robot radius from on a cleaned map: every obstacle cell of
+    ``grid`` as given, the furniture its legs outline (clean.furniture) and the fans cleaning peeled back
+    to their mouths (glass or a door nobody went through); None when not cleaned."""
+    return None if cleaning is None else grid.occupied | cleaning.furniture | cleaning.fans
+
+
 def working_region(grid: GridMap, config: PlanConfig, quiet: bool = False) -> tuple[GridMap, Cleaning | None, Region]:
     """The working map (``working_map``) and its planning region, whose stance cells keep clear of every
     obstacle of ``grid`` as given (cleaning frees speckle for sight, never for the tripod)."""
     work, cleaning = working_map(grid, config)
     try:
         region = find_region(work, config.robot_radius_m, config.start_xy_m, quiet=quiet,
-                             obstacles=grid.occupied if cleaning is not None else None)
+                             obstacles=stance_obstacles(grid, cleaning))
     except PlanError as exc:
         if cleaning is None or not cleaning.dropped.any():
             raise
