@@ -1,7 +1,7 @@
 """Benchmark of `scanbot plan`: the paper's six Explore-Bench maps, real-robot-style maps, a large floor.
 
     .venv/bin/python benchmarks/plan_bench.py [--maps DIR] [--no-large] [--no-real] [--no-thorough]
-        [--no-tradeoff] [--seeds N]
+        [--no-tradeoff] [--no-lidar] [--no-real-maps] [--seeds N] [--figures DIR]
 
 Every map runs in a fresh child process that first warms up on a small floor of rooms (numba loads its
 compiled kernels, and the libraries a plan imports when it first needs them, OR-tools for the tour, are
@@ -26,7 +26,13 @@ runs use the defaults a user gets (`PlanConfig()`: cleaning on, minimum gain 0.2
    --no-tradeoff).
 3. A 50 m x 30 m floor at 0.05 m (600,000 cells): plan < 60 s and < 4 GB. Then a 100 m x 80 m floor at
    0.05 m (3.2 million cells, about 1,800 scans): < 90 s (issue 30).
-4. Every real SLAM map of ../shared/data/real_maps at the defaults (skip with --no-real-maps).
+2c. Lidar-simulated floors (issue 29): generated office floors (the truth) mapped by the simulated 2D lidar
+   of `scanbot.lidar`, as trinary and as raw probability images, planned at the defaults and judged on the
+   truth: true coverage >= 98.5 %, scans <= 1.15 x the clean floor's plan, 0 hop violations and 0
+   collisions in the truth (skip with --no-lidar).
+4. Every real SLAM map of ../shared/data/real_maps at the defaults: what cleaning took, viewpoints on
+   obstacles of the map as given (must be 0), legs past specks, < 10 s per 1,000 m2 (skip with
+   --no-real-maps). `--figures DIR` writes the plan.png of every real map and lidar-simulated floor.
 """
 
 from __future__ import annotations
@@ -115,6 +121,19 @@ def lidar_child(spec: dict) -> dict:
             "coverage_with_desks": desks["true_coverage"]}
 
 
+def on_input_obstacles(grid, p) -> int:
+    """Viewpoints of plan ``p`` whose cell centre lies within the robot radius of an obstacle cell centre
+    of ``grid``, the map as given (measured here, not by the planner)."""
+    import numpy as np
+    from scipy import ndimage
+
+    if not grid.occupied.any():
+        return 0
+    d = ndimage.distance_transform_edt(~grid.occupied) * grid.resolution_m
+    ix, iy = grid.world_to_cell(p.xy_m[:, 0], p.xy_m[:, 1])
+    return int((d[iy, ix] < p.config.robot_radius_m - 1e-9).sum())
+
+
 def child(spec: dict) -> dict:
     """Plan one map (in this process) and return its figures."""
     import time
@@ -133,6 +152,9 @@ def child(spec: dict) -> dict:
     p = plan(grid, cfg)
     wall = time.perf_counter() - t0
     m = p.metrics
+    if spec.get("figure"):
+        from scanbot.plan.figure import save_plan_figure
+        save_plan_figure(grid, p, spec["figure"])
     return {"cells": int(grid.occupancy.size), "res": grid.resolution_m, "coverage": m["coverage"],
             "coverage_raw": m["coverage_raw"], "n": m["n_viewpoints"], "steiner": m["n_steiner"],
             "hops": m["hop_violations"], "length": m["path_length_m"], "time": m["planning_time_s"],
@@ -142,6 +164,10 @@ def child(spec: dict) -> dict:
             "below_gain_m2": m.get("unseen_below_gain_cells", 0) * grid.resolution_m ** 2,
             "cleaned_m2": (p.cleaning.cleaned_cells * grid.resolution_m ** 2) if p.cleaning else 0.0,
             "stride": p.stats["lattice_stride"], "moves": p.stats.get("moves", 0),
+            "dropped_share": p.cleaning.dropped_share if p.cleaning else 0.0,
+            "glimpsed_share": p.cleaning.glimpsed_share if p.cleaning else 0.0,
+            "furniture_m2": (p.cleaning.furniture.sum() * grid.resolution_m ** 2) if p.cleaning else 0.0,
+            "vp_near": on_input_obstacles(grid, p), "legs_past": len(m["legs_past_obstacles"]),
             "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
@@ -350,14 +376,18 @@ def tradeoff_section(paper_maps: list[tuple[str, dict]], runs: dict) -> None:
     print()
 
 
-def real_maps_section(folder: Path) -> None:
-    """Section 4: every real SLAM map of ../shared/data/real_maps (held out: no rule was fitted to them), at
-    the defaults. Informative here (issue 29 judges them); the seconds per 1,000 m2 of target is the
-    planner's speed on real maps."""
+def real_maps_section(folder: Path, figures: Path | None) -> bool:
+    """Section 4: every real SLAM map of ../shared/data/real_maps at the defaults, with what cleaning took
+    (share of the map's free floor), the viewpoints within the robot radius of an obstacle of the map as
+    given (must be 0) and the legs that pass one where no path keeps clear. Targets (issue 29): 0
+    viewpoints on input obstacles, < 10 s per 1,000 m2 of target; the pictures (--figures) show whether
+    the corridors and rooms the robot drove are covered."""
     print("## 4. Real SLAM maps (`../shared/data/real_maps`), defaults")
     print()
     table(["map", "res m", "target m2", "viewpoints (Steiner)", "coverage %", "lower bound / gap", "hop viol.",
+           "cleaned % of free (glimpses %)", "furniture m2", "VPs on input obstacles", "legs past specks",
            "plan s", "s per 1,000 m2"])
+    ok = True
     import yaml as yamllib
 
     for y in sorted(folder.glob("*/*.yaml")):
@@ -366,14 +396,20 @@ def real_maps_section(folder: Path) -> None:
         # a YAML that names an image by an absolute path from its author's machine (jsk_eng2_1f, see the
         # folder's README): the image of that name beside it, as --image would be given
         image = str(y.parent / named.name) if not named.is_file() and (y.parent / named.name).is_file() else None
-        r = run_child({"base": {"kind": "yaml", "yaml": str(y), "image": image}})
+        fig = str(figures / f"real_{y.parent.name}.png") if figures else None
+        r = run_child({"base": {"kind": "yaml", "yaml": str(y), "image": image}, "figure": fig})
         if "error" in r:
             print(f"| {y.parent.name} | – | {r['error']} |")
+            ok = False
             continue
+        per = 1000 * r['time'] / max(r['area'], 1e-9)
         print(f"| {y.parent.name} | {r['res']:g} | {r['area']:.0f} | {r['n']} ({r['steiner']}) | {100 * r['coverage']:.2f} "
-              f"| {r['bound']} / {100 * r['gap']:.0f} % | {r['hops']} | {r['time']:.2f} "
-              f"| {1000 * r['time'] / max(r['area'], 1e-9):.2f} |", flush=True)
+              f"| {r['bound']} / {100 * r['gap']:.0f} % | {r['hops']} "
+              f"| {100 * r['dropped_share']:.1f} ({100 * r['glimpsed_share']:.1f}) | {r['furniture_m2']:.1f} "
+              f"| {r['vp_near']} | {r['legs_past']} | {r['time']:.2f} | {per:.2f} |", flush=True)
+        ok &= r["vp_near"] == 0 and per < 10.0
     print()
+    return ok
 
 
 def main() -> int:
@@ -440,7 +476,9 @@ def main() -> int:
             ok &= r["coverage"] >= 0.99 and r["hops"] == 0 and r["time"] < limit_s and r["peak_mb"] < 4096
         print()
     if not args.no_real_maps and args.real_maps.is_dir():
-        real_maps_section(args.real_maps)
+        if args.figures:
+            args.figures.mkdir(parents=True, exist_ok=True)
+        ok &= real_maps_section(args.real_maps, args.figures)
     print("all targets met" if ok else "some targets missed (see the tables)")
     return 0
 

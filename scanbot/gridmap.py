@@ -50,10 +50,9 @@ class GridMap:
     """The image it was read from."""
     grey_evidence: np.ndarray | None = None
     """(H, W) int8 or None, grid order: what the image's grey says of its unknown cells (trinary mode).
-    +1 where the grey is more than halfway darker from the unknown background (the most common unknown
-    grey) to the occupied threshold: a wall as a probability map or an anti-aliased drawing draws it;
-    -1 where it is more than halfway lighter to the free threshold: floor the laser crossed too few times
-    to call free; 0 elsewhere. None when no unknown cell differs so (map_saver's trinary output)."""
+    +1 where the grey is darker than the unknown background (the most common unknown grey) by more than
+    GREY_NOISE levels: a wall as a probability map or an anti-aliased drawing draws it; -1 where it is
+    lighter by as much: floor the laser crossed too few times to call free; 0 elsewhere. None when no unknown cell differs so (map_saver's trinary output)."""
 
     @property
     def wall_evidence(self) -> np.ndarray | None:
@@ -152,11 +151,17 @@ def occupancy_from_grey(grey: np.ndarray, alpha: np.ndarray | None, *, negate: b
     return out
 
 
-def grey_evidence(grey: np.ndarray, occ: np.ndarray, negate: bool, occupied_thresh: float,
-                  free_thresh: float) -> np.ndarray | None:
-    """(H, W) int8, image order (GridMap.grey_evidence): +1 for the unknown pixels more than halfway
-    darker from the unknown background (the most common grey among the unknown pixels) to the occupied
-    threshold, -1 for those more than halfway lighter to the free threshold; None when there are none."""
+GREY_NOISE = 10
+"""Grey levels (of 255) around an image's unknown background that are noise, not evidence. Measured on the
+real maps of ../shared/data/real_maps: the GIMP-merged ones (jsk_eng2_1f, utexas_gdc_3ne, ipa_office_4f)
+hold 2-4 times more pixels within 5 levels below their background (205) than 5-10 below, and then a flat
+tail of anti-aliased wall edges down to black."""
+
+
+def grey_evidence(grey: np.ndarray, occ: np.ndarray, negate: bool) -> np.ndarray | None:
+    """(H, W) int8, image order (GridMap.grey_evidence): +1 for the unknown pixels more than
+    ``GREY_NOISE`` levels darker than the unknown background (the most common grey among the unknown
+    pixels), -1 for those more than that lighter; None when there are none."""
     unknown = occ == UNKNOWN
     if not unknown.any():
         return None
@@ -165,12 +170,8 @@ def grey_evidence(grey: np.ndarray, occ: np.ndarray, negate: bool, occupied_thre
     if len(levels) < 2:
         return None
     background = levels[np.argmax(counts)]
-    # halfway from the background to the occupied threshold: the grey noise of merged or compressed
-    # images (a few levels around the background) is no evidence
-    occupied_value, free_value = 255.0 * (1.0 - occupied_thresh), 255.0 * (1.0 - free_thresh)
     out = np.zeros(grey.shape, dtype=np.int8)
-    out[unknown] = np.where(value < (background + occupied_value) / 2.0, 1,
-                            np.where(value > (background + free_value) / 2.0, -1, 0))
+    out[unknown] = np.where(value < background - GREY_NOISE, 1, np.where(value > background + GREY_NOISE, -1, 0))
     return out if out.any() else None
 
 
@@ -259,7 +260,7 @@ def load_map(yaml_path: str | Path, image: str | Path | None = None) -> GridMap:
 
     kw = dict(negate=negate, occupied_thresh=occ_t, free_thresh=free_t, mode=mode)
     occ = occupancy_from_grey(grey, alpha, **kw)
-    evidence = grey_evidence(grey, occ, negate, occ_t, free_t) if mode == "trinary" else None
+    evidence = grey_evidence(grey, occ, negate) if mode == "trinary" else None
     if grey_with_alpha is not None and mode == "trinary":
         # map_server averages the alpha channel into the grey in trinary mode. That turns the
         # unknown grey 205 into free (217.5), which scanbot never allows, so alpha is left out.

@@ -11,6 +11,11 @@ from scanbot.cli.common import (
 from scanbot.errors import Exit, ScanbotError, worst
 
 
+LARGE_CLEANING_SHARE = 0.10
+"""The summary says so when cleaning takes more than this share of a map's free floor for glimpses. On the
+nine real maps of ../shared/data/real_maps it takes 1.6-8.7 %, and 13 % on jsk_eng2_1f (a hall's fan)."""
+
+
 def _print_plan_summary(plan, out: Path, written: list[Path]) -> None:
     from scanbot.plan.metrics import coverage_shortfall
     m, c, r = plan.metrics, plan.config, plan.region
@@ -23,9 +28,14 @@ def _print_plan_summary(plan, out: Path, written: list[Path]) -> None:
         + (f"; left out {r['left_out_area_m2']:.1f} m2 in {r['n_drivable_regions'] - 1} other region(s)"
            if r["left_out_target_cells"] else ""),
         ("  cleaning     off" if cl is None else
-         f"  cleaning     {cl.dropped.sum() * a:.1f} m2 of free space ignored ({cl.glimpsed.sum() * a:.1f} m2 "
-         f"glimpsed through doors and glass, the rest slivers and gaps), {cl.made_free.sum() * a:.2f} m2 of "
-         f"speckle made free ({cl.cleaned_cells} cells)"),
+         f"  cleaning     {cl.dropped.sum() * a:.1f} m2 of free space ignored ({100 * cl.dropped_share:.1f} % of the "
+         f"map's free floor: {cl.glimpsed.sum() * a:.1f} m2 glimpsed through doors and glass, of them "
+         f"{cl.fans.sum() * a:.1f} m2 fans peeled back to their mouths, the rest slivers and gaps), "
+         f"{cl.made_free.sum() * a:.2f} m2 of speckle made free, {cl.furniture.sum() * a:.1f} m2 under furniture "
+         "its legs outline"),
+        ("" if cl is None or cl.glimpsed_share <= LARGE_CLEANING_SHARE else
+         f"  NOTE         cleaning took {100 * cl.glimpsed_share:.0f} % of the map's free floor for glimpses through "
+         "doors and glass (orange in plan.png): check that they are not floor (--clean-glimpse 1 keeps them)"),
         ("" if start is None else f"  start        ({start[0]:.2f}, {start[1]:.2f}) m: "
          + {"given": "--start", "map origin": "the reachable cell nearest the map origin (0, 0)",
             "largest open area": "the most open spot of the largest region ((0, 0) is in no main drivable region)"}

@@ -68,6 +68,16 @@ class Cleaning:
     sliver_cells: int
     furniture: np.ndarray | None = None  # cells under furniture seen as legs (``furniture``): no stance
     fans: np.ndarray | None = None       # of the glimpses, the fans peeled back to their mouths (glass, doors)
+    given_free_cells: int = 0            # free cells of the map as given
+
+    @property
+    def dropped_share(self) -> float:
+        """The share of the map's free cells (as given) that cleaning dropped."""
+        return float(self.dropped.sum() / max(int(self.given_free_cells), 1))
+
+    @property
+    def glimpsed_share(self) -> float:
+        return float(self.glimpsed.sum() / max(int(self.given_free_cells), 1))
 
     @property
     def cleaned_cells(self) -> int:
@@ -82,6 +92,7 @@ class Cleaning:
                 "glimpse_cells": int(self.glimpsed.sum()),
                 "furniture_cells": int(self.furniture.sum()) if self.furniture is not None else 0,
                 "fan_cells": int(self.fans.sum()) if self.fans is not None else 0,
+                "dropped_share_of_free": round(self.dropped_share, 5),
                 "cleaned_cells": self.cleaned_cells,
                 "cleaned_area_m2": self.cleaned_cells * a}
 
@@ -307,6 +318,7 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float, ro
                       origin_y_m=grid.origin_y_m, origin_yaw_rad=grid.origin_yaw_rad, source=grid.source)
     return Cleaning(grid=cleaned, made_free=made_free, dropped=dropped, glimpsed=glimpsed, speck_m=speck_m,
                     furniture=furniture(grid.occupied & made_free, res) & opened, fans=fans,
+                    given_free_cells=int(grid.free.sum()),
                     sliver_cells=n)
 
 

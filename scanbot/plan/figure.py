@@ -12,6 +12,7 @@ from scanbot.gridmap import GridMap
 DROPPED_RGB = (1.0, 0.55, 0.1)
 MADE_FREE_RGB = (0.1, 0.75, 0.95)
 PAST_OBSTACLE_RGB = (0.85, 0.0, 0.75)
+FURNITURE_RGB = (0.80, 0.68, 0.50)
 
 
 def map_rgb(grid: GridMap, seen: np.ndarray | None = None, cleaning=None) -> np.ndarray:
@@ -25,6 +26,8 @@ def map_rgb(grid: GridMap, seen: np.ndarray | None = None, cleaning=None) -> np.
     if cleaning is not None:
         img[cleaning.dropped] = DROPPED_RGB
         img[cleaning.made_free] = MADE_FREE_RGB
+        if cleaning.furniture is not None:
+            img[cleaning.furniture & ~grid.occupied] = FURNITURE_RGB
     return img
 
 
@@ -62,9 +65,12 @@ def draw_on(ax, grid: GridMap, xy: np.ndarray, kinds: list[str], legs: list[np.n
     if cleaning is not None and cleaning.cleaned_cells:
         a = grid.resolution_m ** 2
         if cleaning.dropped.any():
-            ax.plot([], [], "s", color=DROPPED_RGB, label=f"free, ignored by cleaning ({cleaning.dropped.sum() * a:.1f} m2)")
+            ax.plot([], [], "s", color=DROPPED_RGB, label=f"free, ignored by cleaning ({cleaning.dropped.sum() * a:.1f} m2, "
+                    f"{100 * cleaning.dropped_share:.0f} % of the free floor)")
         if cleaning.made_free.any():
             ax.plot([], [], "s", color=MADE_FREE_RGB, label=f"speckle made free ({cleaning.made_free.sum() * a:.2f} m2)")
+        if cleaning.furniture is not None and cleaning.furniture.any():
+            ax.plot([], [], "s", color=FURNITURE_RGB, label=f"furniture its legs outline, no stance ({cleaning.furniture.sum() * a:.1f} m2)")
     for leg in legs:
         ax.plot(leg[:, 0], leg[:, 1], "-", color="#1f5fbf", lw=1.0, alpha=0.9)
     for k, leg in enumerate(legs[i] for i in past_obstacles):
