@@ -9,8 +9,10 @@ the noise comes from the sensor and the world, not from a recipe of defects.
 
 The world the laser sees (``LidarWorld``) differs from the truth as a real building does:
 
-* **glass**: windows in the outer walls and glass partitions inside are obstacles in the truth, but the
-  laser passes them (rays through a window run on into the unknown outside: spray fans);
+* **glass**: windows in the outer walls and glass partitions inside are obstacles in the truth; the laser
+  passes them but where it meets them within ``glass_return_deg`` of the normal (the specular return a
+  real scanner gets from glass it faces), so rays through a window run on into the unknown outside:
+  spray fans;
 * **tables seen as legs**: furniture standing free of the walls (occupied pieces under 4 m2 that touch
   no unknown cell) is a block in the truth; at the lidar's height only its four legs return;
 * **chairs**: sets of four legs on open floor that move every ``chair_epoch_m`` of driving (they are
@@ -53,6 +55,7 @@ class LidarModel:
     drive_radius_m: float = 0.3      # the mapping robot keeps this far from the truth's obstacles
     range_sigma_m: float = 0.015     # plus 1 % of the range
     grazing_deg: float = 70.0        # returns start to be lost beyond this incidence
+    glass_return_deg: float = 10.0   # glass returns the laser within this of its normal, else passes it
     window_share: float = 0.35       # share of the outer walls' length that is glass
     window_m: float = 2.0            # length of one window
     glass_per_100m2: float = 0.5     # interior glass partitions (each about 1.5 m long)
@@ -79,11 +82,12 @@ class LidarWorld:
 
     @property
     def camera_truth(self) -> GridMap:
-        """The truth as the camera sees it, over the tables (walls and glass block sight; desks do not)."""
+        """The truth as the panoramic camera sees it: over the tables and through the glass (walls block
+        sight; desks and glass are obstacles to the tripod only)."""
         occ = self.truth.occupancy.copy()
-        occ[self.tables] = FREE
+        occ[self.tables | self.glass] = FREE
         return GridMap(occ, self.truth.resolution_m, self.truth.origin_x_m, self.truth.origin_y_m,
-                       self.truth.origin_yaw_rad, source=f"{self.truth.source} (tables free for sight)")
+                       self.truth.origin_yaw_rad, source=f"{self.truth.source} (tables and glass clear for sight)")
 
 
 @dataclass(frozen=True)
@@ -190,8 +194,8 @@ def _drift(n: int, step_m: float, model: LidarModel, rng: np.random.Generator) -
 
 
 @nb.njit(cache=True)
-def _scan(solid, normal_x, normal_y, L, touched, tx, ty, tyaw, ex, ey, eyaw, angles, max_cells,
-          sigma0, sigma_rel, grazing_cos_hi, grazing_cos_lo, noise, lost, l_free, l_occ, l_min, l_max):
+def _scan(solid, glass, normal_x, normal_y, L, touched, tx, ty, tyaw, ex, ey, eyaw, angles, max_cells,
+          sigma0, sigma_rel, grazing_cos_hi, grazing_cos_lo, glass_cos, noise, lost, l_free, l_occ, l_min, l_max):
     """One scan in cell units: cast every ray from the true pose (tx, ty, tyaw) in ``solid``, then update
     the log-odds ``L`` along the same ray from the estimated pose (ex, ey, eyaw)."""
     h, w = solid.shape
@@ -206,6 +210,13 @@ def _scan(solid, normal_x, normal_y, L, touched, tx, ty, tyaw, ex, ey, eyaw, ang
             cy = int(math.floor(ty + t * sa))
             if cx < 0 or cy < 0 or cx >= w or cy >= h:
                 break
+            if glass[cy, cx]:
+                px = int(math.floor(tx + (t - 0.5) * ca))
+                py = int(math.floor(ty + (t - 0.5) * sa))
+                if abs(ca * normal_x[py, px] + sa * normal_y[py, px]) >= glass_cos:
+                    hit = t  # the specular return of glass faced square on
+                    break
+                continue
             if solid[cy, cx]:
                 hit = t
                 # incidence: the ray against the wall's normal, taken at the cell before the hit
@@ -286,7 +297,7 @@ def lidar_map(truth: GridMap, seed: int = 0, model: LidarModel = LidarModel()) -
     n = len(poses)
     err = _drift(n, model.scan_every_m, model, rng)
     # the wall normals: the gradient of the distance to the laser's solid cells (unit, pointing off the wall)
-    dist = ndimage.distance_transform_edt(~world.solid)
+    dist = ndimage.distance_transform_edt(~(world.solid | world.glass))
     gy, gx = np.gradient(ndimage.gaussian_filter(dist, 1.0))
     norm = np.hypot(gx, gy) + 1e-12
     nx_, ny_ = gx / norm, gy / norm
@@ -314,8 +325,9 @@ def lidar_map(truth: GridMap, seed: int = 0, model: LidarModel = LidarModel()) -
         tx, ty = to_cells(poses[k, 0], poses[k, 1])
         ex, ey = to_cells(poses[k, 0] + err[k, 0], poses[k, 1] + err[k, 1])
         yaw_cells = poses[k, 2] - truth.origin_yaw_rad
-        _scan(solid, nx_, ny_, L, touched, tx, ty, yaw_cells, ex, ey, yaw_cells + err[k, 2], angles,
+        _scan(solid, world.glass, nx_, ny_, L, touched, tx, ty, yaw_cells, ex, ey, yaw_cells + err[k, 2], angles,
               model.max_range_m / res, model.range_sigma_m / res, 0.01, hi, lo,
+              math.cos(math.radians(model.glass_return_deg)),
               rng.standard_normal(len(angles)), rng.random(len(angles)),
               model.l_free, model.l_occ, model.l_min, model.l_max)
     grid = _save_and_load(truth, L, touched, model)
