@@ -166,7 +166,7 @@ def child(spec: dict) -> dict:
             "stride": p.stats["lattice_stride"], "moves": p.stats.get("moves", 0),
             "dropped_share": p.cleaning.dropped_share if p.cleaning else 0.0,
             "glimpsed_share": p.cleaning.glimpsed_share if p.cleaning else 0.0,
-            "furniture_m2": (p.cleaning.furniture.sum() * grid.resolution_m ** 2) if p.cleaning else 0.0,
+            "fans_m2": (p.cleaning.fans.sum() * grid.resolution_m ** 2) if p.cleaning else 0.0,
             "vp_near": on_input_obstacles(grid, p), "legs_past": len(m["legs_past_obstacles"]),
             "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
@@ -385,7 +385,7 @@ def real_maps_section(folder: Path, figures: Path | None) -> bool:
     print("## 4. Real SLAM maps (`../shared/data/real_maps`), defaults")
     print()
     table(["map", "res m", "target m2", "viewpoints (Steiner)", "coverage %", "lower bound / gap", "hop viol.",
-           "cleaned % of free (glimpses %)", "furniture m2", "VPs on input obstacles", "legs past specks",
+           "cleaned % of free (glimpses %)", "fans m2", "VPs on input obstacles", "legs past specks",
            "plan s", "s per 1,000 m2"])
     ok = True
     import yaml as yamllib
@@ -405,7 +405,7 @@ def real_maps_section(folder: Path, figures: Path | None) -> bool:
         per = 1000 * r['time'] / max(r['area'], 1e-9)
         print(f"| {y.parent.name} | {r['res']:g} | {r['area']:.0f} | {r['n']} ({r['steiner']}) | {100 * r['coverage']:.2f} "
               f"| {r['bound']} / {100 * r['gap']:.0f} % | {r['hops']} "
-              f"| {100 * r['dropped_share']:.1f} ({100 * r['glimpsed_share']:.1f}) | {r['furniture_m2']:.1f} "
+              f"| {100 * r['dropped_share']:.1f} ({100 * r['glimpsed_share']:.1f}) | {r['fans_m2']:.1f} "
               f"| {r['vp_near']} | {r['legs_past']} | {r['time']:.2f} | {per:.2f} |", flush=True)
         ok &= r["vp_near"] == 0 and per < 10.0
     print()

@@ -171,22 +171,6 @@ def test_a_leg_that_must_pass_a_speck_in_a_doorway_is_counted_and_drawn(tmp_path
     assert magenta.sum() > 20
 
 
-def test_a_table_seen_as_legs_is_no_stance():
-    # four legs of a 1.6 m x 0.8 m desk in a room: a camera sees over it, a tripod does not stand under it
-    res = 0.05
-    g = box_room(6.0, 4.0, resolution_m=res)
-    occ = g.occupancy.copy()
-    h, w = occ.shape
-    cx, cy = w // 2, h // 2
-    for dx in (-16, 16):
-        for dy in (-8, 8):
-            occ[cy + dy, cx + dx] = OCCUPIED
-    g = GridMap(occ, res)
-    work, cleaning, region = working_region(g, PlanConfig(), quiet=True)
-    assert cleaning.furniture[cy, cx] and not region.stance[cy - 8:cy + 9, cx - 16:cx + 17].any()
-    assert work.free[cy, cx]                                        # sight still passes
-
-
 # --------------------------------------------------------------------------- lidar-simulated maps
 
 @pytest.fixture(scope="module")

@@ -31,8 +31,7 @@ def _print_plan_summary(plan, out: Path, written: list[Path]) -> None:
          f"  cleaning     {cl.dropped.sum() * a:.1f} m2 of free space ignored ({100 * cl.dropped_share:.1f} % of the "
          f"map's free floor: {cl.glimpsed.sum() * a:.1f} m2 glimpsed through doors and glass, of them "
          f"{cl.fans.sum() * a:.1f} m2 fans peeled back to their mouths, the rest slivers and gaps), "
-         f"{cl.made_free.sum() * a:.2f} m2 of speckle made free, {cl.furniture.sum() * a:.1f} m2 under furniture "
-         "its legs outline"),
+         f"{cl.made_free.sum() * a:.2f} m2 of speckle made free"),
         ("" if cl is None or cl.glimpsed_share <= LARGE_CLEANING_SHARE else
          f"  NOTE         cleaning took {100 * cl.glimpsed_share:.0f} % of the map's free floor for glimpses through "
          "doors and glass (orange in plan.png): check that they are not floor (--clean-glimpse 1 keeps them)"),

@@ -66,7 +66,6 @@ class Cleaning:
     glimpsed: np.ndarray        # of them, the cells dropped as glimpses (step 2)
     speck_m: float
     sliver_cells: int
-    furniture: np.ndarray | None = None  # cells under furniture seen as legs (``furniture``): no stance
     fans: np.ndarray | None = None       # of the glimpses, the fans peeled back to their mouths (glass, doors)
     given_free_cells: int = 0            # free cells of the map as given
 
@@ -90,7 +89,6 @@ class Cleaning:
                 "specks_made_free_cells": int(self.made_free.sum()),
                 "free_dropped_cells": int(self.dropped.sum()),
                 "glimpse_cells": int(self.glimpsed.sum()),
-                "furniture_cells": int(self.furniture.sum()) if self.furniture is not None else 0,
                 "fan_cells": int(self.fans.sum()) if self.fans is not None else 0,
                 "dropped_share_of_free": round(self.dropped_share, 5),
                 "cleaned_cells": self.cleaned_cells,
@@ -317,57 +315,9 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float, ro
     cleaned = GridMap(occupancy=occ, resolution_m=res, origin_x_m=grid.origin_x_m,
                       origin_y_m=grid.origin_y_m, origin_yaw_rad=grid.origin_yaw_rad, source=grid.source)
     return Cleaning(grid=cleaned, made_free=made_free, dropped=dropped, glimpsed=glimpsed, speck_m=speck_m,
-                    furniture=furniture(grid.occupied & made_free, res) & opened, fans=fans,
+                    fans=fans,
                     given_free_cells=int(grid.free.sum()),
                     sliver_cells=n)
-
-
-FURNITURE_LINK_M = 1.8
-"""Specks within this of each other may be the legs of one table (a desk is up to 1.8 m long)."""
-FURNITURE_MAX_LEGS = 16
-FURNITURE_MAX_M2 = 4.0
-
-
-def furniture(specks: np.ndarray, resolution_m: float) -> np.ndarray:
-    """(H, W) bool: the cells under furniture that a planar lidar sees as legs. ``specks``: the obstacle
-    cells of the map as given that cleaning freed for sight. Their pieces (8-connected) are grouped when
-    within ``FURNITURE_LINK_M`` of each other; a group of 2 to ``FURNITURE_MAX_LEGS`` pieces whose convex
-    hull holds at most ``FURNITURE_MAX_M2`` is a table or a chair, and its hull is furniture: a camera
-    sees over it, a tripod does not stand under it. Larger groups are clutter, not one thing."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import ConvexHull, QhullError, cKDTree
-
-    out = np.zeros_like(specks)
-    lab, n = ndimage.label(specks, structure=np.ones((3, 3), dtype=bool))
-    if n < 2:
-        return out
-    centres = np.array(ndimage.center_of_mass(specks, lab, range(1, n + 1)))  # (n, 2) rows, cols
-    pairs = cKDTree(centres).query_pairs(FURNITURE_LINK_M / resolution_m, output_type="ndarray")
-    if not len(pairs):
-        return out
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    _, group = connected_components(graph, directed=False)
-    sizes = np.bincount(group)
-    for g in np.flatnonzero((sizes >= 2) & (sizes <= FURNITURE_MAX_LEGS)):
-        pts = centres[group == g]
-        y0, x0 = np.floor(pts.min(axis=0)).astype(int)
-        y1, x1 = np.ceil(pts.max(axis=0)).astype(int) + 1
-        yy, xx = np.mgrid[y0:y1, x0:x1]
-        cells = np.stack([yy.ravel(), xx.ravel()], axis=1).astype(float)
-        try:
-            hull = ConvexHull(pts)
-            if hull.volume * resolution_m ** 2 > FURNITURE_MAX_M2:
-                continue
-            eq = hull.equations  # a . p + b <= 0 inside
-            inside = (cells @ eq[:, :2].T + eq[:, 2] <= 0.5).all(axis=1)
-        except QhullError:  # the legs on one line: the cells along it
-            a, b = pts[0], pts[np.argmax(((pts - pts[0]) ** 2).sum(axis=1))]
-            d = b - a
-            t = np.clip(((cells - a) @ d) / max(d @ d, 1e-12), 0, 1)
-            inside = np.hypot(*(cells - (a + t[:, None] * d)).T) <= 0.75
-        out[yy.ravel()[inside], xx.ravel()[inside]] = True
-    return out
 
 
 def diagonal_leaks(free: np.ndarray) -> np.ndarray:

@@ -183,6 +183,8 @@ class CoverProblem:
         cand_mask = np.zeros((h, w), dtype=bool)
         cand_mask[ciy, cix] = True
         self.rule = HopRule.of_grid(grid, config.max_hop_m)
+        parts, _ = ndimage.label(region.stance, structure=np.ones((3, 3), dtype=bool))
+        self.stance_part = parts[ciy, cix]  # per candidate: its 8-connected component of stance cells
         self.hop = self.rule.region_kernel(cand_mask)
         self._hop_of: dict[int, np.ndarray] = {}  # hop_candidates, per candidate once (a search asks again)
         self.cand_id = np.full(h * w, -1, dtype=np.int64)
@@ -308,8 +310,11 @@ class CoverProblem:
                 k = int(np.argmax(np.where(ok, noisy(gain) / max_s - penalty, -np.inf)))
                 goal = -1
                 continue
-            # a relay: the candidate of H nearest (driving) to the best candidate outside H worth a scan
+            # a relay: the candidate of H nearest (driving) to the best candidate outside H worth a scan, at
+            # least half a hop nearer than the last relay (else the goal is left: no creeping round a corner
+            # that stance cells do not pass)
             k = -1
+            progress = 0.5 * config.max_hop_m / self.grid.resolution_m
             while k < 0:
                 far = worth & ~given_up
                 if not far.any():
@@ -320,10 +325,11 @@ class CoverProblem:
                 d = np.where(in_h, goal_dist[ciy, cix], np.inf)
                 d[chosen] = np.inf
                 best = int(np.argmin(d))
-                if np.isfinite(d[best]) and d[best] < last_d:
+                if np.isfinite(d[best]) and d[best] < last_d - progress:
                     k, last_d = best, d[best]
-                else:  # no progress towards this goal: leave it
-                    given_up[goal] = True
+                else:  # no progress towards this goal: leave it, and the rest of its stance component
+                    given_up[goal] = True  # that H has not reached (the same gap keeps them out)
+                    given_up |= (self.stance_part == self.stance_part[goal]) & ~in_h
                     goal = -1
             if k < 0:
                 stop = (f"no drivable position newly sees {config.min_gain_m2:g} m2 or more"

@@ -12,7 +12,6 @@ from scanbot.gridmap import GridMap
 DROPPED_RGB = (1.0, 0.55, 0.1)
 MADE_FREE_RGB = (0.1, 0.75, 0.95)
 PAST_OBSTACLE_RGB = (0.85, 0.0, 0.75)
-FURNITURE_RGB = (0.80, 0.68, 0.50)
 
 
 def map_rgb(grid: GridMap, seen: np.ndarray | None = None, cleaning=None) -> np.ndarray:
@@ -26,8 +25,7 @@ def map_rgb(grid: GridMap, seen: np.ndarray | None = None, cleaning=None) -> np.
     if cleaning is not None:
         img[cleaning.dropped] = DROPPED_RGB
         img[cleaning.made_free] = MADE_FREE_RGB
-        if cleaning.furniture is not None:
-            img[cleaning.furniture & ~grid.occupied] = FURNITURE_RGB
+
     return img
 
 
@@ -69,8 +67,7 @@ def draw_on(ax, grid: GridMap, xy: np.ndarray, kinds: list[str], legs: list[np.n
                     f"{100 * cleaning.dropped_share:.0f} % of the free floor)")
         if cleaning.made_free.any():
             ax.plot([], [], "s", color=MADE_FREE_RGB, label=f"speckle made free ({cleaning.made_free.sum() * a:.2f} m2)")
-        if cleaning.furniture is not None and cleaning.furniture.any():
-            ax.plot([], [], "s", color=FURNITURE_RGB, label=f"furniture its legs outline, no stance ({cleaning.furniture.sum() * a:.1f} m2)")
+
     for leg in legs:
         ax.plot(leg[:, 0], leg[:, 1], "-", color="#1f5fbf", lw=1.0, alpha=0.9)
     for k, leg in enumerate(legs[i] for i in past_obstacles):
