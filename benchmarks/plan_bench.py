@@ -124,7 +124,6 @@ def lidar_child(spec: dict) -> dict:
 def on_input_obstacles(grid, p) -> int:
     """Viewpoints of plan ``p`` whose cell centre lies within the robot radius of an obstacle cell centre
     of ``grid``, the map as given (measured here, not by the planner)."""
-    import numpy as np
     from scipy import ndimage
 
     if not grid.occupied.any():

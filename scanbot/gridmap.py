@@ -52,7 +52,8 @@ class GridMap:
     """(H, W) int8 or None, grid order: what the image's grey says of its unknown cells (trinary mode).
     +1 where the grey is darker than the unknown background (the most common unknown grey) by more than
     GREY_NOISE levels: a wall as a probability map or an anti-aliased drawing draws it; -1 where it is
-    lighter by as much: floor the laser crossed too few times to call free; 0 elsewhere. None when no unknown cell differs so (map_saver's trinary output)."""
+    lighter by as much: floor the laser crossed too few times to call free; 0 elsewhere. None when no
+    unknown cell differs so (map_saver's trinary output)."""
 
     @property
     def wall_evidence(self) -> np.ndarray | None:

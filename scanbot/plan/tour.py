@@ -33,6 +33,7 @@ from scanbot.gridmap import GridMap
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.hop import HopRule, within
 from scanbot.plan.paths import PathFinder, polyline_length_cells
+from scanbot.plan.region import Region
 from scanbot.plan.visibility import segments_clear
 
 log = logging.getLogger(__name__)
