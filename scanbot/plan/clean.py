@@ -161,54 +161,102 @@ def glimpses(free: np.ndarray, occupied: np.ndarray, unknown: np.ndarray, range_
         np.pad(~passable & ~wall, 1, constant_values=True)
     todo = free & (ndimage.distance_transform_edt(~ends)[1:-1, 1:-1] <= range_cells + 2.0) if ends.any() \
         else np.zeros_like(free)
-    found = np.zeros_like(free)
-    first = None
-    for _ in range(max(rounds, 1)):
-        g = _glimpses(todo, passable, wall, cos, sin, float(range_cells), float(share))
-        if first is None:
-            first = g
-        if not g.any():
-            break
-        found |= g
-        free &= ~g
-        passable &= ~g
-        wall |= g & near_wall
-        # the next round tests the free cells that touch the cells just peeled: the new edge
-        ys, xs = np.nonzero(g)
-        y0, y1, x0, x1 = max(ys.min() - 1, 0), ys.max() + 2, max(xs.min() - 1, 0), xs.max() + 2
-        todo = np.zeros_like(free)
-        todo[y0:y1, x0:x1] = ndimage.binary_dilation(g[y0:y1, x0:x1], structure=eight) & free[y0:y1, x0:x1]
+    first = _glimpses(todo, passable, wall, cos, sin, float(range_cells), float(share))
+    found = first.copy()
+    if rounds > 1 and first.any():
+        free &= ~first
+        passable &= ~first
+        wall |= first & near_wall
+        ys, xs = np.nonzero(first)
+        # the next rounds test the free cells that touch the cells just peeled: the new edge
+        _peel(ys.astype(np.int64), xs.astype(np.int64), free, passable, wall, near_wall, found, cos, sin,
+              float(range_cells), float(share), int(rounds))
     return found, first
+
+
+@nb.njit(cache=True)
+def _is_glimpse(y, x, free, wall, cos, sin, steps, need):
+    h, w = free.shape
+    n_ray = cos.shape[0]
+    open_ = 0
+    for k in range(n_ray):
+        if open_ > need or open_ + n_ray - k <= need:
+            break  # decided either way
+        for s in range(1, steps + 1):
+            t = 0.5 * s
+            cx = int(np.floor(x + 0.5 + t * cos[k]))
+            cy = int(np.floor(y + 0.5 + t * sin[k]))
+            if cx < 0 or cy < 0 or cx >= w or cy >= h:
+                open_ += 1
+                break
+            if not free[cy, cx]:
+                if not wall[cy, cx]:
+                    open_ += 1
+                break
+    return open_ > need
 
 
 @nb.njit(cache=True, parallel=True)
 def _glimpses(todo, free, wall, cos, sin, range_cells, share):
     h, w = free.shape
     out = np.zeros((h, w), dtype=np.bool_)
-    n_ray = cos.shape[0]
-    need = share * n_ray  # a glimpse has more open directions than this
+    need = share * cos.shape[0]  # a glimpse has more open directions than this
     steps = int(range_cells * 2.0)
     for y in nb.prange(h):
         for x in range(w):
-            if not todo[y, x]:
-                continue
-            open_ = 0
-            for k in range(n_ray):
-                if open_ > need or open_ + n_ray - k <= need:
-                    break  # decided either way
-                for s in range(1, steps + 1):
-                    t = 0.5 * s
-                    cx = int(np.floor(x + 0.5 + t * cos[k]))
-                    cy = int(np.floor(y + 0.5 + t * sin[k]))
-                    if cx < 0 or cy < 0 or cx >= w or cy >= h:
-                        open_ += 1
-                        break
-                    if not free[cy, cx]:
-                        if not wall[cy, cx]:
-                            open_ += 1
-                        break
-            out[y, x] = open_ > need
+            if todo[y, x]:
+                out[y, x] = _is_glimpse(y, x, free, wall, cos, sin, steps, need)
     return out
+
+
+@nb.njit(cache=True)
+def _peel(ys, xs, free, passable, wall, near_wall, found, cos, sin, range_cells, share, rounds):
+    """The later rounds of ``glimpses`` on cell lists: from the cells (ys, xs) the first round took (already
+    off ``free`` and ``passable``), test the free cells touching the last round's, until none is a glimpse
+    or ``rounds`` are done. Marks what it takes in ``found`` (and off ``free``, ``passable``)."""
+    h, w = free.shape
+    need = share * cos.shape[0]
+    steps = int(range_cells * 2.0)
+    queued = np.zeros((h, w), dtype=np.bool_)
+    cur_y, cur_x = ys, xs
+    for _ in range(rounds - 1):
+        ny = np.empty(8 * cur_y.shape[0], dtype=np.int64)
+        nx = np.empty(8 * cur_y.shape[0], dtype=np.int64)
+        m = 0
+        for i in range(cur_y.shape[0]):
+            for dy in range(-1, 2):
+                for dx in range(-1, 2):
+                    y, x = cur_y[i] + dy, cur_x[i] + dx
+                    if 0 <= y < h and 0 <= x < w and free[y, x] and not queued[y, x]:
+                        queued[y, x] = True
+                        ny[m] = y
+                        nx[m] = x
+                        m += 1
+        hit = np.zeros(m, dtype=np.bool_)
+        for i in range(m):
+            hit[i] = _is_glimpse(ny[i], nx[i], passable, wall, cos, sin, steps, need)
+        for i in range(m):
+            queued[ny[i], nx[i]] = False
+        n_hit = 0
+        for i in range(m):
+            if hit[i]:
+                n_hit += 1
+        if n_hit == 0:
+            break
+        cur_y = np.empty(n_hit, dtype=np.int64)
+        cur_x = np.empty(n_hit, dtype=np.int64)
+        j = 0
+        for i in range(m):
+            if hit[i]:
+                y, x = ny[i], nx[i]
+                found[y, x] = True
+                free[y, x] = False
+                passable[y, x] = False
+                if near_wall[y, x]:
+                    wall[y, x] = True
+                cur_y[j] = y
+                cur_x[j] = x
+                j += 1
 
 
 def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float, robot_radius_m: float,
