@@ -400,6 +400,27 @@ def _close_loop_scene(name: str, folder: Path):
     raise ScanbotError(f"unknown close-loop scene {name!r} (known: {', '.join(CLOSE_LOOP_SCENES)})")
 
 
+def _true_targets(map_path: Path, scene, config) -> np.ndarray:
+    """(H, W) bool on the plan's map grid: the region targets of the true map, the scene sliced by
+    ``scanbot map`` onto the map's grid (the map itself when the scene is the map extruded), with the
+    plan's robot radius and start, that some position the robot can reach sees within the plan's scan
+    range (drivable cells on a 0.1 m lattice): floor that no such position sees is no target."""
+    from scanbot.gridmap import load_map
+    from scanbot.plan.metrics import seen_cells
+    from scanbot.plan.region import find_region
+    from scanbot.scene.load import load_scene
+    from scanbot.scene.slicer import map_from_scene
+
+    grid = load_map(map_path)
+    truth = grid if scene is None else map_from_scene(load_scene(scene), like=grid)
+    region = find_region(truth, config.robot_radius_m, config.start_xy_m, quiet=True)
+    s = max(1, int(round(0.1 / truth.resolution_m)))
+    lattice = np.zeros_like(region.drivable)
+    lattice[::s, ::s] = region.drivable[::s, ::s]
+    iy, ix = np.nonzero(lattice)
+    return seen_cells(truth, region.region_targets, np.stack([ix, iy], axis=1), config.scan_range_m)
+
+
 def run_close_loop(out: Path, scenes=CLOSE_LOOP_SCENES, preset: str = "demo", max_rounds: int | None = None, executor=None,
                    progress=None) -> list[dict]:
     """plan-and-scan --close-loop on each scene (CLOSE_LOOP_SCENES); closeloop.md and closeloop.json
@@ -422,11 +443,19 @@ def run_close_loop(out: Path, scenes=CLOSE_LOOP_SCENES, preset: str = "demo", ma
             continue
         rounds = rep["rounds"]
         v = rep["registration"]["verdict"]
+        from scanbot.gaps import gaps_of_run
+        true_targets = _true_targets(Path(map_path), scene, cfg.plan)
+        final_gaps = gaps_of_run(Path(rep["final"]))
+        res2 = final_gaps.grid.resolution_m ** 2
         final = {"scans": v["n_scans"], "connected": v["n_connected"], "all_connected": v["all_connected"],
                  "hop_pairs_rejected": len(v["hop_pairs_rejected"]),
                  "target_cells_reconstructed": rep.get("gaps", {}).get("target_cells_reconstructed"),
                  "share_of_whole_truth": (rep.get("mesh_quality_whole_truth") or {}).get("reconstructed_share_of_truth"),
-                 "ate_rmse_m": (rep.get("poses") or {}).get("ate_rmse_m")}
+                 "ate_rmse_m": (rep.get("poses") or {}).get("ate_rmse_m"),
+                 "true_target_m2": float(true_targets.sum() * res2),
+                 "plan_target_m2": float(final_gaps.targets.sum() * res2),
+                 "true_targets_reconstructed": float((final_gaps.surface & true_targets).sum()
+                                                     / max(int(true_targets.sum()), 1))}
         first = rounds[0]["before"] if rounds else final
         extra = final["scans"] - first["scans"]
         # the first round's proven lower bound on the cover scans it had to add (replan: cover_lower_bound)
@@ -450,24 +479,30 @@ def run_close_loop(out: Path, scenes=CLOSE_LOOP_SCENES, preset: str = "demo", ma
         return "none reaches the coverage target" if n is None else f"{n} (+{100 * (n / max(n0, 1) - 1):.0f} %)"
 
     lines = ["| scene | rounds | scans 0 → final | connected 0 → final | hop pairs rejected 0 → final "
-             "| target cells reconstructed % 0 → final | whole true surface % 0 → final | ATE cm 0 → final "
-             "| extra scans | fewest final scans (bound) | extra scan time | targets met |", "|" + "---|" * 12]
+             "| target cells reconstructed % 0 → final | true map: target m2 (plan's) / reconstructed % "
+             "| whole true surface % 0 → final | ATE cm 0 → final "
+             "| extra scans | fewest final scans (bound) | extra scan time | targets met |", "|" + "---|" * 13]
     for r in rows:
         if r["status"] != "ok":
-            lines.append(f"| {r['scene']} | – ({r['reason']}) |" + " |" * 10)
+            lines.append(f"| {r['scene']} | – ({r['reason']}) |" + " |" * 11)
             continue
         a, b = r["round0"], r["final"]
-        met = (b["all_connected"] and (b["target_cells_reconstructed"] or 0) >= 0.99 and r["extra_share"] <= 0.2)
+        bound = r["fewest_final_scans"]
+        met = (b["all_connected"] and b["true_targets_reconstructed"] >= 0.99
+               and (r["extra_share"] <= 0.2 or (bound is not None and b["scans"] <= 1.15 * bound)))
         lines.append(f"| {r['scene']} | {r['rounds']} | {a['scans']} → {b['scans']} | {a['connected']} → {b['connected']} "
                      f"| {a['hop_pairs_rejected']} → {b['hop_pairs_rejected']} "
                      f"| {pct(a['target_cells_reconstructed'])} → {pct(b['target_cells_reconstructed'])} "
+                     f"| {b['true_target_m2']:.1f} ({b['plan_target_m2']:.1f}) / {pct(b['true_targets_reconstructed'])} "
                      f"| {pct(a['share_of_whole_truth'])} → {pct(b['share_of_whole_truth'])} "
                      f"| {cm(a['ate_rmse_m'])} → {cm(b['ate_rmse_m'])} | {r['extra_scans']} ({100 * r['extra_share']:.0f} %) "
                      f"| {fewest(r['fewest_final_scans'], a['scans'])} "
                      f"| {r['extra_scan_time_s'] / 60:.1f} min | {'yes' if met else 'no'} |")
     lines.append("")
-    lines.append("Targets: the final round all connected, >= 99 % of the target cells reconstructed in the mesh, "
-                 "at most 20 % more scans than round 0. Fewest final scans: round 0's scans plus the first round's "
+    lines.append("Targets: the final round all connected, >= 99 % of the true map's target cells reconstructed in the "
+                 "mesh (the scene sliced by `scanbot map` onto the plan's grid, with the plan's robot radius: floor no "
+                 "position the robot reaches sees is no target), and at most 20 % more scans than round 0 or at most "
+                 "15 % over the fewest final scans. Fewest final scans: round 0's scans plus the first round's "
                  "proven lower bound on the cover scans that reach the plan's coverage target from them (links not "
                  "counted), so no round that keeps round 0's scans ends with fewer; \"none\" when no drivable position "
                  "sees enough of what is missing.")

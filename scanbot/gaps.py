@@ -72,6 +72,7 @@ class Gaps:
     coverage_target: float = 1.0     # the plan's: the share of target cells the model must reconstruct
     scan_xy: np.ndarray | None = None  # (N, 2) where each scan was taken, as recon estimated it (poses.json)
     given_obstacles: np.ndarray | None = None  # (H, W) bool, what a stance keeps clear of (planner.stance_obstacles)
+    surface: np.ndarray | None = None  # (H, W) bool, every cell with mesh surface over it, or closed in (not only targets)
 
     @property
     def clean(self) -> bool:
@@ -207,7 +208,7 @@ def find_gaps(plan_doc: dict, registration: dict, poses_doc: dict, mesh_vertices
                   and p.get("overlap", 0.0) >= DEGENERATE_OVERLAP}
     failed = [{**f, "degenerate": (f["source"], f["target"]) in degenerate}
               for f in verdict.get("hop_pairs_rejected", [])]
-    return Gaps(grid=grid, given_obstacles=stance_obstacles(given, cleaning), targets=targets, reconstructed=reconstructed & targets,
+    return Gaps(grid=grid, given_obstacles=stance_obstacles(given, cleaning), surface=reconstructed, targets=targets, reconstructed=reconstructed & targets,
                 regions=[r for r, _ in found], uncovered=uncovered, wall_cells=walls,
                 wall_holes=[{"cells": r["cells"], "length_m": round(r["cells"] * res, 3), "centre_xy_m": r["centre_xy_m"],
                              "bbox_xy_m": r["bbox_xy_m"]} for r, _ in holes], hole_cells=hole_cells,
