@@ -5,8 +5,10 @@
 scenes       `scanbot bench --close-loop --workers N` (demo preset, at most 3 rounds) on the three scenes of
              scanbot.bench.CLOSE_LOOP_SCENES, where the first plan must fail: round 0 against the final
              round (scans, connected, hop pairs rejected, target cells reconstructed, share of the whole true
-             surface, ATE, extra scans and scan time). Targets: all connected, >= 99 % of the target cells
-             reconstructed, <= 20 % more scans.
+             surface, ATE, extra scans and scan time), judged on the true map (the scene sliced onto the
+             plan's grid; its targets are the floor some position the robot reaches sees). Targets: all
+             connected, >= 99 % of the true map's targets reconstructed, <= 20 % more scans or <= 15 % over
+             the proven fewest final scans.
 replan       `gaps` + `replan` on the bundled (demo) map: on the round 0 of the `cabinets` scene (scenes part,
              or --from DIR), in this process, three times. Target: < 2 s.
 incremental  a demo run (`scanbot demo`, made in OUT/demo if absent) and 3 added scans (the midpoints of
