@@ -26,7 +26,8 @@ runs use the defaults a user gets (`PlanConfig()`: cleaning on, minimum gain 0.2
    --no-tradeoff).
 3. A 50 m x 30 m floor at 0.05 m (600,000 cells): plan < 60 s and < 4 GB. Then a 100 m x 80 m floor at
    0.05 m (3.2 million cells, about 1,800 scans): < 90 s (issue 30).
-2c. Lidar-simulated floors (issue 29): generated office floors (the truth) mapped by the simulated 2D lidar
+2c. Lidar-simulated floors (issue 29): generated office floors and two of the paper's Gazebo worlds sliced by
+   `scanbot map` (the truth) mapped by the simulated 2D lidar
    of `scanbot.lidar`, as trinary and as raw probability images, planned at the defaults and judged on the
    truth: true coverage >= 98.5 %, scans <= 1.15 x the clean floor's plan, 0 hop violations and 0
    collisions in the truth (skip with --no-lidar).
@@ -98,7 +99,12 @@ def lidar_child(spec: dict) -> dict:
 
     plan(office_floor(8.0, 6.0, resolution_m=0.1, seed=0), PlanConfig())  # warm-up, as child()
     base = spec["base"]
-    truth = office_floor(base["width"], base["height"], base["res"], seed=base["seed"])
+    if base.get("world"):  # a Gazebo world sliced by `scanbot map` (its default slice, 5 cm)
+        from scanbot.scene.load import load_scene
+        from scanbot.scene.slicer import map_from_scene
+        truth = map_from_scene(load_scene(base["world"]))
+    else:
+        truth = office_floor(base["width"], base["height"], base["res"], seed=base["seed"])
     cfg = PlanConfig()
     clean = plan(truth, cfg)
     t0 = time.perf_counter()
@@ -177,9 +183,9 @@ def run_child(spec: dict) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def lidar_section(seeds: int, figures: Path | None) -> bool:
-    """Section 2c (issue 29): generated office floors (the truth) mapped by the simulated lidar of
-    scanbot.lidar, planned at the defaults, judged on the truth."""
+def lidar_section(seeds: int, figures: Path | None, worlds: Path) -> bool:
+    """Section 2c (issue 29): generated office floors and Gazebo worlds sliced by `scanbot map` (the
+    truth) mapped by the simulated lidar of scanbot.lidar, planned at the defaults, judged on the truth."""
     print("## 2c. Lidar-simulated floors (`scanbot.lidar`), defaults, judged on the truth")
     print()
     print("The truth is the generated floor. A simulated 2D lidar (270 deg, 0.5 deg, 8 m) drives through every room "
@@ -195,11 +201,14 @@ def lidar_section(seeds: int, figures: Path | None) -> bool:
            "true hop viol. (with desks)", "VP / leg collisions", "legs past specks", "target m2 / true m2",
            "cleaned m2", "map s", "plan s"])
     ok = True
-    for name, base in (("office 24x16 @ 0.05", {"width": 24.0, "height": 16.0, "res": 0.05}),
-                       ("office 40x28 @ 0.1", {"width": 40.0, "height": 28.0, "res": 0.1})):
-        for image in ("trinary", "probability"):
+    floors = [("office 24x16 @ 0.05", {"width": 24.0, "height": 16.0, "res": 0.05}, ("trinary", "probability")),
+              ("office 40x28 @ 0.1", {"width": 40.0, "height": 28.0, "res": 0.1}, ("trinary", "probability"))]
+    floors += [(f"{w.stem}.world (sliced) @ 0.05", {"world": str(w)}, ("trinary",))
+               for w in (worlds / "loop.world", worlds / "room_with_corner.world") if w.is_file()]
+    for name, base, images in floors:
+        for image in images:
             for seed in range(1, seeds + 2):
-                fig = str(figures / f"lidar_{name.split()[1]}_{image}_{seed}.png") if figures else None
+                fig = str(figures / f"lidar_{name.split()[0]}_{name.split()[1]}_{image}_{seed}.png") if figures else None
                 r = run_child({"lidar": True, "base": {**base, "seed": seed}, "image": image, "figure": fig})
                 if "error" in r:
                     print(f"| {name} | {image} | {seed} | {r['error']} |")
@@ -458,7 +467,7 @@ def main() -> int:
     if not args.no_lidar:
         if args.figures:
             args.figures.mkdir(parents=True, exist_ok=True)
-        ok &= lidar_section(args.seeds, args.figures)
+        ok &= lidar_section(args.seeds, args.figures, args.maps.parent / "worlds")
     if not args.no_large:
         print("## 3. Large floor")
         print()
