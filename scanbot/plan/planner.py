@@ -82,9 +82,8 @@ def working_map(grid: GridMap, config: PlanConfig) -> tuple[GridMap, Cleaning | 
 
 def stance_obstacles(grid: GridMap, cleaning: Cleaning | None) -> np.ndarray | None:
     """(H, W) bool, what a tripod keeps the robot radius from on a cleaned map: every obstacle cell of
-    ``grid`` as given and the fans cleaning peeled back to their mouths (glass, or a door nobody went
-    through); None when not cleaned."""
-    return None if cleaning is None else grid.occupied | cleaning.fans
+    ``grid`` as given (cleaning frees speckle for sight, never for a stance); None when not cleaned."""
+    return None if cleaning is None else grid.occupied
 
 
 def working_region(grid: GridMap, config: PlanConfig, quiet: bool = False) -> tuple[GridMap, Cleaning | None, Region]:
