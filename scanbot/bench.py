@@ -401,30 +401,21 @@ def _close_loop_scene(name: str, folder: Path):
 
 
 def _true_targets(map_path: Path, scene, config) -> np.ndarray:
-    """(H, W) bool on the plan's map grid: the region targets of the true map, the scene sliced by
-    ``scanbot map`` onto the map's grid (the map itself when the scene is the map extruded), with the
-    plan's robot radius and start, that some position the robot can reach sees within the plan's scan
-    range (drivable cells on a 0.1 m lattice): floor that no such position sees is no target."""
-    from scanbot.gridmap import load_map
-    from scanbot.plan.metrics import seen_cells
-    from scanbot.plan.region import find_region
+    """(H, W) bool on the plan's map grid: metrics.seeable_targets of the true map, the scene sliced by
+    ``scanbot map`` onto the map's grid (the map itself when the scene is the map extruded)."""
+    from scanbot.plan.metrics import seeable_targets
     from scanbot.scene.load import load_scene
     from scanbot.scene.slicer import map_from_scene
 
     grid = load_map(map_path)
-    truth = grid if scene is None else map_from_scene(load_scene(scene), like=grid)
-    region = find_region(truth, config.robot_radius_m, config.start_xy_m, quiet=True)
-    s = max(1, int(round(0.1 / truth.resolution_m)))
-    lattice = np.zeros_like(region.drivable)
-    lattice[::s, ::s] = region.drivable[::s, ::s]
-    iy, ix = np.nonzero(lattice)
-    return seen_cells(truth, region.region_targets, np.stack([ix, iy], axis=1), config.scan_range_m)
+    return seeable_targets(grid if scene is None else map_from_scene(load_scene(scene), like=grid), config)
 
 
 def run_close_loop(out: Path, scenes=CLOSE_LOOP_SCENES, preset: str = "demo", max_rounds: int | None = None, executor=None,
                    progress=None) -> list[dict]:
     """plan-and-scan --close-loop on each scene (CLOSE_LOOP_SCENES); closeloop.md and closeloop.json
     in ``out``: round 0 against the final round."""
+    from scanbot.gaps import gaps_of_run
     from scanbot.pipeline import exit_code_of, plan_and_scan
     from scanbot.runconfig import RUN_PRESETS
 
@@ -443,7 +434,6 @@ def run_close_loop(out: Path, scenes=CLOSE_LOOP_SCENES, preset: str = "demo", ma
             continue
         rounds = rep["rounds"]
         v = rep["registration"]["verdict"]
-        from scanbot.gaps import gaps_of_run
         true_targets = _true_targets(Path(map_path), scene, cfg.plan)
         final_gaps = gaps_of_run(Path(rep["final"]))
         res2 = final_gaps.grid.resolution_m ** 2

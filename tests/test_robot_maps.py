@@ -211,3 +211,19 @@ def test_true_coverage_is_measured_on_the_true_map(lidar_run):
     x, y = truth.cell_to_world(outside[1], outside[0])
     bad = judge_on_truth(truth, cfg, np.vstack([p.xy_m, [[x, y]]]), p.legs)
     assert bad["true_viewpoint_collisions"] == judge_on_truth(truth, cfg, p.xy_m, p.legs)["true_viewpoint_collisions"] + 1
+
+
+def test_seeable_targets_leave_out_floor_no_reachable_position_sees():
+    # the close-loop bench's true targets: a nook behind a 10 cm slit is a target cell of the map, but no
+    # position the robot reaches sees it, so it is no target of a plan judged on the truth
+    from conftest import alcove_grid
+    from scanbot.plan.metrics import seeable_targets
+    from scanbot.plan.region import find_region
+    g = alcove_grid()
+    targets = find_region(g, 0.3, None, quiet=True).region_targets
+    seeable = seeable_targets(g, PlanConfig())
+    assert not (seeable & ~targets).any()
+    nook = targets & ~seeable
+    assert 0 < nook.sum() * 0.05 ** 2 < 0.2                         # the nook alone (5 x 16 cells)
+    room = box_room(4.0, 3.0, resolution_m=0.05)
+    assert (seeable_targets(room, PlanConfig()) == find_region(room, 0.3, None, quiet=True).region_targets).all()

@@ -92,6 +92,20 @@ def evaluate(grid: GridMap, region: Region, config: PlanConfig, viewpoints_xy_m:
     return metrics, seen
 
 
+def seeable_targets(truth: GridMap, config: PlanConfig) -> np.ndarray:
+    """(H, W) bool: the region targets of ``truth`` (the plan's robot radius and start) that some position
+    the robot can reach (drivable cells on a 0.1 m lattice) sees within the scan range: floor that no such
+    position sees is no target of a plan judged on the truth."""
+    from scanbot.plan.region import find_region
+
+    region = find_region(truth, config.robot_radius_m, config.start_xy_m, quiet=True)
+    s = max(1, int(round(0.1 / truth.resolution_m)))
+    lattice = np.zeros_like(region.drivable)
+    lattice[::s, ::s] = region.drivable[::s, ::s]
+    iy, ix = np.nonzero(lattice)
+    return seen_cells(truth, region.region_targets, np.stack([ix, iy], axis=1), config.scan_range_m)
+
+
 def judge_on_truth(truth: GridMap, config: PlanConfig, viewpoints_xy_m: np.ndarray,
                    legs_m: list[np.ndarray], sight: GridMap | None = None) -> dict:
     """A plan made on a robot's map, judged on the true floor (``truth``, the same map frame): the
