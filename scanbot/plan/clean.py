@@ -299,7 +299,9 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float, ro
         """(cluster label of each piece cell, 0 elsewhere; cells per cluster label) of the pieces that
         fit in a side x side box, two pieces in one cluster when within n cells of each other."""
         piece = nonfree & small_boxes(plab, n_p, side)[plab]
-        reach = ndimage.binary_dilation(piece, structure=np.ones((n, n), dtype=bool))
+        # an n x n square, dilated as a row and then a column (the same set, in a fraction of the time)
+        reach = ndimage.binary_dilation(ndimage.binary_dilation(piece, structure=np.ones((n, 1), dtype=bool)),
+                                        structure=np.ones((1, n), dtype=bool))
         labels, n_lab = ndimage.label(reach, structure=np.ones((3, 3), dtype=bool))
         lab_nf = np.where(piece, labels, 0)
         return lab_nf, np.bincount(lab_nf.ravel(), minlength=n_lab + 1)
