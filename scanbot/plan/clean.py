@@ -20,12 +20,15 @@ Four steps, in this order (docs/formats.md, "Map cleaning"):
    a wall is no such piece, and an obstacle in open floor joins nothing.
 2. **Glimpses off.** A free cell from which more than ``glimpse_share`` (one half by default) of
    ``GLIMPSE_RAYS`` directions run into unknown space within the scan range (the first cell that is
-   not free decides: occupied, or unknown beside an occupied cell as in a wall a probability map draws
-   grey, is a wall; other unknown is open) is space the laser glimpsed through a door or glass, a
-   spray fan, not floor: it becomes unknown. Floor bounded by walls keeps every cell, and so does floor
-   beside one straight frontier (space the map never closed: at most half the directions are open
-   there); a strip between two frontiers narrower than about the scan range, or the tip of a convex
-   corner of frontiers, goes. A larger share keeps the part of a fan nearest its door; 1 keeps all.
+   not free decides: occupied, unknown the image draws as a wall's grey (GridMap.grey_evidence), or
+   unknown within half ``WALL_GAP_M`` of either, the blur and the gaps of a dotted wall, is a wall;
+   other unknown is open) is space the laser glimpsed through a door or glass, a spray fan, not
+   floor: it becomes unknown. Floor bounded by walls keeps every cell, and so does floor beside one
+   straight frontier (space the map never closed: at most half the directions are open there); a
+   strip between two frontiers narrower than about the scan range, or the tip of a convex corner of
+   frontiers, goes. A larger share keeps the part of a fan nearest its door; 1 keeps all. The test
+   repeats on the new edge until no cell is a glimpse, peeling a solid fan back to its mouth; what the
+   later rounds took stays off only where it lies deeper than ``FAN_DEPTH_M`` behind its mouth.
 3. **Slivers off.** The free space is opened (eroded, then dilated) with a disk ``sliver`` cells
    across, the largest odd number of cells not wider than ``sliver_m`` (3 at least). Free parts
    narrower than the disk go: slivers, the thin rays of spray fans, free pixels between speckle of
@@ -325,30 +328,16 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float, ro
             made_free |= passage_blockers(free | made_free, lab_nf, blockers, robot_radius_m / res)
     free1 = free | made_free
 
-    # 2. glimpses: free cells that look mostly into unknown space (spray fans through doors and glass)
-    # repeated on what is left: the cells a glimpse hid are the edge of the unknown now, so a fan is
-    # peeled from its open edge back to its door, where the floor behind keeps more than half the rays
+    # 2. glimpses: free cells that look mostly into unknown space (spray fans through doors and glass),
+    # peeled round after round; what the later rounds took stays off only where it is a fan
     glimpse, first = glimpses(free1, grid.occupied & ~made_free, grid.unknown & ~made_free, range_m / res,
                               glimpse_share, grid.wall_evidence, grid.free_evidence, WALL_GAP_M / res,
                               MAX_GLIMPSE_ROUNDS)
     free1 &= ~glimpse
-    # what the later rounds peeled is a fan only where it lies deep behind a narrow mouth onto the floor
-    # that is left; peeled along a wide front, it is floor seen sparsely (a probability map's ray texture)
-    later = glimpse & ~first
-    if later.any():
-        lab, n_lab = ndimage.label(later, structure=np.ones((3, 3), dtype=bool))
-        mouth = lab * (ndimage.binary_dilation(free1, structure=np.ones((3, 3), dtype=bool)) & later)
-        area = np.bincount(lab.ravel(), minlength=n_lab + 1) * res * res
-        front = np.bincount(mouth.ravel(), minlength=n_lab + 1) * res
-        depth = area / np.maximum(front, res)
-        keep = depth < FAN_DEPTH_M
-        keep[0] = False
-        back = keep[lab]
-        glimpse &= ~back
-        free1 |= back
-        fans = later & ~back
-    else:
-        fans = later
+    fans = deep_pieces(glimpse & ~first, free1, res)
+    back = glimpse & ~first & ~fans
+    glimpse &= ~back
+    free1 |= back
     glimpsed = grid.free & glimpse
 
     # 3. slivers: open the free space with the disk (cells outside the map count as non-free)
@@ -368,6 +357,23 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float, ro
                     fans=fans,
                     given_free_cells=int(grid.free.sum()),
                     sliver_cells=n)
+
+
+def deep_pieces(peeled: np.ndarray, floor: np.ndarray, resolution_m: float) -> np.ndarray:
+    """(H, W) bool: the 8-connected pieces of ``peeled`` that lie deep behind
+    their mouth onto ``floor`` (area over the length of the border they share with it, at least
+    ``FAN_DEPTH_M``): fans. A piece
+    peeled along a wide front is floor the laser crossed sparsely (a probability map's ray texture)."""
+    if not peeled.any():
+        return peeled.copy()
+    eight = np.ones((3, 3), dtype=bool)
+    lab, n_lab = ndimage.label(peeled, structure=eight)
+    mouth = lab * (ndimage.binary_dilation(floor, structure=eight) & peeled)
+    area = np.bincount(lab.ravel(), minlength=n_lab + 1) * resolution_m ** 2
+    front = np.bincount(mouth.ravel(), minlength=n_lab + 1) * resolution_m
+    deep = area / np.maximum(front, resolution_m) >= FAN_DEPTH_M
+    deep[0] = False
+    return deep[lab]
 
 
 def diagonal_leaks(free: np.ndarray) -> np.ndarray:
