@@ -360,9 +360,8 @@ def clean_map(grid: GridMap, speck_m: float, sliver_m: float, range_m: float, ro
 
 
 def deep_pieces(peeled: np.ndarray, floor: np.ndarray, resolution_m: float) -> np.ndarray:
-    """(H, W) bool: the 8-connected pieces of ``peeled`` that lie deep behind
-    their mouth onto ``floor`` (area over the length of the border they share with it, at least
-    ``FAN_DEPTH_M``): fans. A piece
+    """(H, W) bool: the 8-connected pieces of ``peeled`` that lie deep behind their mouth onto ``floor``
+    (area over the length of the border they share with it, at least ``FAN_DEPTH_M``): fans. A piece
     peeled along a wide front is floor the laser crossed sparsely (a probability map's ray texture)."""
     if not peeled.any():
         return peeled.copy()
