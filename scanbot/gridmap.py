@@ -87,14 +87,18 @@ class GridMap:
         c, s = math.cos(self.origin_yaw_rad), math.sin(self.origin_yaw_rad)
         return self.origin_x_m + c * u - s * v, self.origin_y_m + s * u + c * v
 
-    def world_to_cell(self, x, y) -> tuple[np.ndarray, np.ndarray]:
-        """Map-frame metres -> integer cell indices (ix, iy) of the containing cell (may lie outside)."""
+    def world_to_grid(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """Map-frame metres -> fractional grid coordinates (u, v) in cells: cell (ix, iy) spans
+        [ix, ix + 1) x [iy, iy + 1)."""
         dx = np.asarray(x, dtype=float) - self.origin_x_m
         dy = np.asarray(y, dtype=float) - self.origin_y_m
         c, s = math.cos(self.origin_yaw_rad), math.sin(self.origin_yaw_rad)
-        u, v = c * dx + s * dy, -s * dx + c * dy
-        return (np.floor(u / self.resolution_m).astype(np.int64),
-                np.floor(v / self.resolution_m).astype(np.int64))
+        return (c * dx + s * dy) / self.resolution_m, (-s * dx + c * dy) / self.resolution_m
+
+    def world_to_cell(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """Map-frame metres -> integer cell indices (ix, iy) of the containing cell (may lie outside)."""
+        u, v = self.world_to_grid(x, y)
+        return np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
 
     def contains(self, ix, iy) -> np.ndarray:
         h, w = self.shape

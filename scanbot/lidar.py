@@ -31,14 +31,14 @@ from __future__ import annotations
 
 import math
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numba as nb
 import numpy as np
 from scipy import ndimage
 
-from scanbot.gridmap import FREE, UNKNOWN, GridMap, load_map
+from scanbot.gridmap import FREE, OCCUPIED, UNKNOWN, GridMap, load_map, save_map
 
 EIGHT = np.ones((3, 3), dtype=bool)
 
@@ -53,7 +53,8 @@ class LidarModel:
     scan_every_m: float = 0.25       # a scan per this much driving
     waypoint_spacing_m: float = 2.0  # the exploration visits a lattice of this spacing (every room)
     drive_radius_m: float = 0.3      # the mapping robot keeps this far from the truth's obstacles
-    range_sigma_m: float = 0.015     # plus 1 % of the range
+    range_sigma_m: float = 0.015     # range noise, plus range_sigma_rel of the range
+    range_sigma_rel: float = 0.01
     grazing_deg: float = 70.0        # returns start to be lost beyond this incidence
     glass_return_deg: float = 10.0   # glass returns the laser within this of its normal, else passes it
     window_share: float = 0.35       # share of the outer walls' length that is glass
@@ -142,9 +143,10 @@ def lidar_world(truth: GridMap, model: LidarModel = LidarModel(), seed: int = 0)
     return LidarWorld(truth=truth, solid=solid, glass=glass, tables=tables)
 
 
-def exploration(truth: GridMap, model: LidarModel, seed: int = 0) -> np.ndarray:
+def exploration(truth: GridMap, model: LidarModel) -> np.ndarray:
     """(K, 3) true poses of the scans: a drive through a lattice of waypoints over the truth's drivable
-    cells (every room), in an open-TSP order from the most open cell, a scan every ``scan_every_m``."""
+    cells (every room), in an open-TSP order from the region's default start (region.default_start), a
+    scan every ``scan_every_m``. Deterministic."""
     from scanbot.plan.paths import PathFinder
     from scanbot.plan.region import find_region
     from scanbot.plan.tour import path_costs
@@ -184,12 +186,10 @@ def _drift(n: int, step_m: float, model: LidarModel, rng: np.random.Generator) -
     """(n, 3) pose errors (dx m, dy m, dyaw rad): mean-reverting random walks along the drive."""
     a = math.exp(-step_m / model.drift_length_m)
     sig = np.array([model.drift_m, model.drift_m, math.radians(model.drift_deg)])
-    e = np.zeros((n, 3))
-    if n:
-        e[0] = 0.0  # the map frame is where the robot started
-        w = rng.standard_normal((n, 3)) * sig * math.sqrt(1 - a * a)
-        for k in range(1, n):
-            e[k] = a * e[k - 1] + w[k]
+    e = np.zeros((n, 3))  # e[0] = 0: the map frame is where the robot started
+    w = rng.standard_normal((n, 3)) * sig * math.sqrt(1 - a * a)
+    for k in range(1, n):
+        e[k] = a * e[k - 1] + w[k]
     return e
 
 
@@ -293,7 +293,7 @@ def lidar_map(truth: GridMap, seed: int = 0, model: LidarModel = LidarModel()) -
     truth = pad_map(truth, int(math.ceil(model.max_range_m / truth.resolution_m)) + 2)
     world = lidar_world(truth, model, seed)
     res = truth.resolution_m
-    poses = exploration(truth, model, seed)
+    poses = exploration(truth, model)
     n = len(poses)
     err = _drift(n, model.scan_every_m, model, rng)
     # the wall normals: the gradient of the distance to the laser's solid cells (unit, pointing off the wall)
@@ -310,11 +310,6 @@ def lidar_map(truth: GridMap, seed: int = 0, model: LidarModel = LidarModel()) -
     n_chairs = int(round(model.chairs_per_100m2 * area / 100.0))
     chairs = _chairs(open_floor, n_chairs, res, rng)
     epoch = max(1, int(round(model.chair_epoch_m / model.scan_every_m)))
-    c, s_ = math.cos(-truth.origin_yaw_rad), math.sin(-truth.origin_yaw_rad)
-
-    def to_cells(x, y):  # map-frame metres -> fractional cell coordinates (cell corner = integer)
-        dx, dy = x - truth.origin_x_m, y - truth.origin_y_m
-        return (c * dx - s_ * dy) / res, (s_ * dx + c * dy) / res
 
     hi = math.cos(math.radians(model.grazing_deg))
     lo = math.cos(math.radians(88.0))
@@ -322,11 +317,11 @@ def lidar_map(truth: GridMap, seed: int = 0, model: LidarModel = LidarModel()) -
         if k and k % epoch == 0:
             chairs = _chairs(open_floor, n_chairs, res, rng)
         solid = world.solid | chairs
-        tx, ty = to_cells(poses[k, 0], poses[k, 1])
-        ex, ey = to_cells(poses[k, 0] + err[k, 0], poses[k, 1] + err[k, 1])
+        tx, ty = (float(v) for v in truth.world_to_grid(poses[k, 0], poses[k, 1]))
+        ex, ey = (float(v) for v in truth.world_to_grid(poses[k, 0] + err[k, 0], poses[k, 1] + err[k, 1]))
         yaw_cells = poses[k, 2] - truth.origin_yaw_rad
         _scan(solid, world.glass, nx_, ny_, L, touched, tx, ty, yaw_cells, ex, ey, yaw_cells + err[k, 2], angles,
-              model.max_range_m / res, model.range_sigma_m / res, 0.01, hi, lo,
+              model.max_range_m / res, model.range_sigma_m / res, model.range_sigma_rel, hi, lo,
               math.cos(math.radians(model.glass_return_deg)),
               rng.standard_normal(len(angles)), rng.random(len(angles)),
               model.l_free, model.l_occ, model.l_min, model.l_max)
@@ -341,21 +336,21 @@ def _save_and_load(truth: GridMap, L: np.ndarray, touched: np.ndarray, model: Li
     from PIL import Image
 
     p = 1.0 / (1.0 + np.exp(-L))
-    if model.image == "trinary":
-        img = np.full(L.shape, 205, dtype=np.uint8)
-        img[touched & (p < 0.196)] = 254
-        img[touched & (p > 0.65)] = 0
-    elif model.image == "probability":
-        img = np.rint(255 * (1 - np.where(touched, p, 0.5))).astype(np.uint8)
-    else:
-        raise ValueError(f"image must be 'trinary' or 'probability', got {model.image!r}")
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "map.yaml"
-        Image.fromarray(np.flipud(img)).save(path.with_suffix(".pgm"))
-        path.write_text(yaml.safe_dump({"image": "map.pgm", "resolution": truth.resolution_m,
-                                        "origin": [truth.origin_x_m, truth.origin_y_m, truth.origin_yaw_rad],
-                                        "negate": 0, "occupied_thresh": 0.65, "free_thresh": 0.196},
-                                       sort_keys=False))
+        if model.image == "trinary":  # map_saver's thresholds, as save_map writes them
+            occ = np.full(L.shape, UNKNOWN, dtype=np.int8)
+            occ[touched & (p < 0.196)] = FREE
+            occ[touched & (p > 0.65)] = OCCUPIED
+            save_map(replace(truth, occupancy=occ), path)
+        elif model.image == "probability":
+            Image.fromarray(np.flipud(np.rint(255 * (1 - np.where(touched, p, 0.5))).astype(np.uint8))).save(
+                path.with_suffix(".pgm"))
+            path.write_text(yaml.safe_dump({"image": "map.pgm", "resolution": truth.resolution_m,
+                                            "origin": [truth.origin_x_m, truth.origin_y_m, truth.origin_yaw_rad],
+                                            "negate": 0, "occupied_thresh": 0.65, "free_thresh": 0.196},
+                                           sort_keys=False))
+        else:
+            raise ValueError(f"image must be 'trinary' or 'probability', got {model.image!r}")
         grid = load_map(path)
-    return GridMap(grid.occupancy, grid.resolution_m, grid.origin_x_m, grid.origin_y_m, grid.origin_yaw_rad,
-                   source=f"{truth.source} through a simulated lidar", grey_evidence=grid.grey_evidence)
+    return replace(grid, source=f"{truth.source} through a simulated lidar", image_source="")
