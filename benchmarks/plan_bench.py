@@ -18,9 +18,9 @@ runs use the defaults a user gets (`PlanConfig()`: cleaning on, minimum gain 0.2
    walls, speckled furniture; the model is documented there), one as a raw probability image
    (`synthetic.save_probability_map`, walls mostly mid-grey). Each noisy map is also planned as the
    planner did before cleaning existed (`--no-clean --min-gain 0`, labelled "uncleaned"), for the raw
-   coverage it reached. Targets: scans per m2 of cleaned target within 30 % of the clean floor's,
-   cleaned coverage >= 99 %, raw coverage within 5 points of the uncleaned run's, a 1,000 m2 floor at
-   0.1 m in < 20 s (aim 5 s). 2b: the noisy paper floors again with other glimpse shares
+   coverage it reached (printed beside; issue 29 withdrew its target, which counted spray fans as floor).
+   Targets: scans per m2 of cleaned target within 30 % of the clean floor's, cleaned coverage >= 99 %, a
+   1,000 m2 floor at 0.1 m in < 20 s (aim 5 s). 2b: the noisy paper floors again with other glimpse shares
    (`--clean-glimpse` 0.75 and 1, the step off): what cleaning's step 2 trades, raw coverage against
    scans and cleaned coverage (informative; the targets are judged on the defaults; skip with
    --no-tradeoff).
@@ -123,8 +123,7 @@ def lidar_child(spec: dict) -> dict:
             "n": len(p.viewpoints), "coverage": p.metrics["coverage"], "time": p.metrics["planning_time_s"],
             "map_s": t_map, "area": p.region["target_area_m2"], "true_area": camera["true_target_m2"],
             "dropped_m2": p.cleaning.dropped.sum() * a, "legs_past": len(p.metrics["legs_past_obstacles"]),
-            **camera, "hops_with_desks": desks["true_hop_violations"],
-            "coverage_with_desks": desks["true_coverage"]}
+            **camera, "hops_with_desks": desks["true_hop_violations"]}
 
 
 def on_input_obstacles(grid, p) -> int:
@@ -192,8 +191,8 @@ def lidar_section(seeds: int, figures: Path | None, worlds: Path) -> bool:
           "and builds the robot's map by log-odds mapping from drifting poses, with windows and glass partitions, "
           "tables seen as legs, moving chairs and lost grazing returns; the map is saved as map_saver would "
           "(trinary 0/205/254, or a raw probability image) and read back. Coverage and hop rule are measured with "
-          "the truth's sight at camera height (walls and glass block it, desks do not; the figures with desks "
-          "blocking as well are beside them); collisions are viewpoints within the robot radius of a true "
+          "the truth's sight at camera height (walls block it; the camera sees over desks and through glass; the "
+          "hop violations with desks blocking as well are beside them); collisions are viewpoints within the robot radius of a true "
           "obstacle (desks and glass included) and legs leaving the truth's drivable cells. Targets: true "
           "coverage >= 98.5 %, scans <= 1.15 x the clean floor's plan, 0 hop violations and 0 collisions in the truth.")
     print()
@@ -341,7 +340,7 @@ def real_section(paper_maps: list[tuple[str, dict]], seeds: int, runs: dict) -> 
                   f"| {r['below_gain_m2']:.1f} | {100 * r['coverage_raw']:.2f} "
                   f"| {u['n']} / {100 * u['coverage_raw']:.2f} | {r['bound']} / {100 * r['gap']:.0f} % "
                   f"| {r['time']:.2f} |")
-            ok &= per <= 1.3 * c_per and r["coverage"] >= 0.99 and r["coverage_raw"] >= u["coverage_raw"] - 0.05
+            ok &= per <= 1.3 * c_per and r["coverage"] >= 0.99
             if r["area"] >= 900 and r["res"] >= 0.1 - 1e-9:
                 ok &= r["time"] < 20.0
     print()
@@ -358,12 +357,12 @@ def tradeoff_section(paper_maps: list[tuple[str, dict]], runs: dict) -> None:
     the defaults (section 2)."""
     print("## 2b. The glimpse step's trade-off (`--clean-glimpse`), on the noisy paper floors of section 2")
     print()
-    print("Share 0.5 is the default (section 2's rows); 1 keeps every glimpse. The three targets of section 2: "
-          "scans per m2 within 30 % of the clean floor's, coverage >= 99 %, raw coverage within 5 points of "
-          "the uncleaned run's.")
+    print("Share 0.5 is the default (section 2's rows); 1 keeps every glimpse. The two targets of section 2: "
+          "scans per m2 within 30 % of the clean floor's, coverage >= 99 %; raw coverage beside the uncleaned "
+          "run's for what the step trades (its target was withdrawn by issue 29).")
     print()
     table(["map", "seed", "glimpse share", "viewpoints", "scans/m2 vs clean", "coverage %", "raw cov. %",
-           "vs uncleaned (pts)", "three targets met"])
+           "vs uncleaned (pts)", "two targets met"])
     floors = [(f"{n} @ 0.1", {"base": b}) for n, b in paper_maps[:3]]
     for name, spec in floors:
         for (fname, seed), (c_per, default, u) in sorted(runs.items()):
@@ -378,7 +377,7 @@ def tradeoff_section(paper_maps: list[tuple[str, dict]], runs: dict) -> None:
                     continue
                 vs = r["n"] / max(r["area"], 1e-9) / c_per - 1
                 d = 100 * (r["coverage_raw"] - u["coverage_raw"])
-                met = vs <= 0.3 and r["coverage"] >= 0.99 and d >= -5
+                met = vs <= 0.3 and r["coverage"] >= 0.99
                 print(f"| {name} | {seed} | {share:g} | {r['n']} | {100 * vs:+.0f} % | {100 * r['coverage']:.2f} "
                       f"| {100 * r['coverage_raw']:.2f} | {d:+.1f} | {'yes' if met else 'no'} |")
     print()
@@ -464,9 +463,9 @@ def main() -> int:
         ok &= real_section(paper_maps, args.seeds, runs)
         if not args.no_tradeoff:
             tradeoff_section(paper_maps, runs)
+    if args.figures:
+        args.figures.mkdir(parents=True, exist_ok=True)
     if not args.no_lidar:
-        if args.figures:
-            args.figures.mkdir(parents=True, exist_ok=True)
         ok &= lidar_section(args.seeds, args.figures, args.maps.parent / "worlds")
     if not args.no_large:
         print("## 3. Large floor")
@@ -484,8 +483,6 @@ def main() -> int:
             ok &= r["coverage"] >= 0.99 and r["hops"] == 0 and r["time"] < limit_s and r["peak_mb"] < 4096
         print()
     if not args.no_real_maps and args.real_maps.is_dir():
-        if args.figures:
-            args.figures.mkdir(parents=True, exist_ok=True)
         ok &= real_maps_section(args.real_maps, args.figures)
     print("all targets met" if ok else "some targets missed (see the tables)")
     return 0
