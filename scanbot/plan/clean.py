@@ -120,8 +120,8 @@ FAN_DEPTH_M = 2.0
 """Free space peeled after the first round of the glimpse test is a fan when it lies deeper than this
 behind its mouth onto the floor that is left (area over the mouth's length). Measured on the nine real
 maps of ../shared/data/real_maps (docs/formats.md, "Map cleaning"): the pieces peeled along a wide
-front (a probability map's sparsely crossed floor) are 0.18-0.96 m deep, the one fan behind a door
-(jsk_eng2_1f's hall) 6.0 m; on the 12 lidar-simulated office floors the window fans are 3.2-35.6 m
+front (a probability map's sparsely crossed floor) are 0.18-0.98 m deep, the one fan behind a door
+(jsk_eng2_1f's hall) 5.7 m; on the 12 lidar-simulated office floors the window fans are 3.2-35.6 m
 deep and the two other pieces over 1 m2 0.28 and 0.62 m."""
 MAX_GLIMPSE_ROUNDS = 1000
 """The glimpse test repeats until no cell is a glimpse (at most this often)."""
