@@ -13,7 +13,7 @@ from scanbot.errors import Exit, ScanbotError, worst
 
 LARGE_CLEANING_SHARE = 0.10
 """The summary says so when cleaning takes more than this share of a map's free floor for glimpses. On the
-nine real maps of ../shared/data/real_maps it takes 1.6-8.7 %, and 13 % on jsk_eng2_1f (a hall's fan)."""
+nine real maps of ../shared/data/real_maps it takes 1.6-8.5 %, and 13 % on jsk_eng2_1f (a hall's fan)."""
 
 
 def _print_plan_summary(plan, out: Path, written: list[Path]) -> None:
