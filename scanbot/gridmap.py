@@ -159,7 +159,7 @@ def occupancy_from_grey(grey: np.ndarray, alpha: np.ndarray | None, *, negate: b
 GREY_NOISE = 10
 """Grey levels (of 255) around an image's unknown background that are noise, not evidence. Measured on the
 real maps of ../shared/data/real_maps: the GIMP-merged ones (jsk_eng2_1f, utexas_gdc_3ne, ipa_office_4f)
-hold 2-4 times more pixels within 5 levels below their background (205) than 5-10 below, and then a flat
+hold 5-8 times more pixels 1-5 levels below their background (205) than 6-10 below, and then a flat
 tail of anti-aliased wall edges down to black."""
 
 
