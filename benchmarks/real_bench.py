@@ -1,17 +1,18 @@
 """Registration on real Matterport Pro panoramas, judged against Matterport's own alignment.
 
 Data: house 17DRP5sb8fy of Matterport3D, as the public repository lpercc/HA3D_simulator holds it (48
-viewpoints: ``matterport_panorama_images/<id>.jpg``, 4096 x 1024 colour over +-45 deg of the horizon;
-``matterport_panorama_depth/<id>.png``, 2048 x 512, range in 6.4 cm steps (uint8 = MatterSim's 0.25 mm
-uint16 / 256); poses in ``connectivity/17DRP5sb8fy_connectivity.json``). Matterport3D's terms allow
-research use only: the files stay out of this repository. Put them (the scan folder and the
-connectivity file) in ``.data/ha3d/`` of the checkout (git-ignored) or point ``SCANBOT_HA3D`` at such a
-folder; without them this script says so in one line and exits 0.
+viewpoints: ``matterport_skybox_images/<id>_skybox<k>_sami.jpg``, the six 1024 x 1024 colour faces;
+``matterport_panorama_depth/<id>.png``, 2048 x 512, the side faces 1-4 of MatterSim's range skybox side by
+side in 6.4 cm steps (its 0.25 mm uint16 without the low byte: HA3D's ``concat_skybox.concat``); poses in
+``connectivity/17DRP5sb8fy_connectivity.json``). Matterport3D's terms allow research use only: the files
+stay out of this repository. Put them (the scan folder and the connectivity file) in ``.data/ha3d/`` of
+the checkout (git-ignored) or point ``SCANBOT_HA3D`` at such a folder; without them this script says so
+in one line and exits 0.
 
 Ten viewpoints are held out for an independent check (``HELD_OUT``) and are never used here; the other
-38 are the development set. The panoramas are converted to scanbot's generic layout (2048 x 1024,
-rows outside +-45 deg empty; the centre column turned to scanbot's forward, measured against the
-skyboxes: 256 columns) and imported with ``scanbot capture import generic``; the scans are visited in a
+38 are the development set. For the generic cases the faces are resampled to 2048 x 1024
+equirectangular panoramas as ``capture import matterport`` resamples them (range only where the four
+side faces have it) and imported with ``scanbot capture import generic``; the scans are visited in a
 nearest-neighbour walk from the first viewpoint (a surveyor's order).
 
 Cases (defaults of ``scanbot recon``, 2 workers):
@@ -48,12 +49,6 @@ HOUSE = "17DRP5sb8fy"
 HELD_OUT = ("0f37bd07", "e34dcf54", "50c24145", "6800f98e", "10c252c9", "8ccf449f", "cb66d426", "1e869688",
             "8a0f2f1a", "51857544")
 """First 8 hex digits of the viewpoints reserved for an independent check: never read here."""
-COLUMN_SHIFT = -256
-"""scanbot_pano = roll(ha3d_pano, COLUMN_SHIFT) at 2048 columns: measured by matching the panoramas
-against the skyboxes turned into scanbot's equirectangular frame (capture/importers/matterport.py)."""
-DEPTH_STEP_M = 0.064
-
-
 def data_folder() -> Path | None:
     """The folder holding ``17DRP5sb8fy/`` and ``17DRP5sb8fy_connectivity.json``, or None."""
     for cand in [os.environ.get("SCANBOT_HA3D"), ROOT / ".data" / "ha3d"]:
@@ -100,25 +95,23 @@ def offset_priors(truth: dict[str, np.ndarray], metres: float, degrees: float, s
 
 
 def write_generic(folder: Path, out: Path, priors: dict[str, np.ndarray] | None) -> None:
-    """The panoramas of ``priors`` (or of the development set) as a generic folder: rgb/, depth/ (mm),
-    poses.json (the priors) and order.txt (the walk)."""
-    import cv2
+    """The panoramas of ``priors`` (or of the development set) as a generic folder: rgb/ and depth/ (mm)
+    2048 x 1024 equirectangular, resampled from the skyboxes and HA3D's depth band as
+    ``capture import matterport`` resamples them; poses.json (the priors) and order.txt (the walk)."""
     from PIL import Image
+
+    from scanbot.capture.importers.matterport import band_faces, read_raw_depth_any, skybox_to_equirect
 
     (out / "rgb").mkdir(parents=True, exist_ok=True)
     (out / "depth").mkdir(parents=True, exist_ok=True)
     src = folder / HOUSE
     for i in priors:
-        rgb = cv2.resize(np.asarray(Image.open(src / "matterport_panorama_images" / f"{i}.jpg").convert("RGB")),
-                         (2048, 512), interpolation=cv2.INTER_AREA)
-        raw = np.asarray(Image.open(src / "matterport_panorama_depth" / f"{i}.png"))
-        raw = raw[..., 0] if raw.ndim == 3 else raw
-        depth = np.zeros((1024, 2048), np.uint16)
-        depth[256:768] = np.roll(raw.astype(np.uint16) * int(round(DEPTH_STEP_M * 1000)), COLUMN_SHIFT, axis=1)
-        colour = np.zeros((1024, 2048, 3), np.uint8)
-        colour[256:768] = np.roll(rgb, COLUMN_SHIFT, axis=1)
+        faces = [np.asarray(Image.open(src / "matterport_skybox_images" / f"{i}_skybox{k}_sami.jpg").convert("RGB"))
+                 for k in range(6)]
+        depth_faces = band_faces(read_raw_depth_any(src / "matterport_panorama_depth" / f"{i}.png"))
+        colour, range_m = skybox_to_equirect(faces, depth_faces, 2048)
         Image.fromarray(colour).save(out / "rgb" / f"{i}.jpg", quality=95)
-        Image.fromarray(depth).save(out / "depth" / f"{i}.png")
+        Image.fromarray(np.rint(range_m * 1000).astype(np.uint16)).save(out / "depth" / f"{i}.png")
     (out / "poses.json").write_text(json.dumps({i: np.round(p, 9).tolist() for i, p in priors.items()}))
     (out / "order.txt").write_text("\n".join(walk(priors)) + "\n")
 

@@ -155,18 +155,27 @@ def test_matterport_bad_inputs_are_one_line_errors(tmp_path, capsys):
         assert msg in err and len(err.strip().splitlines()) == 1
 
 
-def test_hA3Ds_depth_band_lands_in_scanbots_frame():
-    """A band (4 W x W, +-45 deg) whose only return is one column at 5 x 6.4 cm: it lands 45 deg (an
-    eighth of the width) to the left in scanbot's panorama, within the band's rows, in metres."""
-    from scanbot.capture.importers.matterport import band_range
-    raw = np.zeros((64, 256), np.uint8)
-    raw[:, 160] = 5
-    out = band_range(raw, 256)
-    assert out.shape == (128, 256)
-    rows, cols = np.nonzero(out)
-    assert rows.min() == 32 and rows.max() == 95                # the +-45 deg band of a 128-row panorama
-    assert set(cols) == {160 - 32}                              # rolled by -1/8 of the width
-    assert np.allclose(out[out > 0], 0.32)
+def test_hA3Ds_depth_band_is_the_four_side_faces():
+    """HA3D's band is faces 1-4 of the range skybox side by side (its first and last face cut off), in
+    8-bit 6.4 cm units without the low byte. A return at the centre of its third block (face 3, through
+    which the camera looks) lands straight ahead in scanbot's panorama at (5 + 0.5) x 6.4 cm; one at the
+    centre of its fourth block (face 4, a right turn on) lands to the right (-y); nothing lands above
+    or below the side faces."""
+    from scanbot.capture.importers.matterport import band_faces, skybox_to_equirect
+    from scanbot.geometry import pixel_rays
+    side = 16
+    colour = [np.zeros((32, 32, 3), np.uint8)] * 6
+    for block, direction in ((2, [1.0, 0.0, 0.0]), (3, [0.0, -1.0, 0.0])):
+        raw = np.zeros((side, 4 * side), np.uint8)
+        raw[side // 2 - 1:side // 2 + 1, block * side + side // 2 - 1:block * side + side // 2 + 1] = 5
+        _, range_m = skybox_to_equirect(colour, band_faces(raw), 256)
+        hit = range_m > 0
+        assert hit.any() and np.allclose(range_m[hit], 5.5 * 0.064)
+        mean_ray = pixel_rays(256, 128)[hit].mean(axis=0)
+        assert np.allclose(mean_ray / np.linalg.norm(mean_ray), direction, atol=0.02)
+    _, full = skybox_to_equirect(colour, band_faces(np.full((side, 4 * side), 7, np.uint8)), 256)
+    assert (full[:10] == 0).all() and (full[-10:] == 0).all()     # the top and bottom faces: no range
+    assert (full[54:74] > 0).all()                                 # the horizon: every column has range
 
 
 def test_the_range_step_is_measured_from_the_values():
@@ -180,7 +189,7 @@ def test_the_range_step_is_measured_from_the_values():
 
 def test_each_scan_takes_its_own_depth_band(tmp_path):
     """Two panoramas without skybox depth, each with its own HA3D depth band (5 and 9 x 6.4 cm): each
-    imported scan has its own band's range."""
+    imported scan has its own band's range, (value + 0.5) x 6.4 cm, over the side faces' rows."""
     from scanbot.capture.importers.matterport import scan_folder
     sky = tmp_path / "house" / "matterport_skybox_images"
     band = tmp_path / "house" / "matterport_panorama_depth"
@@ -199,4 +208,4 @@ def test_each_scan_takes_its_own_depth_band(tmp_path):
     scans = scan_folder(tmp_path / "house", conn, width=128)
     for s, value in zip(scans, (5, 9)):
         _, rng = s.load()
-        assert np.allclose(rng[rng > 0], value * 0.064) and (rng > 0).mean() == pytest.approx(0.5)
+        assert np.allclose(rng[rng > 0], (value + 0.5) * 0.064) and 0.44 < (rng > 0).mean() < 0.49

@@ -4,10 +4,10 @@
   0 up, 5 down, 1 -> 2 -> 3 -> 4 turning right seen from above.
 * optional ``<pano>_skybox_depth_small.png``: the six faces (512 x 512) side by side in the order 0..5,
   uint16 in 0.25 mm, **range along the ray**, 0 = none (MatterSim's ``scripts/depth_to_skybox.py``);
-  without it, ``<scan>/matterport_panorama_depth/<pano>.png`` as HA3D distributes the scans: an
-  equirectangular band of +-45 deg about the horizon (4 W x W), the range in 6.4 cm units (MatterSim's
-  0.25 mm uint16 / 256, stored as 8 bits, grey or RGB), its centre column 90 deg to the left of scanbot's
-  forward (matched against the skyboxes: ``PANORAMA_COLUMN_TURN``).
+  without it, ``<scan>/matterport_panorama_depth/<pano>.png`` as HA3D distributes the scans: that same
+  image with its first and last face cut off (HA3D's ``concat_skybox.concat``), so faces 1, 2, 3, 4 side
+  by side (4 W x W), read as 8 bits (OpenCV's ``imread`` of the uint16 image drops the low byte), so
+  6.4 cm per value (``band_faces``).
 * poses: ``connectivity/<scan>_connectivity.json``, a list of ``{"image_id", "pose", "height", ...}``;
   ``pose`` is the row-major 4 x 4 world_from_camera (world z up, metres; camera x right, y down, z forward
   through the centre of skybox 3).
@@ -37,11 +37,8 @@ from scanbot.geometry import pixel_rays
 
 DEPTH_UNIT_M = 0.00025
 """Metres per value of ``_skybox_depth_small.png``."""
-PANORAMA_DEPTH_UNIT_M = 0.064
-"""Metres per value of ``matterport_panorama_depth/<pano>.png`` (DEPTH_UNIT_M x 256)."""
-PANORAMA_COLUMN_TURN = -1 / 8
-"""scanbot's range panorama = that image's columns rolled by this share of its width (-45 deg), measured by
-matching HA3D's colour panoramas against the skyboxes turned into scanbot's frame."""
+PANORAMA_DEPTH_UNIT_M = DEPTH_UNIT_M * 256
+"""Metres per value of ``matterport_panorama_depth/<pano>.png``: the 0.25 mm uint16 without its low byte."""
 
 CV_FROM_CAM = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 """Matterport's camera frame (x right, y down, z forward) from scanbot's (x forward, y left, z up)."""
@@ -114,17 +111,16 @@ def read_raw_depth_any(path: Path) -> np.ndarray:
     return raw[..., 0] if raw.ndim == 3 else raw
 
 
-def band_range(raw: np.ndarray, width: int) -> np.ndarray:
-    """HA3D's +-45 deg range band (``PANORAMA_DEPTH_UNIT_M`` per value, 0 = none) as a width x width/2
-    range panorama in scanbot's frame, 0 outside the band (nearest sample, never interpolated)."""
+def band_faces(raw: np.ndarray) -> list[np.ndarray]:
+    """HA3D's depth band (faces 1 -> 4 of ``_skybox_depth_small.png`` side by side, ``PANORAMA_DEPTH_UNIT_M``
+    per value, 0 = none) as the six range faces in metres, the top and bottom ones empty. The band is
+    truncated to 8 bits, so a value v stands for [v, v + 1) units: its centre is taken."""
     if raw.ndim != 2 or raw.shape[1] != 4 * raw.shape[0]:
-        raise ScanbotError(f"a panorama depth band must be 4 times as wide as high, got shape {raw.shape}")
-    height = width // 2
-    band = cv2.resize(raw.astype(np.float32) * PANORAMA_DEPTH_UNIT_M, (width, height // 2),
-                      interpolation=cv2.INTER_NEAREST)
-    out = np.zeros((height, width), np.float32)
-    out[height // 4:height // 4 + height // 2] = np.roll(band, int(round(PANORAMA_COLUMN_TURN * width)), axis=1)
-    return out
+        raise ScanbotError(f"a panorama depth band must be 4 square faces side by side, got shape {raw.shape}")
+    side = raw.shape[0]
+    metres = np.where(raw > 0, (raw.astype(np.float32) + 0.5) * PANORAMA_DEPTH_UNIT_M, 0.0).astype(np.float32)
+    empty = np.zeros((side, side), np.float32)
+    return [empty] + [metres[:, k * side:(k + 1) * side] for k in range(4)] + [empty]
 
 
 def read_connectivity(path: Path) -> dict[str, np.ndarray]:
@@ -208,9 +204,9 @@ def scan_folder(scan_dir: Path, connectivity: Path | None = None, width: int = 2
                                        f"{raw.shape[1]}x{raw.shape[0]}")
                 side = raw.shape[0]
                 depth_faces = [raw[:, k * side:(k + 1) * side].astype(np.float32) * DEPTH_UNIT_M for k in range(6)]
-            rgb, range_m = skybox_to_equirect(faces, depth_faces, width)
             if depth_faces is None and band_path.is_file():
-                return rgb, band_range(read_raw_depth_any(band_path), width)
+                depth_faces = band_faces(read_raw_depth_any(band_path))
+            rgb, range_m = skybox_to_equirect(faces, depth_faces, width)
             return rgb, (range_m if depth_faces is not None else None)
 
         scans.append(RawScan(pano, face_paths[3], depth_path if depth_path.is_file() or not band_path.is_file()
