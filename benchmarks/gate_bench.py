@@ -127,6 +127,15 @@ def main() -> int:
         rr = [x for x in xs if x in right]
         ww = [x for x in xs if x in wrong]
         print(f"| {name} | {len(xs)} | {len(rr)} | {len(ww)} | {sum(x['passes'] for x in ww)} |")
+    near = [x for x in rows if x["start"] == "2 cm / 1 deg"]
+    em, ed = np.median([x["err_m"] for x in near]), np.median([x["err_deg"] for x in near])
+    print(f"\nfrom the 2 cm / 1 deg start ({len(near)} pairs): ICP lands a median {100 * em:.1f} cm / {ed:.2f} deg "
+          f"from Matterport's alignment (90 %: {100 * np.percentile([x['err_m'] for x in near], 90):.1f} cm / "
+          f"{np.percentile([x['err_deg'] for x in near], 90):.2f} deg); per axis (/ 1.54, the median norm of a 3D "
+          f"normal): {100 * em / 1.54:.2f} cm = {em / 1.54 / step_m:.2f} x the {100 * step_m:.1f} cm step, "
+          f"{ed / 1.54:.2f} deg = {np.radians(ed / 1.54) / step_m:.2f} rad per metre of step "
+          f"(recon's step_floor_m_per_m {config.step_floor_m_per_m:g}, step_floor_rad_per_m "
+          f"{config.step_floor_rad_per_m:g})")
     if not args.keep:
         shutil.rmtree(work, ignore_errors=True)
     return 0

@@ -198,7 +198,43 @@ def run_case(name: str, folder: Path, truth: dict[str, np.ndarray], work: Path, 
             "kept": sum(p["accepted"] and not p["pruned"] for p in pairs), "pairs": len(pairs), "reasons": reasons,
             "registration_s": reg["timings_s"]["registration_s"], "total_s": total,
             "bounds": [(e["id"][:8], e.get("bound_m"), e.get("bound_deg"), e["registered"]) for e in v["scans"]],
-            "anchor_err": err, "report_s": report_s, "links": links}
+            "anchor_err": err, "report_s": report_s, "links": links, "pair_errors": pair_errors(pairs, truth)}
+
+
+def pair_errors(pairs: list[dict], truth: dict[str, np.ndarray]) -> dict:
+    """The kept pairs' median error against Matterport's alignment (cm, deg), as they are and after one
+    rotation, translation and scale common to every scan's frame fitted to them (robust least squares):
+    what of their error one convention between the panoramas and their poses would explain. A diagnosis
+    of the data only: nothing in scanbot uses the fit."""
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    from scanbot.geometry import invert
+    kept = [(np.asarray(p["target_from_source"]), invert(truth[p["target_id"]]) @ truth[p["source_id"]])
+            for p in pairs if p["accepted"] and not p["pruned"]]
+    if len(kept) < 7:
+        return {}
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        d = np.eye(4)
+        d[:3, :3], d[:3, 3] = Rotation.from_rotvec(x[:3]).as_matrix(), x[3:6]
+        out = []
+        for t, t_true in kept:
+            m = invert(d) @ t_true @ d
+            m[:3, 3] /= x[6]
+            e = invert(m) @ t
+            out.append(np.r_[e[:3, 3], 0.5 * Rotation.from_matrix(e[:3, :3]).as_rotvec()])
+        return np.concatenate(out)
+
+    def medians(x: np.ndarray) -> tuple[float, float]:
+        r = residuals(x).reshape(-1, 6)
+        return (100 * float(np.median(np.linalg.norm(r[:, :3], axis=1))),
+                float(np.degrees(2 * np.median(np.linalg.norm(r[:, 3:], axis=1)))))
+
+    x0 = np.r_[np.zeros(6), 1.0]
+    fit = least_squares(residuals, x0, loss="soft_l1", f_scale=0.03).x
+    return {"n": len(kept), "raw": medians(x0), "fitted": medians(fit),
+            "offset_deg": float(np.degrees(np.linalg.norm(fit[:3]))), "scale": float(fit[6])}
 
 
 def _reason_kind(reason: str) -> str:
@@ -241,6 +277,14 @@ def main() -> int:
         print(f"| {r['case']} | {r['report_s']:.1f} | {lk.get('n_links_pass')} / {lk.get('n_links')} | "
               f"{lk.get('n_scans_pass')} / {lk.get('n_scans')} | {100 * lk.get('limit_m', float('nan')):.1f} | "
               f"{100 * np.median(med):.2f} ({100 * max(med):.2f}) |")
+    print("\n| case | kept pairs | median error cm / deg | after one common frame offset and scale: cm / deg "
+          "| that offset deg | range scale over Matterport's |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        pe = r["pair_errors"]
+        if pe:
+            print(f"| {r['case']} | {pe['n']} | {pe['raw'][0]:.2f} / {pe['raw'][1]:.2f} | {pe['fitted'][0]:.2f} / "
+                  f"{pe['fitted'][1]:.2f} | {pe['offset_deg']:.2f} | {1 / pe['scale']:.4f} |")
     for r in rows:
         print(f"\n{r['case']}: each scan's 95 % bound (cm / deg; * = registered)")
         print("  " + "  ".join(f"{i} {100 * (m or 0):.1f}/{(d or 0):.2f}{'*' if ok else ''}" for i, m, d, ok in r["bounds"]))

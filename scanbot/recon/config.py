@@ -57,11 +57,12 @@ class ReconConfig:
     through doorways see little of each other; the free-space test, not the overlap, is what tells a
     wrong transform: on the benchmarks' 171 pairs, overlap 0.2-0.3 held 5 right results and 1 near
     miss, and every gross error failed the free-space test)."""
-    min_free_space: float = 0.6
+    min_free_space: float = 0.74
     """... and when at least this share of the points that meet the other scan's range agree with it
-    rather than lie in front of it (register.free_space). Measured on real Matterport Pro pairs
-    (benchmarks/gate_bench.py): right results 0.61 / 0.64 / 0.69 (5 / 25 / 50 %: glass, mirrors and
-    6.4 cm range steps), wrong ones 0.42 / 0.51 / 0.61 (50 / 75 / 95 %); renders' right pairs lie above 0.9."""
+    rather than lie in front of it (register.free_space): the 5 % quantile of right results on real
+    Matterport Pro pairs (benchmarks/gate_bench.py): right 0.74 / 0.82 / 0.85 (5 / 25 / 50 %: glass,
+    mirrors and 6.4 cm range steps), wrong 0.42 / 0.53 / 0.69 (50 / 75 / 95 %); renders' right pairs lie
+    above 0.9."""
     max_rmse_m: float = 0.03
     """Inlier RMSE limit for clean depth; overlap_tau_m, max_rmse_m, the finest ICP distance, the colour
     ICP distance, feature_tol_m all grow with the pair's depth noise
@@ -70,13 +71,14 @@ class ReconConfig:
     gate_rotation_deg: float = 10.0
     """The least gate: a result further than this from its start is rejected. The gate of a pair grows
     by 3 sigma of the start's uncertainty (prior drift over the legs no registered pair spans)."""
-    step_floor_m_per_m: float = 0.82
+    step_floor_m_per_m: float = 0.72
     """Every pair's translation is known no better than this times the range's quantisation step, per axis,
-    in the bounds (incremental.Registration.pair_floor): on real Matterport Pro pairs (6.4 cm steps) ICP lands a median
-    8.1 cm from the truth even when started 2 cm from it (benchmarks/gate_bench.py): sigma 5.3 cm per
-    axis, 0.82 steps."""
-    step_floor_rad_per_m: float = 0.62
-    """The same for rotation (radians per metre of step): a median 3.5 deg there, 2.3 deg per axis."""
+    in the bounds (incremental.Registration.pair_floor): on real Matterport Pro pairs (6.4 cm steps) that
+    pass the gates, ICP lands a median 7.1 cm from Matterport's alignment even when started 2 cm from it
+    (benchmarks/gate_bench.py): sigma 4.6 cm per axis (the median over 1.54, the median norm of a 3D
+    normal), 0.72 steps."""
+    step_floor_rad_per_m: float = 0.26
+    """The same for rotation (radians per metre of step): a median 1.49 deg there, 0.97 deg per axis."""
     prior_sigma_m: float = 0.3
     """Sigma (per axis, metres) of the priors' motion from one scan to the next when capture.json states no
     drift model (imported scans: poses from a floor plan, a tape or another tool)."""
