@@ -24,7 +24,9 @@ Cases (defaults of ``scanbot recon``, 2 workers):
 
 Per case: scans, registered (the verdict), each scan's 95 % bound, ATE against Matterport's alignment
 (after a rigid fit and after a similarity fit), pairs kept / rejected with reasons, seconds; then
-``scanbot report`` of the recon folder at its defaults: its seconds and the links and scans that pass.
+``scanbot report`` of the recon folder at its defaults: its seconds and the links and scans that pass;
+and the kept pairs' median error against Matterport's alignment, as it is and after one frame offset
+and scale common to every scan (``pair_errors``: a diagnosis of the data, used nowhere else).
 
     .venv/bin/python benchmarks/real_bench.py [--case generic|matterport|visual|all] [--keep DIR]
 """
