@@ -22,7 +22,8 @@ Cases (defaults of ``scanbot recon``, 2 workers):
   range from HA3D's depth band), the same priors;
 * ``visual``: the generic layout with no priors at all (``--priors visual``).
 
-Per case: scans, registered (the verdict), each scan's 95 % bound, ATE against Matterport's alignment
+Per case: scans, registered (the verdict), each scan's 95 % bound and how many scans lie beyond it
+(relative to scan 0, against Matterport's alignment), ATE against Matterport's alignment
 (after a rigid fit and after a similarity fit), pairs kept / rejected with reasons, seconds; then
 ``scanbot report`` of the recon folder at its defaults: its seconds and the links and scans that pass;
 and the kept pairs' median error against Matterport's alignment, as it is and after one frame offset
@@ -192,7 +193,14 @@ def run_case(name: str, folder: Path, truth: dict[str, np.ndarray], work: Path, 
     v = reg["verdict"]
     pairs = reg["pairs"]
     reasons = Counter(_reason_kind(p["reason"]) for p in pairs if not p["accepted"] or p["pruned"])
-    err = {i: float(np.linalg.norm(poses[i][:3, 3] - truth[i][:3, 3])) for i in poses}
+    first = v["scans"][0]["id"]
+    err = {}  # each connected scan's position relative to scan 0 against Matterport's, over its stated bound
+    if first in poses:
+        from scanbot.geometry import invert
+        for e in v["scans"][1:]:
+            if e["id"] in poses and e.get("bound_m"):
+                rel = (invert(poses[first]) @ poses[e["id"]])[:3, 3] - (invert(truth[first]) @ truth[e["id"]])[:3, 3]
+                err[e["id"]] = float(np.linalg.norm(rel)) / e["bound_m"]
     return {"case": name, "scans": v["n_scans"], "connected": v["n_connected"], "registered": v["n_registered"],
             "clean": v["clean"], "exit": done.returncode,
             "ate_rigid": ate(poses, truth, False) if len(poses) >= 3 else (float("nan"),) * 2,
@@ -200,7 +208,7 @@ def run_case(name: str, folder: Path, truth: dict[str, np.ndarray], work: Path, 
             "kept": sum(p["accepted"] and not p["pruned"] for p in pairs), "pairs": len(pairs), "reasons": reasons,
             "registration_s": reg["timings_s"]["registration_s"], "total_s": total,
             "bounds": [(e["id"][:8], e.get("bound_m"), e.get("bound_deg"), e["registered"]) for e in v["scans"]],
-            "anchor_err": err, "report_s": report_s, "links": links, "pair_errors": pair_errors(pairs, truth)}
+            "error_over_bound": err, "report_s": report_s, "links": links, "pair_errors": pair_errors(pairs, truth)}
 
 
 def pair_errors(pairs: list[dict], truth: dict[str, np.ndarray]) -> dict:
@@ -279,6 +287,12 @@ def main() -> int:
         print(f"| {r['case']} | {r['report_s']:.1f} | {lk.get('n_links_pass')} / {lk.get('n_links')} | "
               f"{lk.get('n_scans_pass')} / {lk.get('n_scans')} | {100 * lk.get('limit_m', float('nan')):.1f} | "
               f"{100 * np.median(med):.2f} ({100 * max(med):.2f}) |")
+    print("\n| case | connected scans past scan 0 | beyond their 95 % bound (relative to scan 0, against Matterport) "
+          "| largest error / bound |")
+    print("|---|---|---|---|")
+    for r in rows:
+        ratios = list(r["error_over_bound"].values()) or [float("nan")]
+        print(f"| {r['case']} | {len(r['error_over_bound'])} | {sum(x > 1 for x in ratios)} | {max(ratios):.2f} |")
     print("\n| case | kept pairs | median error cm / deg | after one common frame offset and scale: cm / deg "
           "| that offset deg | range scale over Matterport's |")
     print("|---|---|---|---|---|---|")

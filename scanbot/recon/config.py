@@ -124,7 +124,11 @@ class ReconConfig:
     but not accuracy (with all 5,000, the short-reach close-loop scene's degenerate pairs were pinned by
     features three times as often and its ATE went from 3.9 to 8.3 cm)."""
     visual_width: int = 768
-    """Panoramas are resized to this width for the visual check."""
+    visual_scale: float = 0.75
+    """Panoramas are resized to ``visual_scale`` of their width, and to at least ``visual_width`` px, for the
+    visual check: 768 px on the 1024 px renders the features were measured on; 1536 px on a 2048 px real
+    Matterport panorama, where 768 px gave 535-1,193 features and a chain of verified matches broke at
+    its third scan (docs/formats.md, "Registration thresholds")."""
     priors: str = "capture"
     """"capture": the priors in capture.json; "visual": ignore them and place the scans from verified
     SIFT matches lifted by depth (for real captures without poses)."""

@@ -1,7 +1,7 @@
 """The visual evidence beside the geometric one: SIFT features of every panorama (OpenCV), lifted to
 3D by the scan's own depth, and the rigid transform that verified matches between two scans agree on.
 
-Features: OpenCV's SIFT on the panorama resized to ``visual_width`` (grey), at most
+Features: OpenCV's SIFT on the panorama resized to ``feature_width`` (grey), at most
 ``visual_max_features``, strongest first, as RootSIFT (a pair is judged by its ``visual_pair_features``
 strongest; ``--priors visual`` matches them all); each keypoint keeps the 3D point of its pixel in the
 camera frame (NaN where the panorama has no depth). Matches: mutual nearest neighbours with Lowe's ratio test (0.8).
@@ -26,12 +26,17 @@ CONTRAST = 0.01
 """OpenCV's SIFT contrast threshold: a quarter of its default, so that plain indoor walls keep features."""
 
 
+def feature_width(width: int, config) -> int:
+    """The width (even, px) a panorama of ``width`` px is resized to before its features are found."""
+    return max(config.visual_width, 2 * int(round(config.visual_scale * width / 2)))
+
+
 def extract_features(rgb: np.ndarray, depth_m: np.ndarray, config) -> dict:
     """Keypoints (N, 2) float32 in the resized panorama's pixels (x, y), RootSIFT descriptors (N, 128)
     float32 and their points (N, 3) float32 in the camera frame (NaN without depth)."""
     import cv2
 
-    w = config.visual_width
+    w = feature_width(rgb.shape[1], config)
     grey = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
     grey = cv2.resize(grey, (w, w // 2), interpolation=cv2.INTER_AREA)
     sift = cv2.SIFT_create(nfeatures=config.visual_max_features, contrastThreshold=CONTRAST)
