@@ -124,11 +124,12 @@ class ReconConfig:
     but not accuracy (with all 5,000, the short-reach close-loop scene's degenerate pairs were pinned by
     features three times as often and its ATE went from 3.9 to 8.3 cm)."""
     visual_width: int = 768
+    """The least width (px) a panorama is resized to for the visual check."""
     visual_scale: float = 0.75
-    """Panoramas are resized to ``visual_scale`` of their width, and to at least ``visual_width`` px, for the
-    visual check: 768 px on the 1024 px renders the features were measured on; 1536 px on a 2048 px real
-    Matterport panorama, where 768 px gave 535-1,193 features and a chain of verified matches broke at
-    its third scan (docs/formats.md, "Registration thresholds")."""
+    """Panoramas are resized to this share of their width, and to at least ``visual_width`` px, for the
+    visual check (visual.feature_width): 768 px on the 1024 px renders the features were measured on;
+    1536 px on a 2048 px real Matterport panorama, where 768 px gave 535-1,193 features and the chain of
+    verified matches broke at its third scan (docs/formats.md, "How it works", step 1)."""
     priors: str = "capture"
     """"capture": the priors in capture.json; "visual": ignore them and place the scans from verified
     SIFT matches lifted by depth (for real captures without poses)."""
@@ -146,7 +147,7 @@ class ReconConfig:
         for name in ("cloud_voxel_m", "normal_radius_m", "max_range_m", "overlap_tau_m", "max_rmse_m",
                      "gate_translation_m", "gate_rotation_deg", "fpfh_voxel_m",
                      "icp_effective_points", "prior_sigma_m", "prior_sigma_deg", "tolerance_m", "tolerance_deg", "tsdf_voxel_m", "tsdf_trunc_m",
-                     "tsdf_depth_max_m", "colored_icp_max_distance_m", "tukey_k", "tile_m"):
+                     "tsdf_depth_max_m", "colored_icp_max_distance_m", "tukey_k", "tile_m", "visual_width", "visual_scale"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"{name} must be a positive number, got {v!r}")
