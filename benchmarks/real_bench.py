@@ -52,6 +52,8 @@ HOUSE = "17DRP5sb8fy"
 HELD_OUT = ("0f37bd07", "e34dcf54", "50c24145", "6800f98e", "10c252c9", "8ccf449f", "cb66d426", "1e869688",
             "8a0f2f1a", "51857544")
 """First 8 hex digits of the viewpoints reserved for an independent check: never read here."""
+
+
 def data_folder() -> Path | None:
     """The folder holding ``17DRP5sb8fy/`` and ``17DRP5sb8fy_connectivity.json``, or None."""
     for cand in [os.environ.get("SCANBOT_HA3D"), ROOT / ".data" / "ha3d"]:
