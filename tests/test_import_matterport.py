@@ -191,6 +191,7 @@ def test_each_scan_takes_its_own_depth_band(tmp_path):
     """Two panoramas without skybox depth, each with its own HA3D depth band (5 and 9 x 6.4 cm): each
     imported scan has its own band's range, (value + 0.5) x 6.4 cm, over the side faces' rows."""
     from scanbot.capture.importers.matterport import scan_folder
+    from scanbot.geometry import pixel_rays
     sky = tmp_path / "house" / "matterport_skybox_images"
     band = tmp_path / "house" / "matterport_panorama_depth"
     sky.mkdir(parents=True)
@@ -208,4 +209,7 @@ def test_each_scan_takes_its_own_depth_band(tmp_path):
     scans = scan_folder(tmp_path / "house", conn, width=128)
     for s, value in zip(scans, (5, 9)):
         _, rng = s.load()
-        assert np.allclose(rng[rng > 0], (value + 0.5) * 0.064) and 0.44 < (rng > 0).mean() < 0.49
+        rays = pixel_rays(128, 64)   # the side faces: rays nearer the horizontal plane than the vertical
+        side_share = (np.abs(rays[..., 2]) < np.maximum(np.abs(rays[..., 0]), np.abs(rays[..., 1]))).mean()
+        assert np.allclose(rng[rng > 0], (value + 0.5) * 0.064)
+        assert (rng > 0).mean() == pytest.approx(side_share, abs=0.01)
