@@ -11,7 +11,8 @@
 4. Repeat until the coverage target is met or no candidate of H newly sees at least ``min_gain_m2``
    (when a candidate outside H still does, relays are added: the candidate of H nearest to it along
    the drivable space, until it is in H; the hop rule needs them, whatever they see).
-5. Prune: drop viewpoints whose unique cells fit into the coverage slack, while G_v stays connected.
+5. Local search (plan/search.py): drop, relocate and swap viewpoints two for one while the coverage
+   target holds and G_v stays connected.
 6. A thorough plan (``PlanConfig.effort``) searches on from there (iterated local search, seeded): a
    move removes a branch of the hop graph's breadth-first tree, covers the hole again by steps 3-5
    with randomly scaled gains, and is kept when the cover is no larger.
@@ -26,21 +27,17 @@ from dataclasses import dataclass, field, replace
 
 import numba as nb
 import numpy as np
-from scipy import ndimage, sparse
+from scipy import ndimage
 
 from scanbot.gridmap import GridMap
 from scanbot.plan.bound import Bound, hop_rows, lower_bound
 from scanbot.plan.config import PlanConfig
 from scanbot.plan.hop import HopRule
 from scanbot.plan.region import EIGHT, Region
+from scanbot.plan.search import improve
 from scanbot.plan.visibility import VisibilityKernel, add_counts, transpose_sets
 
 log = logging.getLogger(__name__)
-
-RELOCATE_TRIES = 8
-"""Local search: a viewpoint is offered the candidates that would see the most in its place, best first,
-until one keeps the hop graph connected (4 gave 59 viewpoints on the paper's corner map, 8 gives 58;
-the other five maps are the same)."""
 
 SEARCH_NOISE = 0.3
 """A thorough plan's search covers again with each gain the greedy compares scaled by a random factor in
@@ -341,8 +338,11 @@ class CoverProblem:
                      n_cov / max(region.n_region_targets, 1), stop)
         chosen_arr = np.array(chosen, dtype=np.int64)
         if config.prune:
-            chosen_arr = improve(self.rule, S, seers, chosen_arr, cix, ciy, region.clearance_m,
-                                 seen_count, gain, n_cov - need, quiet=rng is not None)
+            # a seeded cover was searched before but around the hole: look there
+            fresh = chosen_arr[len(seed):] if seed is not None and len(seed) else None
+            chosen_arr = improve(self.rule, S, seers, chosen_arr, cix, ciy, region.clearance_m, seen_count,
+                                 gain, n_cov - need, config.scan_range_m / self.grid.resolution_m,
+                                 changed_near=fresh, quiet=rng is not None)
         n_cov = int((seen_count > 0).sum())  # the columns of S are target cells only
         return Selection(chosen_arr, n_cov, stop, relays)
 
@@ -377,118 +377,3 @@ def _bfs(drivable, ix, iy):
                 qx[tail], qy[tail] = nx, ny
                 tail += 1
     return dist
-
-
-def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
-            chosen: np.ndarray, cix, ciy, clearance: np.ndarray, seen_count: np.ndarray,
-            gain: np.ndarray, slack: int, quiet: bool = False) -> np.ndarray:
-    """Local search on the greedy cover that keeps coverage >= target and G_v connected.
-
-    Moves, repeated until none applies:
-    * drop a viewpoint whose unique cells fit in the coverage slack (least useful first);
-    * relocate a viewpoint to the candidate that sees the most of what would then be uncovered,
-      when that sees more than the viewpoint did: the slack grows, so that a later drop fits.
-    ``seen_count`` (per cell) and ``gain`` (per candidate, unseen cells it sees) are updated in place.
-    """
-    alive = [int(k) for k in chosen]
-    tie = 1e-6 * clearance[ciy, cix]
-
-    def cells_of(k: int) -> np.ndarray:
-        return S.indices[S.indptr[k]:S.indptr[k + 1]]
-
-    def linked(a: int, others: np.ndarray) -> list[int]:
-        """The candidates of ``others`` that keep the hop rule with candidate ``a``."""
-        o = np.asarray(others, dtype=np.int64)
-        return [int(b) for b in o[rule.linked_to((cix[a], ciy[a]), cix[o], ciy[o])]]
-
-    nbrs = {a: set(linked(a, [b for b in alive if b != a])) for a in alive}
-    parts: dict[int, dict[int, int]] = {}  # parts_without, until the next commit
-
-    def parts_without(k: int) -> dict[int, int]:
-        """The parts of the hop graph without ``k`` that hold a neighbour of k: {node: part}. k may go
-        when there is at most one part; moving k to a candidate keeps the graph connected iff the
-        candidate links to every part."""
-        if k in parts:
-            return parts[k]
-        part: dict[int, int] = {}
-        for start in nbrs[k]:
-            if start in part:
-                continue
-            pid = len(set(part.values()))
-            part[start] = pid
-            todo = [start]
-            while todo:
-                a = todo.pop()
-                for b in nbrs[a]:
-                    if b != k and b not in part:
-                        part[b] = pid
-                        todo.append(b)
-        parts[k] = part
-        return part
-
-    def commit(drop: int, add_node: int | None = None) -> None:
-        parts.clear()
-        alive.remove(drop)
-        for b in nbrs.pop(drop):
-            nbrs[b].discard(drop)
-        if add_node is not None:
-            nbrs[add_node] = set(linked(add_node, alive))
-            for b in nbrs[add_node]:
-                nbrs[b].add(add_node)
-            alive.append(add_node)
-
-    def only_by(k: int) -> np.ndarray:
-        c = cells_of(k)
-        return c[seen_count[c] == 1]
-
-    def add(k: int, sign: int) -> None:
-        c = cells_of(k)
-        if sign > 0:
-            fresh = c[seen_count[c] == 0]
-            seen_count[c] += 1
-            add_counts(gain, seers.indptr, seers.indices, fresh, -1)
-        else:
-            seen_count[c] -= 1
-            lost = c[seen_count[c] == 0]
-            add_counts(gain, seers.indptr, seers.indices, lost, 1)
-
-    for _ in range(20):  # passes; each pass either shrinks the set or grows the slack
-        changed = False
-        for _, k in sorted((len(only_by(k)), k) for k in alive):
-            u = len(only_by(k))
-            if u > slack or len(alive) == 1:
-                continue
-            if len(set(parts_without(k).values())) <= 1:
-                add(k, -1)
-                slack -= u
-                commit(k)
-                changed = True
-        for k in list(alive):
-            if k not in nbrs:
-                continue
-            u = only_by(k)
-            value = gain + tie  # what each candidate would see anew with k gone
-            add_counts(value, seers.indptr, seers.indices, u, 1)
-            value[alive] = -1
-            better = np.flatnonzero(value > len(u) + 1e-3)
-            if not len(better):
-                continue
-            if len(better) > RELOCATE_TRIES:
-                better = better[np.argpartition(-value[better], RELOCATE_TRIES)[:RELOCATE_TRIES]]
-            part = parts_without(k)
-            n_parts = len(set(part.values()))
-            others = [b for b in alive if b != k]
-            for c in better[np.argsort(-value[better])]:
-                links = linked(int(c), others) if others else []
-                if not others or (links and len({part[b] for b in links if b in part}) == n_parts):
-                    add(k, -1)
-                    add(int(c), +1)
-                    slack += int(value[c]) - len(u)
-                    commit(k, int(c))
-                    changed = True
-                    break
-        if not changed:
-            break
-    if len(alive) < len(chosen) and not quiet:
-        log.info("local search removed %d viewpoints", len(chosen) - len(alive))
-    return np.array(alive, dtype=np.int64)

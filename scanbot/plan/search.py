@@ -1,0 +1,251 @@
+"""Local search on a greedy cover (plan/cover.py, step 5): moves that keep the coverage target and the hop
+graph G_v connected, repeated until none applies.
+
+* drop: a viewpoint whose unique cells fit in the coverage slack goes (least useful first);
+* relocate: a viewpoint moves to the candidate that sees the most of what would then be uncovered, when
+  that sees more than the viewpoint did; the slack grows, so that a later drop fits;
+* swap two for one: two viewpoints within twice the scan range of each other give way to one candidate
+  that sees enough of what only they saw (the 2-for-1 exchange of set-cover local search, e.g.
+  Jacobs & Brusco 1995; Yagiura et al. 2006), so the cover shrinks by one.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numba as nb
+import numpy as np
+from scipy import sparse
+
+from scanbot.plan.hop import HopRule
+from scanbot.plan.visibility import add_counts
+
+log = logging.getLogger(__name__)
+
+RELOCATE_TRIES = 8
+"""Local search: a viewpoint is offered the candidates that would see the most in its place, best first,
+until one keeps the hop graph connected (4 gave 59 viewpoints on the paper's corner map, 8 gives 58;
+the other five maps are the same). A swap of two for one is offered as many."""
+
+PASSES = 20
+"""At most this many passes of the moves (each pass shrinks the cover or grows its slack)."""
+
+
+@nb.njit(cache=True)
+def _seers_of(seers_ptr, seers_idx, cells, scratch, touched) -> int:
+    """scratch[c] += 1 for every one of ``cells`` that candidate c sees; the candidates touched are
+    touched[:n] (n returned), and scratch is zero elsewhere."""
+    n = 0
+    for j in cells:
+        for p in range(seers_ptr[j], seers_ptr[j + 1]):
+            c = seers_idx[p]
+            if scratch[c] == 0:
+                touched[n] = c
+                n += 1
+            scratch[c] += 1
+    return n
+
+
+def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
+            chosen: np.ndarray, cix, ciy, clearance: np.ndarray, seen_count: np.ndarray,
+            gain: np.ndarray, slack: int, range_cells: float, changed_near=None,
+            quiet: bool = False) -> np.ndarray:
+    """The local search (module docstring) on the cover ``chosen`` (candidate indices, in selection
+    order) with ``slack`` target cells more than the coverage target needs; ``range_cells`` is the scan
+    range in cells. ``seen_count`` (per cell) and ``gain`` (per candidate, unseen cells it sees) are
+    updated in place. Returns the viewpoints kept, in their order, with the moved-to ones last.
+
+    Relocations and swaps are looked for around what changed (don't-look bits, Bentley 1992): at first
+    around ``changed_near`` (candidate indices; None: everywhere), then within twice the scan range of
+    each move's viewpoints, where seen counts, gains and unique cells changed. Drops are looked for
+    everywhere (they depend on the slack, which every move changes)."""
+    alive = [int(k) for k in chosen]
+    tie = 1e-6 * clearance[ciy, cix]
+    n_start = len(alive)
+    pos = np.stack([cix, ciy], axis=1).astype(float)
+    reach = 2 * range_cells
+
+    def near(ks) -> set[int]:
+        """The viewpoints within ``reach`` of one of the candidates ``ks``."""
+        a = np.asarray(alive, dtype=np.int64)
+        ks = np.asarray(list(ks), dtype=np.int64)
+        if not len(a) or not len(ks):
+            return set()
+        d2 = ((pos[a][:, None, :] - pos[ks][None, :, :]) ** 2).sum(axis=2).min(axis=1)
+        return {int(b) for b in a[d2 <= reach ** 2]}
+
+    is_alive = np.zeros(len(cix), dtype=bool)
+    is_alive[alive] = True
+    scratch, touched = np.zeros(len(cix), dtype=np.int64), np.empty(len(cix), dtype=np.int64)
+    look = set(alive) if changed_near is None else near(changed_near)  # to try relocating
+    look2 = set(look)  # to try swapping with a neighbour
+
+    def cells_of(k: int) -> np.ndarray:
+        return S.indices[S.indptr[k]:S.indptr[k + 1]]
+
+    def linked(a: int, others) -> list[int]:
+        """The candidates of ``others`` that keep the hop rule with candidate ``a``."""
+        o = np.asarray(others, dtype=np.int64)
+        return [int(b) for b in o[rule.linked_to((cix[a], ciy[a]), cix[o], ciy[o])]]
+
+    nbrs = {a: set(linked(a, [b for b in alive if b != a])) for a in alive}
+    parts: dict[tuple, dict[int, int]] = {}  # parts_without, until the next commit
+
+    def parts_without(gone: tuple) -> dict[int, int]:
+        """The parts of the hop graph without the viewpoints ``gone`` that hold a neighbour of one of them:
+        {node: part} (with G_v connected, every part does). They may go when there is at most one part;
+        a candidate may take their place iff it links to every part."""
+        if gone in parts:
+            return parts[gone]
+        part: dict[int, int] = {}
+        for k in gone:
+            for start in nbrs[k]:
+                if start in part or start in gone:
+                    continue
+                pid = len(set(part.values()))
+                part[start] = pid
+                todo = [start]
+                while todo:
+                    a = todo.pop()
+                    for b in nbrs[a]:
+                        if b not in gone and b not in part:
+                            part[b] = pid
+                            todo.append(b)
+        parts[gone] = part
+        return part
+
+    def commit(gone: tuple, add_node: int | None = None) -> None:
+        parts.clear()
+        look.difference_update(gone)
+        look2.difference_update(gone)
+        is_alive[list(gone)] = False
+        for drop in gone:
+            alive.remove(drop)
+            for b in nbrs.pop(drop):
+                nbrs[b].discard(drop)
+        if add_node is not None:
+            nbrs[add_node] = set(linked(add_node, alive))
+            for b in nbrs[add_node]:
+                nbrs[b].add(add_node)
+            alive.append(add_node)
+            is_alive[add_node] = True
+        moved = near(gone + ((add_node,) if add_node is not None else ()))
+        for k in moved | set(gone):  # their unique cells may have changed
+            unique_cache.pop(k, None)
+        look.update(moved)
+        look2.update(moved)
+
+    def add(k: int, sign: int) -> None:
+        c = cells_of(k)
+        if sign > 0:
+            fresh = c[seen_count[c] == 0]
+            seen_count[c] += 1
+            add_counts(gain, seers.indptr, seers.indices, fresh, -1)
+        else:
+            seen_count[c] -= 1
+            lost = c[seen_count[c] == 0]
+            add_counts(gain, seers.indptr, seers.indices, lost, 1)
+
+    def lost_without(gone: tuple) -> np.ndarray:
+        """The target cells that only the viewpoints ``gone`` see."""
+        cells = [cells_of(k) for k in gone]
+        for c in cells:
+            seen_count[c] -= 1
+        lost = np.unique(np.concatenate([c[seen_count[c] == 0] for c in cells]))
+        for c in cells:
+            seen_count[c] += 1
+        return lost
+
+    def seers_of(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The candidates that see one of ``cells`` (sorted) and how many of them each sees."""
+        n = _seers_of(seers.indptr, seers.indices, cells, scratch, touched)
+        cand = np.sort(touched[:n])
+        count = scratch[cand].copy()
+        scratch[cand] = 0
+        return cand, count
+
+    def merged(parts: list) -> tuple[np.ndarray, np.ndarray]:
+        """Sum of sparse counts [(candidates, counts), ...]: (candidates, counts), sorted."""
+        cand = np.concatenate([c for c, _ in parts])
+        u, inv = np.unique(cand, return_inverse=True)
+        return u, np.bincount(inv, weights=np.concatenate([n for _, n in parts])).astype(np.int64)
+
+    unique_cache: dict[int, tuple] = {}  # seers_of(only_by(k)), until a move within twice the range
+
+    def unique_seers(k: int) -> tuple[np.ndarray, np.ndarray]:
+        if k not in unique_cache:
+            unique_cache[k] = seers_of(only_by(k))
+        return unique_cache[k]
+
+    def replace_by_one(gone: tuple) -> bool:
+        """Put one candidate in the place of the viewpoints ``gone`` that keeps G_v connected: the best of
+        those that would see more of the cells then unseen than one viewpoint alone does (a
+        relocation), or, for two, enough of them to fit in the slack. False when none does."""
+        nonlocal slack
+        u = lost_without(gone)
+        least = len(u) if len(gone) == 1 else len(u) - slack - 1
+        if len(gone) == 1:
+            parts_u = [unique_seers(gone[0])]
+        else:  # u is what only a, only b and only the two see
+            a, b = gone
+            both = np.intersect1d(cells_of(a), cells_of(b), assume_unique=True)
+            parts_u = [unique_seers(a), unique_seers(b), seers_of(both[seen_count[both] == 2])]
+        # a candidate that sees none of u may still see more than least of what is unseen
+        far = np.flatnonzero(gain + tie > least + 1e-3)
+        cand, count = merged(parts_u + [(far, np.zeros(len(far), dtype=np.int64))])
+        value = gain[cand] + count + tie[cand]  # what each would see anew with ``gone`` gone
+        ok = (value > least + 1e-3) & ~is_alive[cand]
+        better, value = cand[ok], value[ok]
+        if not len(better):
+            return False
+        if len(better) > RELOCATE_TRIES:
+            top = np.argpartition(-value, RELOCATE_TRIES)[:RELOCATE_TRIES]
+            better, value = better[top], value[top]
+        part = parts_without(gone)
+        n_parts = len(set(part.values()))
+        others = [b for b in alive if b not in gone]
+        for i in np.argsort(-value):
+            c = better[i]
+            links = linked(int(c), others) if others else []
+            if not others or (links and len({part[b] for b in links if b in part}) == n_parts):
+                for k in gone:
+                    add(k, -1)
+                add(int(c), +1)
+                slack += int(value[i]) - len(u)
+                commit(gone, int(c))
+                return True
+        return False
+
+    def only_by(k: int) -> np.ndarray:
+        c = cells_of(k)
+        return c[seen_count[c] == 1]
+
+    for _ in range(PASSES):
+        changed = False
+        if changed_near is None:  # a first search: every relocation is tried again in every pass
+            look.update(alive)
+        for _, k in sorted((len(only_by(k)), k) for k in alive):  # drop
+            u = len(only_by(k))
+            if u > slack or len(alive) == 1:
+                continue
+            if len(set(parts_without((k,)).values())) <= 1:
+                add(k, -1)
+                slack -= u
+                commit((k,))
+                changed = True
+        for k in [k for k in alive if k in look]:  # relocate: the new one must see more than k alone did
+            look.discard(k)  # until a move nearby
+            if k in nbrs:
+                changed |= replace_by_one((k,))
+        if not changed:  # swap two for one: the new one must see what the two alone did, less the slack
+            for a in [a for a in alive if a in look2]:
+                look2.discard(a)  # until a move nearby
+                for b in sorted(near((a,)) - {a} - look2) if a in nbrs else []:  # each pair once
+                    if b in nbrs and replace_by_one((a, b)):
+                        changed = True
+                        break
+        if not changed:
+            break
+    if len(alive) < n_start and not quiet:
+        log.info("local search removed %d viewpoints", n_start - len(alive))
+    return np.array(alive, dtype=np.int64)
