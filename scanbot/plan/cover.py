@@ -342,7 +342,7 @@ class CoverProblem:
             fresh = chosen_arr[len(seed):] if seed is not None and len(seed) else None
             chosen_arr = improve(self.rule, S, seers, chosen_arr, cix, ciy, region.clearance_m, seen_count,
                                  gain, n_cov - need, config.scan_range_m / self.grid.resolution_m,
-                                 changed_near=fresh, quiet=rng is not None)
+                                 changed_near=fresh, swaps=config.effort == "thorough", quiet=rng is not None)
         n_cov = int((seen_count > 0).sum())  # the columns of S are target cells only
         return Selection(chosen_arr, n_cov, stop, relays)
 

@@ -48,13 +48,14 @@ def _seers_of(seers_ptr, seers_idx, cells, scratch, touched) -> int:
 
 def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
             chosen: np.ndarray, cix, ciy, clearance: np.ndarray, seen_count: np.ndarray,
-            gain: np.ndarray, slack: int, range_cells: float, changed_near=None,
+            gain: np.ndarray, slack: int, range_cells: float, changed_near=None, swaps: bool = True,
             quiet: bool = False) -> np.ndarray:
     """The local search (module docstring) on the cover ``chosen`` (candidate indices, in selection
     order) with ``slack`` target cells more than the coverage target needs; ``range_cells`` is the scan
     range in cells. ``seen_count`` (per cell) and ``gain`` (per candidate, unseen cells it sees) are
     updated in place. Returns the viewpoints kept, in their order, with the moved-to ones last.
 
+    ``swaps``: try the swap of two for one (a thorough plan's search; 0.1-0.4 s more per paper map).
     Relocations and swaps are looked for around what changed (don't-look bits, Bentley 1992): at first
     around ``changed_near`` (candidate indices; None: everywhere), then within twice the scan range of
     each move's viewpoints, where seen counts, gains and unique cells changed. Drops are looked for
@@ -237,7 +238,7 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
             look.discard(k)  # until a move nearby
             if k in nbrs:
                 changed |= replace_by_one((k,))
-        if not changed:  # swap two for one: the new one must see what the two alone did, less the slack
+        if not changed and swaps:  # swap two for one: the new one must see what the two alone did, less the slack
             for a in [a for a in alive if a in look2]:
                 look2.discard(a)  # until a move nearby
                 for b in sorted(near((a,)) - {a} - look2) if a in nbrs else []:  # each pair once
