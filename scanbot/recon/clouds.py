@@ -200,19 +200,36 @@ class CloudStore:
                 np.load(self.dir / f"{scan_id}_faces_z.npy", mmap_mode="r"))
 
     def get_features(self, scan_id: str) -> dict:
-        with np.load(self.dir / f"{scan_id}_sift.npz") as z:
-            return {k: z[k] for k in z.files}
+        path = self.dir / f"{scan_id}_sift.npz"
+        return self._cached(scan_id, "sift", path, lambda: _read_npz(path))
 
     def get(self, scan_id: str) -> dict:
-        if scan_id in self._lru:
-            self._lru.move_to_end(scan_id)
-            return self._lru[scan_id]
-        with np.load(self.path(scan_id)) as z:
-            cloud = {k: z[k] for k in z.files}
-        self._lru[scan_id] = cloud
-        while len(self._lru) > self.capacity:
-            self._lru.popitem(last=False)
-        return cloud
+        return self._cached(scan_id, "cloud", self.path(scan_id), lambda: _read_npz(self.path(scan_id)))
+
+    def tree(self, scan_id: str):
+        """The KD-tree of the scan's points (scipy cKDTree), built once while it stays in memory."""
+        from scipy.spatial import cKDTree
+        return self._cached(scan_id, "tree", self.path(scan_id), lambda: cKDTree(self.get(scan_id)["points"]))
+
+    def _cached(self, scan_id: str, kind: str, path: Path, load):
+        """The LRU holds ``capacity`` scans; a scan's cloud, features and tree leave it together. An item
+        is read again when its file changed since (a later recon into the same folder)."""
+        entry = self._lru.get(scan_id)
+        if entry is None:
+            entry = self._lru[scan_id] = {}
+            while len(self._lru) > self.capacity:
+                self._lru.popitem(last=False)
+        self._lru.move_to_end(scan_id)
+        st = path.stat()
+        stamp = (st.st_mtime_ns, st.st_size)
+        if kind not in entry or entry[kind][0] != stamp:
+            entry[kind] = (stamp, load())
+        return entry[kind][1]
+
+
+def _read_npz(path: Path) -> dict:
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
 
 
 def to_tensor_cloud(cloud: dict, normal_offset_m: float = 0.0):

@@ -141,7 +141,7 @@ class ReconConfig:
     tile_m: float = 8.0
     """Fusion works on square tiles of the floor about this wide (whole voxel blocks), one job each."""
     cache_clouds: int = 12
-    """How many prepared clouds stay in memory at once (the rest wait on disk)."""
+    """How many prepared clouds stay in memory at once in each process (the rest wait on disk)."""
 
     def __post_init__(self) -> None:
         for name in ("cloud_voxel_m", "normal_radius_m", "max_range_m", "overlap_tau_m", "max_rmse_m",

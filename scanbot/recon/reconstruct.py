@@ -88,13 +88,21 @@ def _prepare_job(args) -> tuple[str, int, float, list | None]:
             [round(float(v), 7) for v in up] if np.isfinite(up).all() else None)
 
 
+_WORKER_STORES: dict[str, CloudStore] = {}
+"""Per process: the clouds, features and KD-trees of the scans its last pairs used (a round's pairs come
+in runs that share their source scan and its neighbours)."""
+
+
 def _register_job(args) -> PairRecord:
     """One pair in a worker process: clouds and features come from the disk cache, not through the pipe."""
     cache_dir, s_id, t_id, start, record, config, seed, fallback, gate, step_m = args
-    store = CloudStore(cache_dir, 2)
+    store = _WORKER_STORES.get(str(cache_dir))
+    if store is None:
+        store = _WORKER_STORES[str(cache_dir)] = CloudStore(Path(cache_dir), config.cache_clouds)
     feats = (store.get_features(s_id), store.get_features(t_id)) if config.visual_check else None
     return register_pair(store.get(s_id), store.get(t_id), start, record, config, seed, fallback, gate=gate,
-                         trust_init=gate is not None, features=feats, step_m=step_m)
+                         trust_init=gate is not None, features=feats, step_m=step_m,
+                         trees=(store.tree(s_id), store.tree(t_id)))
 
 
 def plan_hop_pairs(plan_doc: dict | None, n: int, rule) -> dict[tuple[int, int], float]:

@@ -187,11 +187,12 @@ def free_space_both(source: dict, target: dict, t: np.ndarray, tol_m: float) -> 
 
 
 class Trees:
-    """The KD-trees of a pair's two clouds, built once and shared by every measure of the pair."""
+    """The KD-trees of a pair's two clouds, built once and shared by every measure of the pair (or given:
+    a worker keeps the trees of the scans it registers, ``CloudStore.tree``)."""
 
-    def __init__(self, source: dict, target: dict):
+    def __init__(self, source: dict, target: dict, given: tuple | None = None):
         from scipy.spatial import cKDTree
-        self.source, self.target = cKDTree(source["points"]), cKDTree(target["points"])
+        self.source, self.target = given or (cKDTree(source["points"]), cKDTree(target["points"]))
 
 
 def overlap_measures(source: dict, target: dict, trees: Trees, t: np.ndarray, tau: float) -> tuple[float, float, float]:
@@ -305,13 +306,13 @@ class Pair:
     pairs."""
 
     def __init__(self, source: dict, target: dict, config: ReconConfig, step_m: float = 0.001,
-                 features: tuple[dict, dict] | None = None, seed: int = 0):
+                 features: tuple[dict, dict] | None = None, seed: int = 0, trees: tuple | None = None):
         from scanbot.recon import visual
 
         self.source, self.target, self.config, self.step_m = source, target, config, step_m
         self.gates = pair_gates(source, target, config, step_m)
         self.rng = np.random.default_rng(seed)
-        self.trees = Trees(source, target)
+        self.trees = Trees(source, target, trees)
         self.thin = _thinned(source, config.icp_max_points, self.rng)   # ICP moves a sample of the source
         self.thin_t = _thinned(target, config.icp_max_points, self.rng)  # overlap and RMSE are measured on samples
         self.src_icp, self.tgt = to_tensor_cloud(self.thin), to_tensor_cloud(target)
@@ -385,14 +386,15 @@ class Pair:
 def register_pair(source: dict, target: dict, init: np.ndarray, record: PairRecord, config: ReconConfig,
                   seed: int = 0, fallback: bool = True, gate: tuple[float, float] | None = None,
                   trust_init: bool = True, features: tuple[dict, dict] | None = None,
-                  step_m: float = 0.001) -> PairRecord:
+                  step_m: float = 0.001, trees: tuple | None = None) -> PairRecord:
     """Fill ``record`` with the registration of two prepared clouds (camera frames), started from
     ``init`` (target_from_source). The result must lie within ``gate`` (metres, degrees; default the
     config's floor) of the start unless ``trust_init`` is False; it is judged by overlap, RMSE, the
     free-space test and, with ``features`` (the two scans' lifted SIFT features), by the verified
     matches. Its starts, in order: the verified features' motion where they vote (they measure what
     blank or repeating geometry cannot, e.g. along a corridor), ``init``; then, when neither passes and
-    ``fallback``, FPFH + RANSAC. The first result that passes the gates is the pair's."""
+    ``fallback``, FPFH + RANSAC. The first result that passes the gates is the pair's. ``trees``: the
+    two clouds' KD-trees (source, target) when already built."""
     import open3d as o3d
 
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
@@ -413,7 +415,7 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
         record.overlap = rough
         record.time_s = time.perf_counter() - t0
         return record
-    pair = Pair(source, target, config, step_m, features, seed)
+    pair = Pair(source, target, config, step_m, features, seed, trees)
     if features is not None:
         record.visual_matches = pair.n_feat
     starts = ([("features+icp", pair.t_feat)] if pair.feature_vote else []) + [("icp", init)]
