@@ -22,7 +22,7 @@ def problem(sets: list[list[int]], xs: list[int]):
     return S, transpose_sets(S), rule, cix, ciy
 
 
-def search(sets, xs, chosen, need):
+def search(sets, xs, chosen, need, swaps=True):
     S, seers, rule, cix, ciy = problem(sets, xs)
     seen = np.zeros(N_CELLS, dtype=np.int32)
     gain = np.diff(S.indptr).astype(np.int64)
@@ -32,7 +32,7 @@ def search(sets, xs, chosen, need):
         seen[c] += 1
     covered = int((seen > 0).sum())
     out = improve(rule, S, seers, np.asarray(chosen), cix, ciy, np.ones((1, 40)), seen, gain, covered - need,
-                  range_cells=20.0)
+                  range_cells=20.0, swaps=swaps)
     after = np.zeros(N_CELLS, dtype=np.int32)
     for k in out:
         after[S.indices[S.indptr[k]:S.indptr[k + 1]]] += 1
@@ -46,6 +46,7 @@ def test_two_viewpoints_give_way_to_one_that_sees_what_both_did():
     sets = [list(range(6)), list(range(6, 12)), list(range(12))]
     out, covered = search(sets, [5, 15, 10], [0, 1], need=12)
     assert out == [2] and covered == 12
+    assert search(sets, [5, 15, 10], [0, 1], need=12, swaps=False) == ([0, 1], 12)  # a fast plan's search
 
 
 def test_a_swap_may_spend_the_slack_and_no_more():

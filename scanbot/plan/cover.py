@@ -11,8 +11,8 @@
 4. Repeat until the coverage target is met or no candidate of H newly sees at least ``min_gain_m2``
    (when a candidate outside H still does, relays are added: the candidate of H nearest to it along
    the drivable space, until it is in H; the hop rule needs them, whatever they see).
-5. Local search (plan/search.py): drop, relocate and swap viewpoints two for one while the coverage
-   target holds and G_v stays connected.
+5. Local search (plan/search.py): drop and relocate viewpoints (a thorough plan also swaps two for one)
+   while the coverage target holds and G_v stays connected.
 6. A thorough plan (``PlanConfig.effort``) searches on from there (iterated local search, seeded): a
    move removes a branch of the hop graph's breadth-first tree, covers the hole again by steps 3-5
    with randomly scaled gains, and is kept when the cover is no larger.
