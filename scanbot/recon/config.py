@@ -57,13 +57,12 @@ class ReconConfig:
     through doorways see little of each other; the free-space test, not the overlap, is what tells a
     wrong transform: on the benchmarks' 171 pairs, overlap 0.2-0.3 held 5 right results and 1 near
     miss, and every gross error failed the free-space test)."""
-    min_free_space: float = 0.72
+    min_free_space: float = 0.74
     """... and when at least this share of the points that meet the other scan's range agree with it
-    rather than lie in front of it or on it facing away from its camera (register.free_space): the 5 %
-    quantile of right results on real Matterport Pro pairs (benchmarks/gate_bench.py): right 0.72 / 0.81
-    / 0.84 (5 / 25 / 50 %: glass, mirrors and 6.4 cm range steps), wrong 0.36 / 0.49 / 0.65 (50 / 75 /
-    95 %); renders' right pairs 0.95-0.99 (the drift test's scene), two faces of one wall matched through
-    it 0.35-0.67."""
+    rather than lie in front of it (register.free_space): the 5 % quantile of right results on real
+    Matterport Pro pairs (benchmarks/gate_bench.py): right 0.74 / 0.82 / 0.85 (5 / 25 / 50 %: glass,
+    mirrors and 6.4 cm range steps), wrong 0.42 / 0.53 / 0.69 (50 / 75 / 95 %); renders' right pairs lie
+    above 0.9."""
     max_rmse_m: float = 0.03
     """Inlier RMSE limit for clean depth; overlap_tau_m, max_rmse_m, the finest ICP distance, the colour
     ICP distance, feature_tol_m all grow with the pair's depth noise

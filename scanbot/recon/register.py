@@ -41,8 +41,7 @@ class PairRecord:
     deviation_from_prior_deg: float = 0.0
     free_space: float = 0.0
     """Share of the points that, seen from the other scan, agree with its range rather than lie in
-    front of it (in space the other scan saw through) or on its surface facing away from it: near 1
-    for a right transform."""
+    front of it (in space the other scan saw through): near 1 for a right transform."""
     visual_matches: int | None = None
     """Verified SIFT matches: lifted by depth, they agree on one rigid motion (None: no features)."""
     visual_explained: int | None = None
@@ -158,12 +157,10 @@ def pair_gates(source: dict, target: dict, config: ReconConfig, step_m: float = 
 
 
 def free_space(source: dict, target: dict, target_from_source: np.ndarray, tol_m: float) -> tuple[int, int, int]:
-    """Source points seen from the target camera, against the target's range panorama: (agree, against,
-    points). A point agrees when its range is within the tolerance of the target's range at its pixel
-    and its surface faces the target camera; it is against when it is nearer (the target saw through
-    where the source says a surface is) or when it lies on the target's surface with its own surface
-    facing away from the target camera (the target would see the back of it: two faces of one wall
-    matched, which only a wrong transform gives). The tolerance grows by one pixel's arc with range."""
+    """Source points seen from the target camera, against the target's range panorama: (agree, in front,
+    points). A point agrees when its range is within the tolerance of the target's range at its pixel,
+    and is in front when it is nearer: then the target saw through where the source says a surface is,
+    which a right transform hardly ever gives. The tolerance grows by one pixel's arc with range."""
     from scanbot.geometry import ray_to_pixel, transform_points
 
     pano = target["range_pano"]
@@ -174,11 +171,9 @@ def free_space(source: dict, target: dict, target_from_source: np.ndarray, tol_m
     rt = pano[np.clip(np.rint(i).astype(np.int64), 0, h - 1), np.mod(np.rint(j).astype(np.int64), w)]
     have = rt > 0
     tol = tol_m + r * (2 * np.pi / w)
-    on = have & (np.abs(r - rt) <= tol)
-    # normals face their own camera: the target camera (the origin) is behind the surface when p . n > 0
-    away = on & (np.einsum("ij,ij->i", p, source["normals"] @ target_from_source[:3, :3].T) > 0)
+    agree = have & (np.abs(r - rt) <= tol)
     front = have & (r < rt - tol)
-    return int((on & ~away).sum()), int(front.sum() + away.sum()), len(r)
+    return int(agree.sum()), int(front.sum()), len(r)
 
 
 def free_space_both(source: dict, target: dict, t: np.ndarray, tol_m: float) -> tuple[float, float]:
@@ -369,7 +364,7 @@ class Pair:
             return f"inlier RMSE {100 * m['rmse']:.1f} cm > {100 * gates.max_rmse_m:.1f} cm"
         if m["free_space"] < config.min_free_space:
             return (f"free-space test: {100 * (1 - m['free_space']):.0f} % of the matched points lie in space the "
-                    f"other scan saw through or face away from it (limit {100 * (1 - config.min_free_space):.0f} %)")
+                    f"other scan saw through (limit {100 * (1 - config.min_free_space):.0f} %)")
         if self.feature_vote and m["explained"] < config.visual_min_share * self.n_feat:
             e = invert(self.t_feat) @ t
             return (f"verified features contradict it: it explains {m['explained']} of the {self.n_feat} "
