@@ -88,17 +88,17 @@ def _prepare_job(args) -> tuple[str, int, float, list | None]:
             [round(float(v), 7) for v in up] if np.isfinite(up).all() else None)
 
 
-_WORKER_STORES: dict[str, CloudStore] = {}
-"""Per process: the clouds, features and KD-trees of the scans its last pairs used (a round's pairs come
-in runs that share their source scan and its neighbours)."""
+_WORKER_STORE: list[CloudStore] = []
+"""Per process, for the last cache folder only: the clouds, features and KD-trees of the scans its last
+pairs used (a round's pairs come in runs that share their source scan and its neighbours)."""
 
 
 def _register_job(args) -> PairRecord:
     """One pair in a worker process: clouds and features come from the disk cache, not through the pipe."""
     cache_dir, s_id, t_id, start, record, config, seed, fallback, gate, step_m = args
-    store = _WORKER_STORES.get(str(cache_dir))
-    if store is None:
-        store = _WORKER_STORES[str(cache_dir)] = CloudStore(Path(cache_dir), config.cache_clouds)
+    if not _WORKER_STORE or _WORKER_STORE[0].dir != Path(cache_dir):
+        _WORKER_STORE[:] = [CloudStore(Path(cache_dir), config.cache_clouds)]
+    store = _WORKER_STORE[0]
     feats = (store.get_features(s_id), store.get_features(t_id)) if config.visual_check else None
     return register_pair(store.get(s_id), store.get(t_id), start, record, config, seed, fallback, gate=gate,
                          trust_init=gate is not None, features=feats, step_m=step_m,
@@ -268,6 +268,7 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
     reg = register_all(ids, priors, driven, Drift.of_capture(cap, config), config, run_pairs,
                        lambda a, b: line_of_sight(rule, a, b), max_hop, radius, trust_priors=trust, known=known,
                        gravity=gravity, step_m=step_m)
+    _WORKER_STORE.clear()  # pairs registered in this process (one worker) leave their clouds here
     timings["registration_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
