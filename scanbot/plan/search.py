@@ -165,11 +165,11 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
         scratch[cand] = 0
         return cand, count
 
-    def merged(parts: list) -> tuple[np.ndarray, np.ndarray]:
+    def merged(sparse_counts: list) -> tuple[np.ndarray, np.ndarray]:
         """Sum of sparse counts [(candidates, counts), ...]: (candidates, counts), sorted."""
-        cand = np.concatenate([c for c, _ in parts])
+        cand = np.concatenate([c for c, _ in sparse_counts])
         u, inv = np.unique(cand, return_inverse=True)
-        return u, np.bincount(inv, weights=np.concatenate([n for _, n in parts])).astype(np.int64)
+        return u, np.bincount(inv, weights=np.concatenate([n for _, n in sparse_counts])).astype(np.int64)
 
     unique_cache: dict[int, tuple] = {}  # seers_of(only_by(k)), until a move within twice the range
 
