@@ -105,10 +105,11 @@ def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=Non
         t0 = time.perf_counter()
         rng = np.random.default_rng(0)
         current = plain
+        enough = min(problem.need, plain.n_cov)  # a re-cover may stop short (minimum gain): then it is no plan
         for k in range(1, config.thorough_moves + 1):
             seed = problem.without_branch(current.chosen, rng)
-            if seed is not None:
-                run = problem.select(np.random.default_rng(k), seed=seed)
+            run = problem.select(np.random.default_rng(k), seed=seed) if seed is not None else None
+            if run is not None and run.n_cov >= enough:
                 runs.append(run)
                 if (len(run.chosen), -run.n_cov) <= (len(current.chosen), -current.n_cov):
                     current = run  # no worse: move (sideways moves let the search cross plateaus)
