@@ -6,7 +6,7 @@ Every pair of viewpoints within ``--radius`` (4 m, recon's pair radius) is regis
 2 cm / 1 deg (right results), and by 0.3 m, 0.6 m, 15 deg and 0.3 m + 10 deg (starts a poor prior gives,
 from which ICP may fall into another basin). A result within 5 cm / 2 deg of the truth is **right**, one
 more than 15 cm or 5 deg away is **wrong**, the rest is left out. For each statistic the gates judge
-(overlap, free-space agreement, inlier RMSE over the pair's noise-scaled limit, share of the verified
+(overlap, free-space agreement, back-facing share, inlier RMSE over the pair's noise-scaled limit, share of the verified
 feature matches the result explains) the table prints its quantiles over right and wrong results, and
 the share of each that today's threshold passes; the chi-square of the right results against their
 information (register.pair_information), whose median sets ``icp_effective_points``.
@@ -17,6 +17,7 @@ information (register.pair_information), whose median sets ``icp_effective_point
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import sys
@@ -58,14 +59,14 @@ def _pair_job(args) -> list[dict]:
     out = []
     for name, (m, d) in STARTS.items():
         start = _moved(t_true, m, d, rng)
-        t = pair.icp(start)
+        t, kept = pair.icp(start)
         e = invert(t_true) @ t
         err_m, err_deg = float(np.linalg.norm(e[:3, 3])), rotation_angle_deg(e[:3, :3])
         meas = pair.measure(t, start)
-        info, _ = pair.information(t)
+        info, _ = pair.information(t, kept)
         xi = gtsam.Pose3(t).localCoordinates(gtsam.Pose3(t_true))
         out.append({"start": name, "err_m": err_m, "err_deg": err_deg, "overlap": meas["overlap"],
-                    "free_space": meas["free_space"], "rmse_share": meas["rmse"] / pair.gates.max_rmse_m,
+                    "free_space": meas["free_space"], "back_facing": meas["back_facing"], "rmse_share": meas["rmse"] / pair.gates.max_rmse_m,
                     "explained": meas["explained"] / pair.n_feat if pair.feature_vote else None,
                     "chi2": float(xi @ info @ xi), "passes": not pair.judge(t, meas, None)})
     return out
@@ -100,17 +101,20 @@ def main() -> int:
     print(f"# gate benchmark: {len(truth)} real viewpoints, {len(pairs)} pairs within {args.radius:g} m, "
           f"{len(rows)} ICP results: {len(right)} right, {len(wrong)} wrong, {len(rows) - len(right) - len(wrong)} "
           f"between; {os.cpu_count()} cores\n")
-    print("| statistic | gate today | right: 5 / 25 / 50 % | right passing | wrong: 50 / 75 / 95 % | wrong passing |")
+    print("| statistic | gate today | right: quantiles | right passing | wrong: quantiles | wrong passing |")
     print("|---|---|---|---|---|---|")
     gates = {"overlap": (">=", config.min_overlap), "free_space": (">=", config.min_free_space),
-             "rmse_share": ("<=", 1.0), "explained": (">=", config.visual_min_share)}
+             "back_facing": ("<=", config.max_back_facing), "rmse_share": ("<=", 1.0),
+             "explained": (">=", config.visual_min_share)}
     for key, (op, limit) in gates.items():
         r = np.array([x[key] for x in right if x[key] is not None])
         w = np.array([x[key] for x in wrong if x[key] is not None])
         ok = (lambda v: v >= limit) if op == ">=" else (lambda v: v <= limit)
-        q = lambda v, ps: " / ".join(f"{np.percentile(v, p):.2f}" for p in ps) if len(v) else "-"  # noqa: E731
-        print(f"| {key} | {op} {limit:g} | {q(r, (5, 25, 50))} | {100 * ok(r).mean() if len(r) else 0:.0f} % "
-              f"({len(r)}) | {q(w, (50, 75, 95))} | {100 * ok(w).mean() if len(w) else 0:.0f} % ({len(w)}) |")
+        # the tails a gate cuts: a right result's worst quantiles, a wrong one's best
+        pr, pw = ((5, 25, 50), (50, 75, 95)) if op == ">=" else ((50, 95, 99), (5, 25, 50))
+        q = lambda v, ps: " / ".join(f"{np.percentile(v, p):.3g}" for p in ps) if len(v) else "-"  # noqa: E731
+        print(f"| {key} | {op} {limit:g} | {'/'.join(map(str, pr))} %: {q(r, pr)} | {100 * ok(r).mean() if len(r) else 0:.0f} % "
+              f"({len(r)}) | {'/'.join(map(str, pw))} %: {q(w, pw)} | {100 * ok(w).mean() if len(w) else 0:.0f} % ({len(w)}) |")
     passed_r = sum(x["passes"] for x in right)
     passed_w = sum(x["passes"] for x in wrong)
     print(f"\nall gates: {passed_r} of {len(right)} right results pass, {passed_w} of {len(wrong)} wrong ones")
@@ -136,7 +140,9 @@ def main() -> int:
           f"{ed / 1.54:.2f} deg = {np.radians(ed / 1.54) / step_m:.2f} rad per metre of step "
           f"(recon's step_floor_m_per_m {config.step_floor_m_per_m:g}, step_floor_rad_per_m "
           f"{config.step_floor_rad_per_m:g})")
-    if not args.keep:
+    if args.keep:
+        (work / "gate_results.json").write_text(json.dumps(rows))
+    else:
         shutil.rmtree(work, ignore_errors=True)
     return 0
 

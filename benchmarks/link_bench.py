@@ -55,7 +55,7 @@ def _pair_job(args) -> dict | None:
     rng = np.random.default_rng(seed)
     ang = rng.uniform(0, 2 * np.pi)
     start = t_true @ pose_matrix(rot_z(np.radians(1.0)), [0.02 * np.cos(ang), 0.02 * np.sin(ang), 0.0])
-    t = pair.icp(start)
+    t, _ = pair.icp(start)
     e = invert(t_true) @ t
     if np.linalg.norm(e[:3, 3]) >= RIGHT[0] or rotation_angle_deg(e[:3, :3]) >= RIGHT[1]:
         return None

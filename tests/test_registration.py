@@ -126,6 +126,57 @@ def test_verified_features_reject_a_planted_wrong_icp_result(tmp_path, monkeypat
     assert not rec.accepted and "verified features contradict" in rec.reason, rec.reason
 
 
+def test_a_wall_matched_through_from_its_two_sides_fails_the_back_face_test(tmp_path):
+    # scans on the two sides of a 15 cm wall: moved by its thickness, the far face lies on the near one
+    # and agrees with the other scan's range there; its normals face away from that scan
+    true = [level_pose(1.6, 2.0, 1.5), level_pose(4.4, 2.1, 1.5, 0.3), level_pose(1.0, 1.2, 1.5, 0.8)]
+    folder = write_capture(tmp_path / "cap", room_scene(divider=True), true, true)
+    clouds = [prepare_cloud(folder, s, CFG) for s in formats.read_capture(folder)["scans"]]
+    through = invert(true[0]) @ pose_matrix(np.eye(3), [-0.15, 0.0, 0.0]) @ true[1]
+    share, _, back = register_mod.free_space_both(clouds[1], clouds[0], through, 0.03)
+    assert share > CFG.min_free_space                         # the free-space test alone passes it
+    assert back > CFG.max_back_facing
+    _, _, right = register_mod.free_space_both(clouds[2], clouds[0], invert(true[0]) @ true[2], 0.03)
+    assert right < 0.05
+
+
+def test_a_translation_icp_kept_from_its_start_carries_no_information():
+    # the Hessian at the result measures every axis, but ICP took x from the start (it was weak where
+    # ICP ended): the factor must not claim to know x
+    rng = np.random.default_rng(0)
+    j = rng.normal(size=(200, 6))
+    hessian = j.T @ j / 200
+    full, n_full = register_mod.pair_information(hessian, np.eye(4), 0.01, 50.0, 0.1)
+    kept, n_kept = register_mod.pair_information(hessian, np.eye(4), 0.01, 50.0, 0.1,
+                                                 unmeasured=np.array([[1.0], [0.0], [0.0]]))
+    x = np.array([0, 0, 0, 1.0, 0, 0])
+    assert n_full == 0 and n_kept == 1
+    assert x @ full @ x > 1e5 and abs(x @ kept @ x) < 1e-6 * (x @ full @ x)
+    y = np.array([0, 0, 0, 0, 1.0, 0])
+    assert y @ kept @ y > 0.1 * (y @ full @ y)                 # the other axes keep what they measure
+    # an axis within 20 deg of one already left out is that one
+    tilted = np.array([[np.cos(0.1)], [np.sin(0.1)], [0.0]])
+    _, n = register_mod.pair_information(hessian, np.eye(4), 0.01, 50.0, 0.1,
+                                         unmeasured=np.hstack([[[1.0], [0.0], [0.0]], tilted]))
+    assert n == 1
+
+
+def test_the_verdict_calls_no_scan_registered_that_is_off_by_more_than_twice_its_bound(tmp_path):
+    # this tour puts scan 6 behind a wall from scans 1 and 3, with no map to tell line of sight: without
+    # the back-face test both pairs matched the wall's two faces, GNC kept them against the right ones,
+    # and scans 6-8 were 15 cm off with 0.6 cm bounds
+    grid = office_floor(12.0, 8.0, seed=3)
+    doc = formats.plan_to_dict(plan(grid, PlanConfig(effort="thorough", thorough_moves=0, certificate="cover")))
+    true = scan_poses(doc, 1.5)
+    folder = write_capture(tmp_path / "cap", scene_from_map(grid, seed=1, px_per_m=60), true, drifted(true, 1.0, 3.0))
+    rec = reconstruct(folder, CFG, tmp_path / "rec", plan_doc=doc)
+    for k, s in enumerate(rec.verdict["scans"]):
+        err = float(np.linalg.norm((invert(true[k]) @ rec.poses[k])[:3, 3]))
+        if s["registered"]:
+            assert err <= 2 * s["bound_m"] + 1e-3, (s, err)      # 1 mm: the renders' own noise
+    assert not wrong_kept(rec, true)
+
+
 def _record(s, t, rel, accepted=True, consecutive=None, sigma_m=0.003, sigma_deg=0.05):
     """A registered pair whose information states sigma (the pairs here are exact or planted wrong)."""
     r = PairRecord(s, t, f"scan_{s:03d}", f"scan_{t:03d}", consecutive if consecutive is not None else s - t == 1,

@@ -63,6 +63,13 @@ class ReconConfig:
     Matterport Pro pairs (benchmarks/gate_bench.py): right 0.74 / 0.82 / 0.85 (5 / 25 / 50 %: glass,
     mirrors and 6.4 cm range steps), wrong 0.42 / 0.53 / 0.69 (50 / 75 / 95 %); renders' right pairs lie
     above 0.9."""
+    max_back_facing: float = 0.15
+    """... and when at most this share of the agreeing points faces away from the other scan's camera
+    (register.free_space: one surface seen from its two sides, as a wall's two faces matched through it):
+    half again the largest share of the 178 right results on real Matterport Pro pairs
+    (benchmarks/gate_bench.py: 0.009 / 0.043 / 0.103 at 50 / 95 / 99 %, max 0.103: normals of thin things
+    and of 6.4 cm range steps); renders' right pairs stay under 0.02, a wall matched through its two faces
+    gives 0.3-0.96."""
     max_rmse_m: float = 0.03
     """Inlier RMSE limit for clean depth; overlap_tau_m, max_rmse_m, the finest ICP distance, the colour
     ICP distance, feature_tol_m all grow with the pair's depth noise

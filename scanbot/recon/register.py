@@ -42,6 +42,9 @@ class PairRecord:
     free_space: float = 0.0
     """Share of the points that, seen from the other scan, agree with its range rather than lie in
     front of it (in space the other scan saw through): near 1 for a right transform."""
+    back_facing: float = 0.0
+    """Share of the agreeing points whose surface faces away from the other scan's camera: near 0 for a
+    right transform (register.free_space)."""
     visual_matches: int | None = None
     """Verified SIFT matches: lifted by depth, they agree on one rigid motion (None: no features)."""
     visual_explained: int | None = None
@@ -100,16 +103,22 @@ def weak_translations(hessian: np.ndarray, ratio: float) -> np.ndarray:
 
 
 def pair_information(hessian: np.ndarray | None, t: np.ndarray, sigma_m: float, effective_points: float,
-                     ratio: float) -> tuple[np.ndarray, int]:
+                     ratio: float, unmeasured: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """The information (6 x 6, GTSAM order, the pair factor's residual in the source frame) of a point-to-plane
     alignment: the Hessian per match times ``effective_points`` over the pair's noise variance, its weak
     translations taken out. Its shape is what the surfaces measure (a corridor's walls nothing along its
     axis); its scale counts ``effective_points`` independent matches (the matches of one pair share their
     errors: calibration, depth quantisation, the surfaces' shape), not every point (docs/formats.md,
-    "Registration thresholds"). Returns the information and the number of weak translations."""
+    "Registration thresholds"). ``unmeasured`` (3, k unit columns): translations the result took from its
+    start rather than from the surfaces (``Pair.icp``); they are left out too, whatever the Hessian at
+    ``t`` says (one within 20 deg of a weak translation is that one). Returns the information and the number of weak translations."""
     if hessian is None:
         return np.zeros((6, 6)), 3
     weak = weak_translations(hessian, ratio)
+    for axis in (unmeasured.T if unmeasured is not None else ()):  # add those more than 20 deg off the weak ones
+        rest = axis - weak @ (weak.T @ axis)
+        if np.linalg.norm(rest) > np.sin(np.radians(20.0)):
+            weak = np.column_stack([weak, rest / np.linalg.norm(rest)])
     keep = np.eye(6)
     keep[3:, 3:] -= weak @ weak.T
     ad = _adjoint(t)
@@ -156,11 +165,15 @@ def pair_gates(source: dict, target: dict, config: ReconConfig, step_m: float = 
                      k * config.colored_icp_max_distance_m, k * config.feature_tol_m)
 
 
-def free_space(source: dict, target: dict, target_from_source: np.ndarray, tol_m: float) -> tuple[int, int, int]:
+def free_space(source: dict, target: dict, target_from_source: np.ndarray, tol_m: float) -> tuple[int, int, int, int]:
     """Source points seen from the target camera, against the target's range panorama: (agree, in front,
-    points). A point agrees when its range is within the tolerance of the target's range at its pixel,
-    and is in front when it is nearer: then the target saw through where the source says a surface is,
-    which a right transform hardly ever gives. The tolerance grows by one pixel's arc with range."""
+    back-facing, points). A point agrees when its range is within the tolerance of the target's range at
+    its pixel, and is in front when it is nearer: then the target saw through where the source says a
+    surface is, which a right transform hardly ever gives. The tolerance grows by one pixel's arc with
+    range. An agreeing point is back-facing when its normal (towards the source camera) points away from
+    the target camera: the two scans see one surface from its two sides, as when a transform puts the
+    far face of a wall on the near one (the normal-compatibility test of ICP correspondences, e.g.
+    KinectFusion, Newcombe et al. 2011)."""
     from scanbot.geometry import ray_to_pixel, transform_points
 
     pano = target["range_pano"]
@@ -173,17 +186,19 @@ def free_space(source: dict, target: dict, target_from_source: np.ndarray, tol_m
     tol = tol_m + r * (2 * np.pi / w)
     agree = have & (np.abs(r - rt) <= tol)
     front = have & (r < rt - tol)
-    return int(agree.sum()), int(front.sum()), len(r)
+    n = source["normals"][agree].astype(np.float64) @ target_from_source[:3, :3].T
+    back = int((np.einsum("ij,ij->i", p[agree], n) > 0).sum())
+    return int(agree.sum()), int(front.sum()), back, len(r)
 
 
-def free_space_both(source: dict, target: dict, t: np.ndarray, tol_m: float) -> tuple[float, float]:
-    """(agreement share, rough overlap) over both directions: agree / (agree + in front), and the agreeing
-    share of the smaller cloud."""
-    a1, f1, n1 = free_space(source, target, t, tol_m)
-    a2, f2, n2 = free_space(target, source, invert(t), tol_m)
+def free_space_both(source: dict, target: dict, t: np.ndarray, tol_m: float) -> tuple[float, float, float]:
+    """(agreement share, rough overlap, back-facing share) over both directions: agree / (agree + in
+    front), the agreeing share of the smaller cloud, and back-facing / agree."""
+    a1, f1, b1, n1 = free_space(source, target, t, tol_m)
+    a2, f2, b2, n2 = free_space(target, source, invert(t), tol_m)
     share = (a1 + a2) / max(a1 + a2 + f1 + f2, 1)
     rough = (a1 / max(n1, 1)) if n1 <= n2 else (a2 / max(n2, 1))
-    return float(share), float(rough)
+    return float(share), float(rough), (b1 + b2) / max(a1 + a2, 1)
 
 
 class Trees:
@@ -330,27 +345,29 @@ class Pair:
     def hessian(self, t: np.ndarray) -> np.ndarray | None:
         return point_to_plane_hessian(self.thin, self.target, self.trees.target, t, self.gates.icp_max_distances_m[-1])
 
-    def icp(self, start: np.ndarray) -> np.ndarray:
+    def icp(self, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """ICP from ``start``; along the translations the surfaces do not measure the result keeps the
         start's (degeneracy-aware ICP's solution remapping, Zhang et al. 2016): sliding there would carry
-        the pair into another basin, and its information says nothing there either."""
+        the pair into another basin, and its information says nothing there either. Returns the result
+        and those translations (3, k unit columns, target frame): ``information`` leaves them out."""
         t = _icp(self.src_icp, self.tgt, self.src_off, self.tgt_off, start, self.config, self.gates)
         h = self.hessian(t)
         if h is None:
-            return t
+            return t, np.zeros((3, 0))
         weak = weak_translations(h, self.config.degenerate_ratio)
-        return along_start(t, start, weak.T) if weak.shape[1] else t
+        return (along_start(t, start, weak.T) if weak.shape[1] else t), weak
 
     def explained(self, t: np.ndarray) -> np.ndarray:
         from scanbot.recon import visual
         return visual.agreement(t, self.pa, self.pb, self.gates.feature_tol_m)
 
     def measure(self, t: np.ndarray, start: np.ndarray) -> dict:
-        """overlap, fitness, rmse (m), free_space (agreement share), dm / dd (from ``start``), explained."""
+        """overlap, fitness, rmse (m), free_space (agreement share), back_facing (share), dm / dd (from
+        ``start``), explained."""
         ov, fit, rmse = overlap_measures(self.thin, self.thin_t, self.trees, t, self.gates.tau_m)
-        fs, _ = free_space_both(self.source, self.target, t, self.gates.tau_m)
+        fs, _, back = free_space_both(self.source, self.target, t, self.gates.tau_m)
         dm, dd = _deviation(t, start)
-        return dict(overlap=ov, fitness=fit, rmse=rmse, dm=dm, dd=dd, free_space=fs,
+        return dict(overlap=ov, fitness=fit, rmse=rmse, dm=dm, dd=dd, free_space=fs, back_facing=back,
                     explained=int(self.explained(t).sum()))
 
     def judge(self, t: np.ndarray, m: dict, gate: tuple[float, float] | None) -> str:
@@ -365,6 +382,9 @@ class Pair:
         if m["free_space"] < config.min_free_space:
             return (f"free-space test: {100 * (1 - m['free_space']):.0f} % of the matched points lie in space the "
                     f"other scan saw through (limit {100 * (1 - config.min_free_space):.0f} %)")
+        if m["back_facing"] > config.max_back_facing:
+            return (f"back-face test: {100 * m['back_facing']:.0f} % of the agreeing points face away from the other "
+                    f"scan, a surface seen from its two sides (limit {100 * config.max_back_facing:.0f} %)")
         if self.feature_vote and m["explained"] < config.visual_min_share * self.n_feat:
             e = invert(self.t_feat) @ t
             return (f"verified features contradict it: it explains {m['explained']} of the {self.n_feat} "
@@ -372,12 +392,13 @@ class Pair:
                     f"{rotation_angle_deg(e[:3, :3]):.1f} deg away")
         return ""
 
-    def information(self, t: np.ndarray) -> tuple[np.ndarray, int]:
+    def information(self, t: np.ndarray, unmeasured: np.ndarray | None = None) -> tuple[np.ndarray, int]:
         """The pair factor's information at ``t`` (the point-to-plane Hessian's, plus the verified matches'
-        that ``t`` explains) and how many translations the surfaces left unmeasured."""
+        that ``t`` explains) and how many translations the surfaces left unmeasured (with ``unmeasured``,
+        the ones ``icp`` kept from the start)."""
         gates = self.gates
         info, weak = pair_information(self.hessian(t), t, gates.sigma_m, self.config.icp_effective_points,
-                                      self.config.degenerate_ratio)
+                                      self.config.degenerate_ratio, unmeasured)
         if self.feature_vote:
             info = info + feature_information(self.pa[self.explained(t)], t, gates.feature_tol_m)
         return info, weak
@@ -409,7 +430,7 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
     if trust_init:
         gate = gate or (config.gate_translation_m, config.gate_rotation_deg)
         record.gate_m, record.gate_deg = float(gate[0]), float(gate[1])
-    _, rough = free_space_both(source, target, init, gates.tau_m + config.rough_overlap_tol_m)
+    _, rough, _ = free_space_both(source, target, init, gates.tau_m + config.rough_overlap_tol_m)
     if rough < config.min_rough_overlap and not fallback:
         record.reason = f"little overlap seen from the start ({rough:.2f} < {config.min_rough_overlap:g}); not tried"
         record.overlap = rough
@@ -421,17 +442,17 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
     starts = ([("features+icp", pair.t_feat)] if pair.feature_vote else []) + [("icp", init)]
     if fallback and config.global_fallback and trust_init:
         starts.append(("fpfh+icp", None))
-    tried, ok, t, m, method = [], False, init, None, "icp"
+    tried, ok, t, m, method, kept_axes = [], False, init, None, "icp", None
     for name, start in starts:
         if start is None:
             start = _global(_legacy(source), _legacy(target), init, config, seed)
             if start is None:
                 continue
-        t2 = pair.icp(start)
+        t2, axes2 = pair.icp(start)
         m2 = pair.measure(t2, init)
         why2 = pair.judge(t2, m2, gate)
         if m is None or not why2:
-            t, m, method = t2, m2, name
+            t, m, method, kept_axes = t2, m2, name, axes2
         if not why2:
             ok = True
             break
@@ -444,10 +465,11 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
     record.overlap, record.fitness, record.inlier_rmse_m = m["overlap"], m["fitness"], m["rmse"]
     record.deviation_from_prior_m, record.deviation_from_prior_deg = m["dm"], m["dd"]
     record.free_space = m["free_space"]
+    record.back_facing = m["back_facing"]
     record.visual_explained = m["explained"] if features is not None else None
     record.accepted, record.reason, record.method = ok, why, method
     if ok:
-        info, record.degenerate_directions = pair.information(t)
+        info, record.degenerate_directions = pair.information(t, kept_axes)
         record.information = info.tolist()
         record.weakest_sigma_m = float(np.sqrt(np.linalg.eigvalsh(np.linalg.inv(info + 1e-8 * np.eye(6))[3:, 3:])[-1]))
     record.time_s = time.perf_counter() - t0
