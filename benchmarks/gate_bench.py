@@ -66,7 +66,8 @@ def _pair_job(args) -> list[dict]:
         info, _ = pair.information(t, kept)
         xi = gtsam.Pose3(t).localCoordinates(gtsam.Pose3(t_true))
         out.append({"start": name, "err_m": err_m, "err_deg": err_deg, "overlap": meas["overlap"],
-                    "free_space": meas["free_space"], "back_facing": meas["back_facing"], "rmse_share": meas["rmse"] / pair.gates.max_rmse_m,
+                    "free_space": meas["free_space"], "back_facing": meas["back_facing"],
+                    "rmse_share": meas["rmse"] / pair.gates.max_rmse_m,
                     "explained": meas["explained"] / pair.n_feat if pair.feature_vote else None,
                     "chi2": float(xi @ info @ xi), "passes": not pair.judge(t, meas, None)})
     return out
@@ -113,8 +114,9 @@ def main() -> int:
         # the tails a gate cuts: a right result's worst quantiles, a wrong one's best
         pr, pw = ((5, 25, 50), (50, 75, 95)) if op == ">=" else ((50, 95, 99), (5, 25, 50))
         q = lambda v, ps: " / ".join(f"{np.percentile(v, p):.3g}" for p in ps) if len(v) else "-"  # noqa: E731
-        print(f"| {key} | {op} {limit:g} | {'/'.join(map(str, pr))} %: {q(r, pr)} | {100 * ok(r).mean() if len(r) else 0:.0f} % "
-              f"({len(r)}) | {'/'.join(map(str, pw))} %: {q(w, pw)} | {100 * ok(w).mean() if len(w) else 0:.0f} % ({len(w)}) |")
+        share = lambda v: f"{100 * ok(v).mean() if len(v) else 0:.0f} % ({len(v)})"  # noqa: E731
+        print(f"| {key} | {op} {limit:g} | {'/'.join(map(str, pr))} %: {q(r, pr)} | {share(r)} "
+              f"| {'/'.join(map(str, pw))} %: {q(w, pw)} | {share(w)} |")
     passed_r = sum(x["passes"] for x in right)
     passed_w = sum(x["passes"] for x in wrong)
     print(f"\nall gates: {passed_r} of {len(right)} right results pass, {passed_w} of {len(wrong)} wrong ones")

@@ -250,7 +250,7 @@ def pair_errors(pairs: list[dict], truth: dict[str, np.ndarray]) -> dict:
 
 
 def _reason_kind(reason: str) -> str:
-    for key in ("overlap", "free-space", "RMSE", "features contradict", "from its start", "factor graph",
+    for key in ("overlap", "free-space", "back-face", "RMSE", "features contradict", "from its start", "factor graph",
                 "too few", "little overlap"):
         if key in reason:
             return key

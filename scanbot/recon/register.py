@@ -111,7 +111,8 @@ def pair_information(hessian: np.ndarray | None, t: np.ndarray, sigma_m: float, 
     errors: calibration, depth quantisation, the surfaces' shape), not every point (docs/formats.md,
     "Registration thresholds"). ``unmeasured`` (3, k unit columns): translations the result took from its
     start rather than from the surfaces (``Pair.icp``); they are left out too, whatever the Hessian at
-    ``t`` says (one within 20 deg of a weak translation is that one). Returns the information and the number of weak translations."""
+    ``t`` says (one within 20 deg of a weak translation is that one). Returns the information and the
+    number of weak translations."""
     if hessian is None:
         return np.zeros((6, 6)), 3
     weak = weak_translations(hessian, ratio)
