@@ -22,7 +22,8 @@ Cases (defaults of ``scanbot recon``, 2 workers):
   range from HA3D's depth band), the same priors;
 * ``visual``: the generic layout with no priors at all (``--priors visual``).
 
-Per case: scans, registered (the verdict), each scan's 95 % bound and how many scans lie beyond it
+Per case: scans, how many any registration could join to scan 0 (``joinable``: the pairs that overlap
+at Matterport's own alignment), registered (the verdict), each scan's 95 % bound and how many scans lie beyond it
 (relative to scan 0, against Matterport's alignment), ATE against Matterport's alignment
 (after a rigid fit and after a similarity fit), pairs kept / rejected with reasons, seconds; then
 ``scanbot report`` of the recon folder at its defaults: its seconds and the links and scans that pass;
@@ -159,6 +160,38 @@ def ate(est: dict[str, np.ndarray], truth: dict[str, np.ndarray], scale: bool) -
     return float(np.sqrt(np.mean(e ** 2))), float(e.max())
 
 
+def joinable(cache: Path, truth: dict[str, np.ndarray], step_m: float, first: str) -> int:
+    """How many scans the largest geometry could join to scan ``first``: the part of the graph whose
+    edges are the pairs within recon's pair radius (2 x the 2 m hop) that overlap by at least recon's
+    ``min_overlap`` at Matterport's own alignment (with the pair's own tolerance). A ceiling for
+    "connected" that no registration can pass."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from scanbot.geometry import invert
+    from scanbot.recon.clouds import CloudStore
+    from scanbot.recon.config import ReconConfig
+    from scanbot.recon.register import Trees, overlap_measures, pair_gates
+
+    config, store = ReconConfig(), CloudStore(cache, len(truth))
+    ids = sorted(truth)
+    edges = []
+    for i, a in enumerate(ids):
+        for j in range(i):
+            b = ids[j]
+            t = invert(truth[b]) @ truth[a]
+            if np.linalg.norm(t[:3, 3]) > 4.0:
+                continue
+            ca, cb = store.get(a), store.get(b)
+            ov, _, _ = overlap_measures(ca, cb, Trees(ca, cb), t, pair_gates(ca, cb, config, step_m).tau_m)
+            if ov >= config.min_overlap:
+                edges.append((i, j))
+    e = np.array(edges, dtype=np.int64).reshape(-1, 2)
+    graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(len(ids), len(ids)))
+    _, label = connected_components(graph, directed=False)
+    return int((label == label[ids.index(first)]).sum())
+
+
 def run_case(name: str, folder: Path, truth: dict[str, np.ndarray], work: Path, extra: list[str]) -> dict:
     """generic: the generic layout, priors 0.15 m / 5 deg off; matterport: ``capture import matterport``
     (skybox colour, HA3D's depth band), the same priors; visual: the generic layout, ``--priors visual``."""
@@ -203,7 +236,9 @@ def run_case(name: str, folder: Path, truth: dict[str, np.ndarray], work: Path, 
             if e["id"] in poses and e.get("bound_m"):
                 rel = (invert(poses[first]) @ poses[e["id"]])[:3, 3] - (invert(truth[first]) @ truth[e["id"]])[:3, 3]
                 err[e["id"]] = float(np.linalg.norm(rel)) / e["bound_m"]
+    step_m = float(reg.get("depth_step_m") or 0.001)
     return {"case": name, "scans": v["n_scans"], "connected": v["n_connected"], "registered": v["n_registered"],
+            "joinable": joinable(rec / "cache", truth, step_m, first),
             "clean": v["clean"], "exit": done.returncode,
             "ate_rigid": ate(poses, truth, False) if len(poses) >= 3 else (float("nan"),) * 2,
             "ate_sim": ate(poses, truth, True) if len(poses) >= 3 else (float("nan"),) * 2,
@@ -272,11 +307,11 @@ def main() -> int:
     rows = [run_case(c, folder, truth, work, ["--priors", "visual"] if c == "visual" else []) for c in cases]
     print(f"\nreal_bench: {len(truth)} real Matterport Pro viewpoints of {HOUSE} (ten held out), "
           f"recon defaults, {os.cpu_count()} cores\n")
-    print("| case | scans | connected | registered (verdict) | ATE rigid cm (max) | ATE similarity cm (max) "
-          "| pairs kept / tried | rejected by | registration s | total s | exit |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| case | scans | joinable at Matterport's alignment | connected | registered (verdict) | ATE rigid cm (max) "
+          "| ATE similarity cm (max) | pairs kept / tried | rejected by | registration s | total s | exit |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['case']} | {r['scans']} | {r['connected']} | {r['registered']} | "
+        print(f"| {r['case']} | {r['scans']} | {r['joinable']} | {r['connected']} | {r['registered']} | "
               f"{100 * r['ate_rigid'][0]:.2f} ({100 * r['ate_rigid'][1]:.2f}) | {100 * r['ate_sim'][0]:.2f} "
               f"({100 * r['ate_sim'][1]:.2f}) | {r['kept']} / {r['pairs']} | "
               f"{', '.join(f'{k} {n}' for k, n in r['reasons'].most_common())} | {r['registration_s']:.1f} | "
