@@ -68,8 +68,8 @@ class ReconConfig:
     (register.free_space: one surface seen from its two sides, as a wall's two faces matched through it):
     half again the largest share of the 178 right results on real Matterport Pro pairs
     (benchmarks/gate_bench.py: 0.009 / 0.043 / 0.103 at 50 / 95 / 99 %, max 0.103: normals of thin things
-    and of 6.4 cm range steps); renders' right pairs stay under 0.02, a wall matched through its two faces
-    gives 0.3-0.96."""
+    and of 6.4 cm range steps); renders' right pairs reach 0.011 with clean depth and 0.045 with the
+    real-like preset's range steps, a wall matched through its two faces gives 0.3-0.96."""
     max_rmse_m: float = 0.03
     """Inlier RMSE limit for clean depth; overlap_tau_m, max_rmse_m, the finest ICP distance, the colour
     ICP distance, feature_tol_m all grow with the pair's depth noise
