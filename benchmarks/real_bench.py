@@ -162,7 +162,7 @@ def ate(est: dict[str, np.ndarray], truth: dict[str, np.ndarray], scale: bool) -
 
 def joinable(cache: Path, truth: dict[str, np.ndarray], step_m: float, first: str) -> int:
     """How many scans the largest geometry could join to scan ``first``: the part of the graph whose
-    edges are the pairs within recon's pair radius (2 x the 2 m hop) that overlap by at least recon's
+    edges are the pairs within recon's pair radius (its default: 2 x the 2 m hop) that overlap by at least recon's
     ``min_overlap`` at Matterport's own alignment (with the pair's own tolerance). A ceiling for
     "connected" that no registration can pass."""
     from scipy.sparse import coo_matrix
@@ -174,13 +174,14 @@ def joinable(cache: Path, truth: dict[str, np.ndarray], step_m: float, first: st
     from scanbot.recon.register import Trees, overlap_measures, pair_gates
 
     config, store = ReconConfig(), CloudStore(cache, len(truth))
+    radius = config.pair_radius_m or 2 * (config.max_hop_m or 2.0)  # as recon's, with no plan
     ids = sorted(truth)
     edges = []
     for i, a in enumerate(ids):
         for j in range(i):
             b = ids[j]
             t = invert(truth[b]) @ truth[a]
-            if np.linalg.norm(t[:3, 3]) > 4.0:
+            if np.linalg.norm(t[:3, 3]) > radius:
                 continue
             ca, cb = store.get(a), store.get(b)
             ov, _, _ = overlap_measures(ca, cb, Trees(ca, cb), t, pair_gates(ca, cb, config, step_m).tau_m)
