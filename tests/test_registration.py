@@ -16,7 +16,7 @@ from scanbot.plan.planner import plan
 from scanbot.recon import register as register_mod
 from scanbot.recon.clouds import prepare_cloud
 from scanbot.recon.config import ReconConfig
-from scanbot.recon.incremental import Drift, Registration
+from scanbot.recon.incremental import Drift, Registration, register_all
 from scanbot.recon.reconstruct import reconstruct, verdict_of
 from scanbot.recon.register import PairRecord, register_pair
 from scanbot.recon.visual import extract_features
@@ -227,6 +227,44 @@ def test_a_wrong_pair_on_a_bridge_is_caught_by_the_odometry():
     v = verdict_of(list(reg.records.values()), reg.ids, 2.0, connected, solution)
     assert {a["scan"] for a in v["not_registered"]} == {"scan_003", "scan_004", "scan_005"}
     assert not v["clean"]
+
+
+def test_a_corridor_pair_kept_from_a_start_off_along_the_corridor_is_measured_again():
+    """Scans 0-3 along a corridor (x). Scan 3's pair with scan 2 fails, so round 0 leaves it where its prior
+    says, 28 cm too far along x (odometry sigma 0.2 m per sqrt(m)). Round 1 registers it with scan 0 as a corridor pair does: x stays at the
+    start's (the walls do not measure it), and the matches made 28 cm off put y 1.1 cm off too; scan 1's
+    pair places it right. The composed poses then differ from the corridor pair by 28 cm along x, more
+    than its correspondence distance, so round 2 measures it again from them, and it is right."""
+    true = [level_pose(1.5 * k, 0.0, 1.5) for k in range(4)]
+    priors = [t.copy() for t in true]
+    priors[3] = pose_matrix(np.eye(3), [0.28, 0.0, 0.0]) @ true[3]
+    axis = np.array([1.0, 0.0, 0.0])
+
+    def measure(job):
+        rec, start, _gate, _fallback = job
+        s, t = rec.source_idx, rec.target_idx
+        rel = invert(true[t]) @ true[s]
+        rec.accepted, rec.noise_scale = (s, t) != (3, 2), 1.0
+        if not rec.accepted:
+            rec.reason = "overlap 0.10 < 0.2"
+            return rec
+        info = np.diag([1 / np.radians(0.05) ** 2] * 3 + [1 / 0.003 ** 2] * 3)
+        if (s, t) == (3, 0):                                   # the corridor: x from the start
+            slide = float(axis @ (start[:3, 3] - rel[:3, 3]))
+            rel = rel.copy()
+            rel[:3, 3] += slide * axis + [0.0, 0.04 * abs(slide), 0.0]
+            info[3:, 3:] = np.diag([0.0, 1 / 0.006 ** 2, 1 / 0.006 ** 2])  # a GNC inlier: 1.1 cm is 1.9 sigma
+            rec.degenerate_directions = 1
+        rec.target_from_source, rec.information = rel.tolist(), info.tolist()
+        return rec
+
+    reg = register_all([f"scan_{k:03d}" for k in range(4)], priors, [1.5] * 3, Drift(0.2, 0.3), CFG,
+                       lambda jobs: [measure(j) for j in jobs], lambda a, b: True, 2.0, 5.0)
+    corridor = reg.records[(3, 0)]
+    error = invert(invert(true[0]) @ true[3]) @ np.asarray(corridor.target_from_source)
+    assert corridor.round == 2 and np.linalg.norm(error[:3, 3]) < 0.005, (corridor.round, error[:3, 3])
+    solution, _ = reg.final()
+    assert np.linalg.norm((invert(true[3]) @ solution.poses[3])[:3, 3]) < 0.002
 
 
 def test_five_planted_outliers_in_a_loop_are_rejected():

@@ -10,7 +10,9 @@ from the edges the final graph keeps.
    that is not registered yet, started from the composed poses and gated by their uncertainty: the drift
    of the legs that no registered pair spans between the two scans (shortest path over the graph), plus
    the least gate. Then compose again; a pair tried before is retried when its start moved by more than
-   half its gate. Pairs run in parallel within a round; rounds repeat while the graph changes.
+   half its gate, and a kept pair that took a translation from its start (a corridor's axis) is measured
+   again when the composed poses moved it by more than its correspondence distance (``_slid``). Pairs run
+   in parallel within a round; rounds repeat while the graph changes.
 4. Final graph: the same factor graph, solved with its marginals; the verdict is computed from its kept
    pair factors and every scan's bounds.
 """
@@ -220,7 +222,13 @@ def register_all(ids: list[str], priors: list[np.ndarray], driven_m: list[float]
     for rnd in range(1, config.loop_rounds + 1):
         var_m, var_deg = reg.uncertainty()
         pos = np.array([reg.poses[k][:3, 3] for k in range(n)])
-        jobs = []
+        jobs, remeasured = [], {}
+        for key, old in list(reg.records.items()):
+            s, t = key
+            start = invert(reg.poses[t]) @ reg.poses[s]
+            if old.accepted and not old.pruned and key in reg.starts and _slid(old, start, config):
+                remeasured[key] = (old, reg.starts[key])
+                jobs.append((_again(old, start, rnd), start, reg.gate(s, t, var_m, var_deg, reg.poses), False))
         for s in range(n):
             near = np.flatnonzero(np.linalg.norm(pos[:s] - pos[s], axis=1) <= radius_m)
             for t in near:
@@ -248,11 +256,35 @@ def register_all(ids: list[str], priors: list[np.ndarray], driven_m: list[float]
             break
         before = len(reg.kept())
         _run(reg, jobs, run_pairs)
+        n_again = 0
+        for key, (old, old_start) in remeasured.items():  # one that fails from the new start keeps what it had
+            if reg.records[key].accepted:
+                n_again += 1
+            else:
+                reg.records[key], reg.starts[key] = old, old_start
         reg.compose()
-        log.info("round %d: %d pairs tried, %d kept in all", rnd, len(jobs), len(reg.kept()))
-        if len(reg.kept()) == before:
+        log.info("round %d: %d pairs tried (%d measured again), %d kept in all", rnd, len(jobs), n_again,
+                 len(reg.kept()))
+        if len(reg.kept()) == before and not n_again:
             break
     return reg
+
+
+def _slid(old: PairRecord, start: np.ndarray, config: ReconConfig) -> bool:
+    """Whether the composed poses moved a kept pair with unmeasured translations (a corridor's axis, where
+    its result is its start: ``Pair.icp``) by more than its correspondence distance from that result: its
+    matches were then made at another place along the axis, and what it measured across may be off too."""
+    if not old.degenerate_directions:
+        return False
+    moved = invert(np.asarray(old.target_from_source)) @ start
+    return bool(np.linalg.norm(moved[:3, 3]) > old.noise_scale * config.overlap_tau_m)
+
+
+def _again(old: PairRecord, start: np.ndarray, rnd: int) -> PairRecord:
+    """A fresh record for ``old``'s pair, to be measured again from ``start``."""
+    return PairRecord(old.source_idx, old.target_idx, old.source_id, old.target_id, consecutive=old.consecutive,
+                      prior_distance_m=float(np.linalg.norm(start[:3, 3])), line_of_sight=old.line_of_sight,
+                      round=rnd)
 
 
 def _run(reg: Registration, jobs: list[tuple], run_pairs) -> None:
