@@ -231,10 +231,11 @@ def test_a_wrong_pair_on_a_bridge_is_caught_by_the_odometry():
 
 def test_a_corridor_pair_kept_from_a_start_off_along_the_corridor_is_measured_again():
     """Scans 0-3 along a corridor (x). Scan 3's pair with scan 2 fails, so round 0 leaves it where its prior
-    says, 28 cm too far along x (odometry sigma 0.2 m per sqrt(m)). Round 1 registers it with scan 0 as a corridor pair does: x stays at the
-    start's (the walls do not measure it), and the matches made 28 cm off put y 1.1 cm off too; scan 1's
-    pair places it right. The composed poses then differ from the corridor pair by 28 cm along x, more
-    than its correspondence distance, so round 2 measures it again from them, and it is right."""
+    says, 28 cm too far along x (odometry sigma 0.2 m per sqrt(m)). Round 1 registers it with scan 0 as a
+    corridor pair does: x stays at the start's (the walls do not measure it), and the matches made 28 cm
+    off put y 1.1 cm off too; scan 1's pair places it right. The composed poses then differ from the
+    corridor pair by 28 cm along x, more than its correspondence distance, so round 2 measures it again
+    from them, and it is right."""
     true = [level_pose(1.5 * k, 0.0, 1.5) for k in range(4)]
     priors = [t.copy() for t in true]
     priors[3] = pose_matrix(np.eye(3), [0.28, 0.0, 0.0]) @ true[3]
