@@ -171,10 +171,11 @@ def joinable(cache: Path, truth: dict[str, np.ndarray], step_m: float, first: st
     from scanbot.geometry import invert
     from scanbot.recon.clouds import CloudStore
     from scanbot.recon.config import ReconConfig
+    from scanbot.recon.reconstruct import hop_and_pair_radius
     from scanbot.recon.register import Trees, overlap_measures, pair_gates
 
     config, store = ReconConfig(), CloudStore(cache, len(truth))
-    radius = config.pair_radius_m or 2 * (config.max_hop_m or 2.0)  # as recon's, with no plan
+    _, radius = hop_and_pair_radius(config, None)  # as recon's: these captures have no plan
     ids = sorted(truth)
     edges = []
     for i, a in enumerate(ids):

@@ -62,6 +62,13 @@ def hop_rule_of_plan(plan_doc: dict | None, max_hop_m: float):
     return HopRule.of_grid(grid, max_hop_m)
 
 
+def hop_and_pair_radius(config: ReconConfig, plan_doc: dict | None) -> tuple[float, float]:
+    """(hop limit, pair radius) in metres: the config's, else the plan's hop limit (2 m without a plan)
+    and twice it."""
+    max_hop = config.max_hop_m or (plan_doc["params"]["max_hop_m"] if plan_doc else 2.0)
+    return max_hop, config.pair_radius_m or 2 * max_hop
+
+
 def line_of_sight(rule, a_xy, b_xy) -> bool | None:
     """In sight on the plan's map; None when there is no map (nothing is known)."""
     return None if rule is None else rule.in_sight_xy(a_xy, b_xy)
@@ -197,8 +204,7 @@ def reconstruct(capture_dir: str | Path, config: ReconConfig, out: str | Path, p
         plan_doc = formats.read_plan(capture_dir / formats.PLAN_JSON)
     if plan_doc is None and cap.get("source", {}).get("plan") and Path(cap["source"]["plan"]).exists():
         plan_doc = formats.read_plan(cap["source"]["plan"])
-    max_hop = config.max_hop_m or (plan_doc["params"]["max_hop_m"] if plan_doc else 2.0)
-    radius = config.pair_radius_m or 2 * max_hop
+    max_hop, radius = hop_and_pair_radius(config, plan_doc)
     if config.priors == "visual" and not config.visual_check:
         raise ScanbotError("--priors visual needs the visual check (drop --no-visual)")
     out.mkdir(parents=True, exist_ok=True)
