@@ -117,7 +117,7 @@ def test_verified_features_reject_a_planted_wrong_icp_result(tmp_path, monkeypat
              for s in scans]
     flip = pose_matrix(rot_z(np.pi), [lx, ly, 0.0])            # the room's symmetry
     planted = invert(true[0]) @ flip @ true[1]
-    monkeypatch.setattr(register_mod, "_icp", lambda *a, **k: planted.copy())
+    monkeypatch.setattr(register_mod, "icp", lambda *a, **k: planted.copy())
     geometry_only = register_pair(clouds[1], clouds[0], planted, PairRecord(1, 0, "b", "a", True, 1.7, True), CFG,
                                   fallback=False, trust_init=False)
     assert geometry_only.accepted                              # the trap is real

@@ -209,7 +209,12 @@ class CloudStore:
     def tree(self, scan_id: str):
         """The KD-tree of the scan's points (scipy cKDTree), built once while it stays in memory."""
         from scipy.spatial import cKDTree
-        return self._cached(scan_id, "tree", self.path(scan_id), lambda: cKDTree(self.get(scan_id)["points"]))
+        return self.derived(scan_id, "tree", lambda cloud: cKDTree(cloud["points"]))
+
+    def derived(self, scan_id: str, kind: str, build):
+        """``build(cloud)`` of the scan's cloud, built once while the scan stays in memory (and again when
+        its file changed)."""
+        return self._cached(scan_id, kind, self.path(scan_id), lambda: build(self.get(scan_id)))
 
     def _cached(self, scan_id: str, kind: str, path: Path, load):
         """The LRU holds ``capacity`` scans; a scan's cloud, features and tree leave it together. An item

@@ -26,6 +26,7 @@ from scanbot.errors import ScanbotError
 from scanbot.executor import Executor, LocalExecutor
 from scanbot.recon.clouds import CloudStore, cloud_from_images
 from scanbot.recon.config import ReconConfig
+from scanbot.recon.icp import ScanPrep
 from scanbot.recon.register import PairRecord, register_pair
 from scanbot.recon.verdict import verdict_of
 
@@ -109,7 +110,10 @@ def _register_job(args) -> PairRecord:
     feats = (store.get_features(s_id), store.get_features(t_id)) if config.visual_check else None
     return register_pair(store.get(s_id), store.get(t_id), start, record, config, seed, fallback, gate=gate,
                          trust_init=gate is not None, features=feats, step_m=step_m,
-                         trees=(store.tree(s_id), store.tree(t_id)))
+                         trees=(store.tree(s_id), store.tree(t_id)),
+                         preps=tuple(store.derived(i, f"prep {config.icp_voxels_m} {config.normal_offset_m} "
+                                                      f"{config.fpfh_voxel_m}", lambda cloud: ScanPrep(cloud, config))
+                                     for i in (s_id, t_id)))
 
 
 def plan_hop_pairs(plan_doc: dict | None, n: int, rule) -> dict[tuple[int, int], float]:

@@ -11,6 +11,7 @@ import numpy as np
 from scanbot.geometry import invert, rotation_angle_deg
 from scanbot.recon.clouds import to_tensor_cloud
 from scanbot.recon.config import ReconConfig
+from scanbot.recon.icp import ScanPrep, global_start, icp
 
 
 @dataclass
@@ -237,67 +238,6 @@ def along_start(t: np.ndarray, start: np.ndarray, axes: np.ndarray) -> np.ndarra
     return out
 
 
-def _icp(src, tgt, src_off, tgt_off, init: np.ndarray, config: ReconConfig, gates: PairGates) -> np.ndarray:
-    """Multi-scale point-to-plane ICP on the normal-offset clouds, then colour ICP on the clouds (it
-    sharpens the directions geometry holds only weakly)."""
-    import open3d as o3d
-
-    reg = o3d.t.pipelines.registration
-    criteria = [reg.ICPConvergenceCriteria(relative_fitness=1e-4, relative_rmse=1e-4, max_iteration=n)
-                for n in config.icp_iterations]
-    try:
-        res = reg.multi_scale_icp(src_off, tgt_off, o3d.utility.DoubleVector(list(config.icp_voxels_m)), criteria,
-                                  o3d.utility.DoubleVector(list(gates.icp_max_distances_m)),
-                                  o3d.core.Tensor(init), reg.TransformationEstimationPointToPlane())
-    except RuntimeError:  # "Singular 6x6 linear system": too few correspondences from this start
-        return init
-    t = res.transformation.numpy()
-    return _colour_icp(src, tgt, t, config, gates.colored_max_m)
-
-
-def _colour_icp(src, tgt, t: np.ndarray, config: ReconConfig, max_distance_m: float) -> np.ndarray:
-    import open3d as o3d
-
-    reg = o3d.t.pipelines.registration
-    if not config.colored_icp:
-        return t
-    kernel = reg.robust_kernel.RobustKernel(reg.robust_kernel.RobustKernelMethod.TukeyLoss, config.tukey_k)
-    try:
-        res = reg.icp(src, tgt, max_distance_m, o3d.core.Tensor(t),
-                      reg.TransformationEstimationForColoredICP(kernel),
-                      reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6,
-                                                 max_iteration=config.colored_icp_iterations))
-        return res.transformation.numpy() if float(res.fitness) > 0 else t
-    except RuntimeError:
-        return t  # too few correspondences for colour ICP: keep the geometric result
-
-
-def _global(src_legacy, tgt_legacy, prior: np.ndarray, config: ReconConfig, seed: int) -> np.ndarray | None:
-    """FPFH + RANSAC on the source pre-rotated by the prior, with a rotation checker, so that a
-    symmetric room cannot flip it; the result is a target_from_source to gate against the prior."""
-    import open3d as o3d
-
-    reg = o3d.pipelines.registration
-    v = config.fpfh_voxel_m
-    src = src_legacy.voxel_down_sample(v).transform(prior)
-    tgt = tgt_legacy.voxel_down_sample(v)
-    if len(src.points) < 20 or len(tgt.points) < 20:
-        return None
-    for pc in (src, tgt):
-        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
-    feat = [reg.compute_fpfh_feature(pc, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * v, max_nn=100))
-            for pc in (src, tgt)]
-    o3d.utility.random.seed(seed)
-    checkers = [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(1.5 * v),
-                reg.CorrespondenceCheckerBasedOnSourceRotation(np.full((3, 1), np.radians(config.gate_rotation_deg)))]
-    res = reg.registration_ransac_based_on_feature_matching(
-        src, tgt, feat[0], feat[1], True, 1.5 * v, reg.TransformationEstimationPointToPoint(False), 3, checkers,
-        reg.RANSACConvergenceCriteria(config.ransac_iterations, 0.999))
-    if res.fitness <= 0:
-        return None
-    return res.transformation @ prior
-
-
 def _thinned(cloud: dict, n: int, rng: np.random.Generator) -> dict:
     """A random sample of at most n of the cloud's points (all its per-point arrays)."""
     m = len(cloud["points"])
@@ -307,14 +247,6 @@ def _thinned(cloud: dict, n: int, rng: np.random.Generator) -> dict:
     return {k: (v[pick] if isinstance(v, np.ndarray) and v.ndim and len(v) == m else v) for k, v in cloud.items()}
 
 
-def _legacy(cloud: dict):
-    import open3d as o3d
-
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud["points"].astype(np.float64)))
-    pc.colors = o3d.utility.Vector3dVector(cloud["colors"].astype(np.float64))
-    return pc
-
-
 class Pair:
     """Two prepared clouds (camera frames) made ready to register: samples, trees, tensor clouds, the
     pair's gates and its verified feature matches. ``icp(start)`` refines a start, ``measure(t, start)``
@@ -322,7 +254,8 @@ class Pair:
     pairs."""
 
     def __init__(self, source: dict, target: dict, config: ReconConfig, step_m: float = 0.001,
-                 features: tuple[dict, dict] | None = None, seed: int = 0, trees: tuple | None = None):
+                 features: tuple[dict, dict] | None = None, seed: int = 0, trees: tuple | None = None,
+                 preps: tuple[ScanPrep, ScanPrep] | None = None):
         from scanbot.recon import visual
 
         self.source, self.target, self.config, self.step_m = source, target, config, step_m
@@ -331,9 +264,10 @@ class Pair:
         self.trees = Trees(source, target, trees)
         self.thin = _thinned(source, config.icp_max_points, self.rng)   # ICP moves a sample of the source
         self.thin_t = _thinned(target, config.icp_max_points, self.rng)  # overlap and RMSE are measured on samples
-        self.src_icp, self.tgt = to_tensor_cloud(self.thin), to_tensor_cloud(target)
+        self.src_icp = to_tensor_cloud(self.thin)
         self.src_off = to_tensor_cloud(self.thin, config.normal_offset_m)
-        self.tgt_off = to_tensor_cloud(target, config.normal_offset_m)
+        self.preps = preps or (ScanPrep(source, config), ScanPrep(target, config))
+        self._hessian: tuple[bytes, np.ndarray | None] | None = None
         self.pa = self.pb = np.zeros((0, 3))
         self.t_feat, self.n_feat, self.has_features = None, 0, features is not None
         if features is not None:
@@ -344,14 +278,21 @@ class Pair:
         self.feature_vote = self.t_feat is not None and self.n_feat >= config.visual_min_matches
 
     def hessian(self, t: np.ndarray) -> np.ndarray | None:
-        return point_to_plane_hessian(self.thin, self.target, self.trees.target, t, self.gates.icp_max_distances_m[-1])
+        """The point-to-plane Hessian at ``t`` (the last one is kept: ``information`` asks for the result's
+        again)."""
+        key = np.asarray(t, dtype=float).tobytes()
+        if self._hessian is None or self._hessian[0] != key:
+            self._hessian = (key, point_to_plane_hessian(self.thin, self.target, self.trees.target, t,
+                                                         self.gates.icp_max_distances_m[-1]))
+        return self._hessian[1]
 
     def icp(self, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """ICP from ``start``; along the translations the surfaces do not measure the result keeps the
         start's (degeneracy-aware ICP's solution remapping, Zhang et al. 2016): sliding there would carry
         the pair into another basin, and its information says nothing there either. Returns the result
         and those translations (3, k unit columns, target frame): ``information`` leaves them out."""
-        t = _icp(self.src_icp, self.tgt, self.src_off, self.tgt_off, start, self.config, self.gates)
+        t = icp(self.src_icp, self.src_off, self.preps[1], start, self.config, self.gates.icp_max_distances_m,
+                self.gates.colored_max_m)
         h = self.hessian(t)
         if h is None:
             return t, np.zeros((3, 0))
@@ -408,7 +349,8 @@ class Pair:
 def register_pair(source: dict, target: dict, init: np.ndarray, record: PairRecord, config: ReconConfig,
                   seed: int = 0, fallback: bool = True, gate: tuple[float, float] | None = None,
                   trust_init: bool = True, features: tuple[dict, dict] | None = None,
-                  step_m: float = 0.001, trees: tuple | None = None) -> PairRecord:
+                  step_m: float = 0.001, trees: tuple | None = None,
+                  preps: tuple[ScanPrep, ScanPrep] | None = None) -> PairRecord:
     """Fill ``record`` with the registration of two prepared clouds (camera frames), started from
     ``init`` (target_from_source). The result must lie within ``gate`` (metres, degrees; default the
     config's floor) of the start unless ``trust_init`` is False; it is judged by overlap, RMSE, the
@@ -416,7 +358,7 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
     matches. Its starts, in order: the verified features' motion where they vote (they measure what
     blank or repeating geometry cannot, e.g. along a corridor), ``init``; then, when neither passes and
     ``fallback``, FPFH + RANSAC. The first result that passes the gates is the pair's. ``trees``: the
-    two clouds' KD-trees (source, target) when already built."""
+    two clouds' KD-trees (source, target) and ``preps`` their ``ScanPrep``, when already built."""
     import open3d as o3d
 
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
@@ -437,7 +379,7 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
         record.overlap = rough
         record.time_s = time.perf_counter() - t0
         return record
-    pair = Pair(source, target, config, step_m, features, seed, trees)
+    pair = Pair(source, target, config, step_m, features, seed, trees, preps)
     if features is not None:
         record.visual_matches = pair.n_feat
     starts = ([("features+icp", pair.t_feat)] if pair.feature_vote else []) + [("icp", init)]
@@ -446,7 +388,7 @@ def register_pair(source: dict, target: dict, init: np.ndarray, record: PairReco
     tried, ok, t, m, method, kept_axes = [], False, init, None, "icp", None
     for name, start in starts:
         if start is None:
-            start = _global(_legacy(source), _legacy(target), init, config, seed)
+            start = global_start(*pair.preps, init, config, seed)
             if start is None:
                 continue
         t2, axes2 = pair.icp(start)
