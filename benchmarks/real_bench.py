@@ -24,7 +24,7 @@ Cases (defaults of ``scanbot recon``, 2 workers):
 
 Per case: scans, how many any registration could join to scan 0 (``joinable``: the pairs that overlap
 at Matterport's own alignment), registered (the verdict), each scan's 95 % bound and how many scans lie beyond it
-(relative to scan 0, against Matterport's alignment), ATE against Matterport's alignment
+(relative to scan 0, against Matterport's alignment as is and after a rigid and a similarity fit: ``over_bound``), ATE against Matterport's alignment
 (after a rigid fit and after a similarity fit), pairs kept / rejected with reasons, seconds; then
 ``scanbot report`` of the recon folder at its defaults: its seconds and the links and scans that pass;
 and the kept pairs' median error against Matterport's alignment, as it is and after one frame offset
@@ -146,8 +146,8 @@ def prepared_clouds(folder: Path, truth: dict[str, np.ndarray], work: Path) -> t
     return cache, step_m
 
 
-def ate(est: dict[str, np.ndarray], truth: dict[str, np.ndarray], scale: bool) -> tuple[float, float]:
-    """(RMSE, max) of the positions after the best rigid (or similarity) fit (Umeyama)."""
+def fit(est: dict[str, np.ndarray], truth: dict[str, np.ndarray], scale: bool) -> dict[str, np.ndarray]:
+    """The estimated positions moved onto Matterport's by the best rigid (or similarity) fit (Umeyama)."""
     ids = sorted(est)
     a = np.array([est[i][:3, 3] for i in ids])
     b = np.array([truth[i][:3, 3] for i in ids])
@@ -156,8 +156,38 @@ def ate(est: dict[str, np.ndarray], truth: dict[str, np.ndarray], scale: bool) -
     d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
     r = u @ d @ vt
     c = float(np.trace(np.diag(s) @ d) / ((a - ma) ** 2).sum()) if scale else 1.0
-    e = np.linalg.norm((c * (a - ma) @ r.T + mb) - b, axis=1)
+    return dict(zip(ids, c * (a - ma) @ r.T + mb))
+
+
+def ate(est: dict[str, np.ndarray], truth: dict[str, np.ndarray], scale: bool) -> tuple[float, float]:
+    """(RMSE, max) of the positions after the best rigid (or similarity) fit."""
+    moved = fit(est, truth, scale)
+    e = np.array([np.linalg.norm(p - truth[i][:3, 3]) for i, p in moved.items()])
     return float(np.sqrt(np.mean(e ** 2))), float(e.max())
+
+
+def over_bound(est: dict[str, np.ndarray], truth: dict[str, np.ndarray], verdict: dict) -> dict[str, dict]:
+    """Each connected scan's position relative to scan 0 against Matterport's, over its stated 95 % bound:
+    ``as is`` (both relative to scan 0, in its frame), and after a rigid and a similarity fit of all the
+    positions (the data and Matterport's poses differ by about 1.2 deg and 1.7 % in scale, which no
+    estimate from the data can see: ``pair_errors``)."""
+    from scanbot.geometry import invert
+
+    first = verdict["scans"][0]["id"]
+    out: dict[str, dict] = {"as is": {}, "rigid fit": {}, "similarity fit": {}}
+    if first not in est:
+        return out
+    moved = {"rigid fit": fit(est, truth, False), "similarity fit": fit(est, truth, True)}
+    for e in verdict["scans"][1:]:
+        i = e["id"]
+        if i not in est or not e.get("bound_m"):
+            continue
+        rel = (invert(est[first]) @ est[i])[:3, 3] - (invert(truth[first]) @ truth[i])[:3, 3]
+        out["as is"][i] = float(np.linalg.norm(rel)) / e["bound_m"]
+        for k, m in moved.items():
+            rel = (m[i] - m[first]) - (truth[i][:3, 3] - truth[first][:3, 3])
+            out[k][i] = float(np.linalg.norm(rel)) / e["bound_m"]
+    return out
 
 
 def joinable(cache: Path, truth: dict[str, np.ndarray], step_m: float, first: str) -> int:
@@ -231,13 +261,7 @@ def run_case(name: str, folder: Path, truth: dict[str, np.ndarray], work: Path, 
     pairs = reg["pairs"]
     reasons = Counter(_reason_kind(p["reason"]) for p in pairs if not p["accepted"] or p["pruned"])
     first = v["scans"][0]["id"]
-    err = {}  # each connected scan's position relative to scan 0 against Matterport's, over its stated bound
-    if first in poses:
-        from scanbot.geometry import invert
-        for e in v["scans"][1:]:
-            if e["id"] in poses and e.get("bound_m"):
-                rel = (invert(poses[first]) @ poses[e["id"]])[:3, 3] - (invert(truth[first]) @ truth[e["id"]])[:3, 3]
-                err[e["id"]] = float(np.linalg.norm(rel)) / e["bound_m"]
+    err = over_bound(poses, truth, v)
     step_m = float(reg.get("depth_step_m") or 0.001)
     return {"case": name, "scans": v["n_scans"], "connected": v["n_connected"], "registered": v["n_registered"],
             "joinable": joinable(rec / "cache", truth, step_m, first),
@@ -326,12 +350,13 @@ def main() -> int:
         print(f"| {r['case']} | {r['report_s']:.1f} | {lk.get('n_links_pass')} / {lk.get('n_links')} | "
               f"{lk.get('n_scans_pass')} / {lk.get('n_scans')} | {100 * lk.get('limit_m', float('nan')):.1f} | "
               f"{100 * np.median(med):.2f} ({100 * max(med):.2f}) |")
-    print("\n| case | connected scans past scan 0 | beyond their 95 % bound (relative to scan 0, against Matterport) "
-          "| largest error / bound |")
+    print("\n| case | connected scans past scan 0 | beyond their 95 % bound (relative to scan 0, against Matterport): "
+          "as is / after a rigid fit / after a similarity fit | largest error / bound: the same three |")
     print("|---|---|---|---|")
     for r in rows:
-        ratios = list(r["error_over_bound"].values()) or [float("nan")]
-        print(f"| {r['case']} | {len(r['error_over_bound'])} | {sum(x > 1 for x in ratios)} | {max(ratios):.2f} |")
+        kinds = [list(r["error_over_bound"][k].values()) or [float("nan")] for k in r["error_over_bound"]]
+        print(f"| {r['case']} | {len(kinds[0])} | {' / '.join(str(sum(x > 1 for x in q)) for q in kinds)} | "
+              f"{' / '.join(f'{max(q):.2f}' for q in kinds)} |")
     print("\n| case | kept pairs | median error cm / deg | after one common frame offset and scale: cm / deg "
           "| that offset deg | range scale over Matterport's |")
     print("|---|---|---|---|---|---|")
