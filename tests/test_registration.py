@@ -18,6 +18,7 @@ from scanbot.recon.clouds import prepare_cloud
 from scanbot.recon.config import ReconConfig
 from scanbot.recon.incremental import Drift, Registration, register_all
 from scanbot.recon.reconstruct import reconstruct, verdict_of
+from scanbot.recon.icp import ScanPrep, global_start
 from scanbot.recon.register import PairRecord, register_pair
 from scanbot.recon.visual import extract_features
 from scanbot.synthetic import office_floor
@@ -89,6 +90,21 @@ def room_pair(tmp_path_factory):
     feats = [extract_features(formats.read_rgb(folder / s["rgb"]), formats.read_depth_png(folder / s["depth"]), CFG)
              for s in scans]
     return true, clouds, feats
+
+
+def test_the_global_step_finds_a_pair_from_a_start_far_off_with_features_kept_per_scan(room_pair):
+    true, clouds, _ = room_pair
+    truth = invert(true[0]) @ true[1]
+    prior = truth @ pose_matrix(rot_z(np.radians(8.0)), [0.6, -0.4, 0.0])
+    preps = (ScanPrep(clouds[1], CFG), ScanPrep(clouds[0], CFG))
+    start = global_start(*preps, prior, CFG, seed=0)
+    assert start is not None
+    e = invert(truth) @ start
+    assert np.linalg.norm(e[:3, 3]) < 0.15 and rotation_angle_deg(e[:3, :3]) < 3.0
+    feats, points = preps[0].fpfh[1], np.asarray(preps[0].fpfh[0].points).copy()
+    again = global_start(*preps, prior, CFG, seed=0)     # the second pair of a scan reuses its features
+    assert preps[0].fpfh[1] is feats and np.allclose(again, start)
+    assert np.array_equal(np.asarray(preps[0].fpfh[0].points), points)  # the scan's own stays in its frame
 
 
 def test_a_pair_rotated_180_degrees_in_its_prior_is_found_by_the_global_step(room_pair):
