@@ -15,8 +15,8 @@ class ScanPrep:
     """What registration derives from one scan's cloud, built once per scan and only when first asked
     for (a worker keeps it while the scan stays in memory, ``CloudStore.derived``): as a target, its
     tensor cloud (colour ICP) and its normal-offset cloud at each scale of ``icp_voxels_m``; as either
-    side of a global registration, its FPFH features. Built per pair instead, these cost about half of
-    each multi-scale ICP and a third of each FPFH + RANSAC on the real captures."""
+    side of a global registration, its FPFH features (built per pair instead, they are a third of an FPFH
+    + RANSAC on a real capture; benchmarks/pair_bench.py measures both ways)."""
 
     def __init__(self, cloud: dict, config: ReconConfig):
         self._cloud, self._config = cloud, config
