@@ -182,7 +182,8 @@ def test_the_verdict_calls_no_scan_registered_that_is_off_by_more_than_twice_its
     # the back-face test both pairs matched the wall's two faces, GNC kept them against the right ones,
     # and scans 6-8 were 15 cm off with 0.6 cm bounds
     grid = office_floor(12.0, 8.0, seed=3)
-    doc = formats.plan_to_dict(plan(grid, PlanConfig(effort="thorough", thorough_moves=0, certificate="cover")))
+    cfg = PlanConfig(effort="thorough", thorough_moves=0, fast_moves=0, certificate="cover")
+    doc = formats.plan_to_dict(plan(grid, cfg))
     true = scan_poses(doc, 1.5)
     folder = write_capture(tmp_path / "cap", scene_from_map(grid, seed=1, px_per_m=60), true, drifted(true, 1.0, 3.0))
     rec = reconstruct(folder, CFG, tmp_path / "rec", plan_doc=doc)
@@ -222,6 +223,39 @@ def test_the_factor_graph_rejects_the_pair_that_disagrees_and_the_verdict_says_s
     assert v["rejected_by_factor_graph"][0]["source"] == "scan_002"
     assert v["rejected_by_factor_graph"][0]["residual_m"] > 0.1
     assert v["clean"] and v["n_registered"] == 4
+
+
+def test_marginals_that_gtsam_calls_indeterminate_come_from_the_dense_hessian(monkeypatch):
+    """GTSAM's sparse Cholesky gave up on the demo's floor (information 1.8e3 to 4.8e12, positive definite),
+    also with the weak priors of the fallback, and recon ended in a traceback. The dense fallback gives the
+    covariances and joint marginals GTSAM gives where it works."""
+    import gtsam
+
+    from scanbot.recon import posegraph
+    true = [level_pose(1.5 * k, 0.3 * k, 1.5, 0.1 * k) for k in range(4)]
+    rel = lambda s, t: invert(true[t]) @ true[s]               # noqa: E731
+
+    def solved():
+        reg = Registration([f"scan_{k:03d}" for k in range(4)], true, [1.5] * 3, Drift(0.02, 0.3), CFG)
+        for r in (_record(1, 0, rel(1, 0)), _record(2, 1, rel(2, 1), sigma_m=0.01), _record(3, 1, rel(3, 1))):
+            reg.records[(r.source_idx, r.target_idx)] = r
+        reg.compose()
+        return reg.final()[0]
+
+    ref = solved()
+    assert not isinstance(ref.marginals, posegraph.DenseMarginals)
+    real = gtsam.Marginals
+
+    def refuse(graph, values):
+        raise RuntimeError("Indeterminate linear system detected")
+    monkeypatch.setattr(gtsam, "Marginals", refuse)
+    dense = solved()
+    monkeypatch.setattr(gtsam, "Marginals", real)
+    assert isinstance(dense.marginals, posegraph.DenseMarginals)
+    for k in range(4):
+        assert np.allclose(dense.covariance[k], ref.covariance[k], rtol=1e-5, atol=1e-14)
+    assert np.allclose(dense.relative_covariance(1, 3), ref.relative_covariance(1, 3), rtol=1e-5, atol=1e-14)
+    assert dense.bound(3, relative_to=2)["position_m"] == pytest.approx(ref.bound(3, relative_to=2)["position_m"])
 
 
 def test_a_wrong_pair_on_a_bridge_is_caught_by_the_odometry():

@@ -112,6 +112,35 @@ class Solution:
         return bound_of_covariance(self.relative_covariance(relative_to, i), self.poses[relative_to])
 
 
+class DenseMarginals:
+    """GTSAM's Marginals (the calls Solution makes) from the dense inverse of the graph's Hessian at the
+    solution, by LAPACK's Cholesky. For a graph whose factors span so many orders of magnitude (a pair's
+    information reaches 1e12 beside the weak priors of the fallback) that GTSAM's elimination calls the
+    system indeterminate although it is positive definite (seen on the demo's floor: eigenvalues
+    1.8e3 to 4.8e12). Dense: (6 n)^2 memory, a fallback only."""
+
+    def __init__(self, graph, values):
+        import gtsam
+        from scipy.linalg import cho_factor, cho_solve
+
+        keys = sorted(graph.keys())
+        ordering = gtsam.Ordering()
+        for k in keys:
+            ordering.push_back(k)
+        info, _ = graph.linearize(values).hessian(ordering)
+        self._at = {k: 6 * i for i, k in enumerate(keys)}
+        self._cov = cho_solve(cho_factor(0.5 * (info + info.T)), np.eye(len(info)))
+
+    def marginalCovariance(self, k: int) -> np.ndarray:  # noqa: N802  (GTSAM's names)
+        a = self._at[k]
+        return self._cov[a:a + 6, a:a + 6].copy()
+
+    def jointMarginalCovariance(self, ks: list[int]):  # noqa: N802
+        idx = np.concatenate([np.arange(self._at[k], self._at[k] + 6) for k in ks])
+        full = self._cov[np.ix_(idx, idx)]
+        return type("JointMarginal", (), {"fullMatrix": lambda _self: full.copy()})()
+
+
 def bound_of_covariance(cov: np.ndarray, world_from_frame: np.ndarray) -> dict:
     """95 % bounds of a 6 x 6 covariance (GTSAM order, in the frame of ``world_from_frame``): position along
     its worst direction (metres; the direction as a unit vector in the world frame) and rotation (deg)."""
@@ -249,7 +278,10 @@ def solve(init: dict[int, np.ndarray], nodes: list[int], pairs: list, odometry: 
             weak = gtsam.noiseModel.Diagonal.Sigmas(np.array([UNCONSTRAINED_SIGMA[0]] * 3 + [UNCONSTRAINED_SIGMA[1]] * 3))
             for n in nodes:
                 inliers.add(gtsam.PriorFactorPose3(key(n), result.atPose3(key(n)), weak))
-            m = gtsam.Marginals(inliers, result)
+            try:
+                m = gtsam.Marginals(inliers, result)
+            except RuntimeError:  # stiff: GTSAM's sparse Cholesky gives up on a positive definite system
+                m = DenseMarginals(inliers, result)
         solution.marginals = m
         solution.covariance = {n: np.asarray(m.marginalCovariance(key(n))) for n in nodes}
     return solution
