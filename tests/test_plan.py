@@ -201,8 +201,11 @@ def test_thorough_effort_keeps_the_rules_never_adds_scans_and_repeats():
     cfg = PlanConfig(effort="thorough", thorough_moves=12)
     a, b = plan(grid, cfg), plan(grid, cfg)
     check_invariants(grid, a, cfg)
-    assert a.stats["moves"] == 12 and fast.stats["moves"] == 0
-    assert len(a.viewpoints) <= len(fast.viewpoints)  # the plain run is among the covers compared
+    assert a.stats["moves"] == 12 and fast.stats["moves"] == PlanConfig().fast_moves
+    plain = plan(grid, PlanConfig(fast_moves=0))
+    assert plain.stats["moves"] == 0 and plain.stats["tours_compared"] == 1
+    # the plain run is among the covers a fast plan compares, the fast plan's best among a thorough one's
+    assert len(a.viewpoints) <= len(fast.viewpoints) <= len(plain.viewpoints)
     assert a.stats["tours_compared"] >= 2
     assert np.array_equal(a.xy_m, b.xy_m)  # the search is seeded: the same map gives the same plan
     # the bound does not depend on the search, only on the map, the candidates and the certificate (auto:
@@ -225,7 +228,12 @@ def test_a_search_move_cuts_one_branch_and_leaves_a_connected_chain():
     work, _ = working_map(grid, cfg)
     region = find_region(work, cfg.robot_radius_m, None, quiet=True)
     problem = CoverProblem(work, region, cfg)
-    chosen = problem.select().chosen
+    first = problem.select()
+    chosen = first.chosen
+    # a Selection's counts are those of its viewpoints (after the local search moved them)
+    assert np.array_equal(first.seen_count, problem.seen_count(chosen))
+    unseen = (first.seen_count == 0).astype(np.int64)
+    assert np.array_equal(first.gain, problem.S.astype(np.int64) @ unseen)
     rule = HopRule.of_grid(work, cfg.max_hop_m)
     rng = np.random.default_rng(5)
     for _ in range(10):
@@ -239,6 +247,10 @@ def test_a_search_move_cuts_one_branch_and_leaves_a_connected_chain():
         # covering again from the rest keeps the target and the hop rule
         run = problem.select(np.random.default_rng(1), seed=seed)
         assert run.n_cov >= problem.need
+        # started from the counts of the cover it came from, less the branch: the same cover and counts
+        quick = problem.select(np.random.default_rng(1), seed=seed, base=first)
+        assert np.array_equal(quick.chosen, run.chosen) and quick.n_cov == run.n_cov
+        assert np.array_equal(quick.seen_count, run.seen_count) and np.array_equal(quick.gain, run.gain)
         cells = np.stack([problem.cix[run.chosen], problem.ciy[run.chosen]], axis=1)
         assert connected_components(rule.adjacency(cells), directed=False)[0] == 1
 

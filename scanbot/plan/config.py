@@ -56,9 +56,14 @@ class PlanConfig:
     tsp_time_limit_s: float = 0.0
     """0: OR-Tools local search to a local optimum. >0: guided local search for this long."""
     effort: str = "fast"
-    """fast: one greedy cover and its local search (about a second on a 25 m x 25 m floor at 0.1 m).
-    thorough: then an iterated local search (thorough_moves moves, each cutting a branch of the hop graph
-    and covering the hole again), keeping the plan with the fewest scans (seconds to a minute)."""
+    """fast: one greedy cover and its local search, then fast_moves moves of an iterated local search (each
+    cutting a branch of the hop graph and covering the hole again; about 1-2 s on a 25 m x 25 m floor at
+    0.1 m). thorough: thorough_moves moves, whose local searches also swap two viewpoints for one, and the
+    tours of the best covers compared (seconds to a minute)."""
+    fast_moves: int = 20
+    """fast: the moves of the search (0.03-0.05 s each on the paper's maps, 2 cores). 0: the greedy cover and
+    its local search alone (under a second on a paper map). On the paper's six maps 0 / 10 / 15 / 20 / 25 / 30 / 40
+    moves gave 358 / 354 / 349 / 347 / 348 / 349 / 346 viewpoints in all (docs/formats.md, "Effort")."""
     thorough_moves: int = 250
     """thorough: the number of moves of the search (each about as costly as the local search)."""
     thorough_time_s: float = 60.0
@@ -136,8 +141,10 @@ class PlanConfig:
             raise ConfigError(f"certificate must be hop or cover, got {self.certificate!r}")
         if self.effort not in ("fast", "thorough"):
             raise ConfigError(f"effort must be fast or thorough, got {self.effort!r}")
-        if not (isinstance(self.thorough_moves, int) and self.thorough_moves >= 0):
-            raise ConfigError(f"thorough_moves must be an integer >= 0, got {self.thorough_moves!r}")
+        for name in ("fast_moves", "thorough_moves"):
+            val = getattr(self, name)
+            if not (isinstance(val, int) and not isinstance(val, bool) and val >= 0):
+                raise ConfigError(f"{name} must be an integer >= 0, got {val!r}")
         if not (math.isfinite(self.thorough_time_s) and self.thorough_time_s >= 0):
             raise ConfigError(f"thorough_time_s must be >= 0, got {self.thorough_time_s!r}")
         if self.gkvm_max_viewpoints < 0:

@@ -13,7 +13,7 @@
    the drivable space, until it is in H; the hop rule needs them, whatever they see).
 5. Local search (plan/search.py): drop and relocate viewpoints (a thorough plan also swaps two for one)
    while the coverage target holds and G_v stays connected.
-6. A thorough plan (``PlanConfig.effort``) searches on from there (iterated local search, seeded): a
+6. The search goes on from there (iterated local search, seeded; ``PlanConfig.effort`` sets how long): a
    move removes a branch of the hop graph's breadth-first tree, covers the hole again by steps 3-5
    with randomly scaled gains, and is kept when the cover is no larger.
 """
@@ -40,11 +40,11 @@ from scanbot.plan.visibility import VisibilityKernel, add_counts, transpose_sets
 log = logging.getLogger(__name__)
 
 SEARCH_NOISE = 0.3
-"""A thorough plan's search covers again with each gain the greedy compares scaled by a random factor in
+"""The search covers again with each gain the greedy compares scaled by a random factor in
 [1, 1.3): its steps stay among the nearly best ones (it may pick what a plain run ranks up to 30 % lower)."""
 
 BRANCH_VIEWPOINTS = (3, 12)
-"""A move of a thorough plan's search removes a branch of this many viewpoints (at least, at most) from a
+"""A move of the search removes a branch of this many viewpoints (at least, at most) from a
 breadth-first tree of the hop graph G_v; the rest stays connected, and the greedy covers the hole again
 from its edge. (A budget, not a threshold on data: 3-10 was tried for 40 moves and 3-12 for 150 on the
 paper's maps, and 3-12 kept; the two were not compared at equal budgets.)"""
@@ -76,8 +76,8 @@ class CoverResult:
     n_relays: int = 0
     seeable: np.ndarray | None = None  # (H, W) bool, the region targets some candidate sees
     bound: Bound = Bound(0, 0.0, "none")  # proven: no plan of fewer candidates sees as much (plan/bound.py)
-    moves: int = 0                     # moves of a thorough plan's search (PlanConfig.effort)
-    alternatives: list = field(default_factory=list)  # thorough: other covers to order and repair ((V, 2) cells)
+    moves: int = 0                     # moves of the search (PlanConfig.effort)
+    alternatives: list = field(default_factory=list)  # other covers to order and repair ((V, 2) cells)
 
 
 def candidate_lattice(region: Region, grid: GridMap, config: PlanConfig, n_offsets: int):
@@ -99,46 +99,71 @@ def candidate_lattice(region: Region, grid: GridMap, config: PlanConfig, n_offse
 def greedy_cover(grid: GridMap, region: Region, config: PlanConfig, progress=None) -> CoverResult:
     """Select viewpoints. ``progress(stage, done, total)`` follows the visible sets and the search."""
     problem = CoverProblem(grid, region, config, progress)
-    plain = problem.select()
-    runs = [plain]
-    if config.effort == "thorough":  # iterated local search: cut a branch of the hop graph, cover again
-        t0 = time.perf_counter()
-        rng = np.random.default_rng(0)
-        current = plain
-        enough = min(problem.need, plain.n_cov)  # a re-cover may stop short (minimum gain): then it is no plan
-        for k in range(1, config.thorough_moves + 1):
-            seed = problem.without_branch(current.chosen, rng)
-            run = problem.select(np.random.default_rng(k), seed=seed) if seed is not None else None
-            if run is not None and run.n_cov >= enough:
-                runs.append(run)
-                if (len(run.chosen), -run.n_cov) <= (len(current.chosen), -current.n_cov):
-                    current = run  # no worse: move (sideways moves let the search cross plateaus)
-            if progress is not None:
-                progress("search", k, config.thorough_moves)
-            if time.perf_counter() - t0 > config.thorough_time_s:
-                break
-    # fewest viewpoints first, then the one that sees more; the plain run first among equals
-    runs = [runs[i] for i in sorted(range(len(runs)), key=lambda i: (len(runs[i].chosen), -runs[i].n_cov, i))]
-    best = runs[0]
+    thorough = config.effort == "thorough"
+    size = lambda r: (len(r.chosen), -r.n_cov)  # noqa: E731  fewest viewpoints first, then the one that sees more
+    near = lambda r, best: len(r.chosen) <= len(best.chosen) + ALTERNATIVE_SLACK  # noqa: E731
+    # the tour decides between covers (methods/scanbot.py): the hop repair may add fewer Steiner scans to
+    # one of at most ALTERNATIVE_SLACK viewpoints more than the best. A fast plan compares its plain run then
+    fast = iterated_search(problem, config.fast_moves, swaps=False, progress=None if thorough else progress)
+    best = min(fast, key=size)  # the plain run first among equals
+    fast_tours = [best] + ([fast[0]] if near(fast[0], best) else [])
+    runs = fast
+    if thorough:  # its own search, with swaps of two viewpoints for one in every local search, from its plain run
+        runs = iterated_search(problem, config.thorough_moves, swaps=True, progress=progress,
+                               time_cap_s=config.thorough_time_s)
+        order = sorted(runs, key=size)  # stable: the plain run first among equals
+        best = order[0] if size(order[0]) <= size(best) else best
     to_cells = lambda r: np.stack([problem.cix[r.chosen], problem.ciy[r.chosen]], axis=1)  # noqa: E731
-    # covers one viewpoint larger may need fewer Steiner scans: the tour decides (methods/scanbot.py); the
-    # plain run is always among them, so a thorough plan never has more scans than a fast one
-    alternatives, seen = [], {tuple(sorted(best.chosen.tolist()))}
-    for r in runs[1:]:
-        key = tuple(sorted(r.chosen.tolist()))
-        near = len(r.chosen) <= len(best.chosen) + ALTERNATIVE_SLACK and len(alternatives) < ALTERNATIVES_MAX
-        if (near or r is plain) and key not in seen:
-            seen.add(key)
-            alternatives.append(to_cells(r))
-    if len(runs) > 1:
-        log.info("thorough: %d moves, best %d viewpoints, %d alternatives", len(runs) - 1, len(best.chosen),
-                 len(alternatives))
+    seen = {tuple(sorted(best.chosen.tolist()))}
+
+    def distinct(covers, limit: int | None = None) -> list[np.ndarray]:
+        out = []
+        for r in covers:
+            key = tuple(sorted(r.chosen.tolist()))
+            if key not in seen and (limit is None or len(out) < limit):
+                seen.add(key)
+                out.append(to_cells(r))
+        return out
+
+    if thorough:  # up to ALTERNATIVES_MAX near covers, its plain run, and what a fast plan compares
+        alternatives = distinct([r for r in order if near(r, best)], ALTERNATIVES_MAX)
+        alternatives += distinct([runs[0]] + fast_tours)
+    else:
+        alternatives = distinct(fast_tours)
+    log.info("search: %d moves, best %d viewpoints, %d other covers to compare", len(runs) - 1, len(best.chosen),
+             len(alternatives))
     h, w = grid.shape
     seeable = (np.diff(problem.seers.indptr) > 0).reshape(h, w)
     return CoverResult(cells=to_cells(best), seen_count=problem.seen_count(best.chosen), n_candidates=problem.n_c,
                        lattice_stride=problem.s, stop_reason=best.stop, n_relays=best.relays, seeable=seeable,
                        bound=problem.bound(min(problem.need, best.n_cov)), moves=len(runs) - 1,
                        alternatives=alternatives)
+
+
+def iterated_search(problem: "CoverProblem", moves: int, swaps: bool, progress=None,
+                    time_cap_s: float = math.inf) -> list["Selection"]:
+    """The plain greedy cover and local search, then ``moves`` moves of the iterated local search (module
+    docstring, step 6; no move begins after ``time_cap_s`` of search). Returns every cover made, the
+    plain one first, without their counts."""
+    plain = problem.select(swaps=swaps)
+    runs = [plain.light()]  # the search's current cover alone keeps its counts
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(0)
+    current = plain
+    enough = min(problem.need, plain.n_cov)  # a re-cover may stop short (minimum gain): then it is no plan
+    for k in range(1, moves + 1):
+        seed = problem.without_branch(current.chosen, rng)
+        run = (problem.select(np.random.default_rng(k), seed=seed, base=current, swaps=swaps)
+               if seed is not None else None)
+        if run is not None and run.n_cov >= enough:
+            runs.append(run.light())
+            if (len(run.chosen), -run.n_cov) <= (len(current.chosen), -current.n_cov):
+                current = run  # no worse: move (sideways moves let the search cross plateaus)
+        if progress is not None:
+            progress("search", k, moves)
+        if time.perf_counter() - t0 > time_cap_s:
+            break
+    return runs
 
 
 @dataclass
@@ -148,6 +173,12 @@ class Selection:
     n_cov: int             # target cells seen
     stop: str
     relays: int
+    seen_count: np.ndarray | None = None  # (H*W,) int32 per cell, how many of ``chosen`` see it (a move's start)
+    gain: np.ndarray | None = None        # (n_c,) per candidate, the target cells it sees that none of them does
+
+    def light(self) -> "Selection":
+        """The same without its counts (kept only for the search's current cover)."""
+        return replace(self, seen_count=None, gain=None)
 
 
 class CoverProblem:
@@ -244,11 +275,15 @@ class CoverProblem:
                 cut[v] = True
         return chosen[[v for v in order if not cut[v]]]
 
-    def select(self, rng: np.random.Generator | None = None, seed: np.ndarray | None = None) -> Selection:
+    def select(self, rng: np.random.Generator | None = None, seed: np.ndarray | None = None,
+               base: Selection | None = None, swaps: bool = False) -> Selection:
         """The greedy cover and its local search. With ``rng``, every step compares gains scaled by
         random factors in [1, 1 + SEARCH_NOISE), so the run takes other, nearly as good steps. With
         ``seed`` (candidate indices, each linked to an earlier one), the cover starts from those
-        viewpoints and covers the rest from the edge of their hop region."""
+        viewpoints and covers the rest from the edge of their hop region. ``base``: a Selection with
+        its counts that holds every viewpoint of ``seed``; the seed's counts are then those of ``base``
+        less the viewpoints it lacks (the same numbers as adding the seed's viewpoints one by one, at the
+        cost of the cells those few saw). ``swaps``: the local search also swaps two viewpoints for one."""
         config, region, S, seers = self.config, self.region, self.S, self.seers
         cix, ciy, s, n_c, lat_shape = self.cix, self.ciy, self.s, self.n_c, self.lat_shape
         lat_drive, lat_cand = self.lat_drive, self.lat_cand
@@ -257,47 +292,66 @@ class CoverProblem:
         def noisy(g: np.ndarray) -> np.ndarray:
             return g if rng is None else g * (1.0 + SEARCH_NOISE * rng.random(len(g)))
 
-        gain = self.gain0.copy()
         in_hop = np.zeros(lat_shape, dtype=bool)
         contour = np.zeros(lat_shape, dtype=bool)  # cells of H with a lattice neighbour outside H
         in_h = np.zeros(n_c, dtype=bool)       # per candidate: in H
         on_contour = np.zeros(n_c, dtype=bool)  # per candidate: on the contour of H
-        covered = np.zeros(S.shape[1], dtype=bool)
-        seen_count = np.zeros(S.shape[1], dtype=np.int32)
-        n_cov = 0
         chosen: list[int] = []
-        todo = [int(v) for v in seed] if seed is not None and len(seed) else [int(np.argmax(noisy(gain)))]
-        k = todo.pop(0)
+        if base is not None and seed is not None and len(seed):
+            gain, seen_count = base.gain.copy(), base.seen_count.copy()
+            gone = np.setdiff1d(base.chosen, seed)
+            lost = [S.indices[S.indptr[v]:S.indptr[v + 1]] for v in gone]
+            for cells in lost:
+                seen_count[cells] -= 1
+            if lost:
+                lost = np.unique(np.concatenate(lost))
+                add_counts(gain, seers.indptr, seers.indices, lost[seen_count[lost] == 0], 1)
+            covered = seen_count > 0
+            n_cov = int(covered.sum())
+            chosen = [int(v) for v in seed]
+            in_h = np.bincount(np.concatenate([self.hop_candidates(v) for v in chosen]), minlength=n_c) > 0
+            in_hop[ciy[in_h] // s, cix[in_h] // s] = True
+            contour = in_hop & ~ndimage.binary_erosion(in_hop, structure=EIGHT, border_value=0) & lat_drive
+            on_contour = contour[ciy // s, cix // s]
+            todo = []
+        else:
+            gain = self.gain0.copy()
+            covered = np.zeros(S.shape[1], dtype=bool)
+            seen_count = np.zeros(S.shape[1], dtype=np.int32)
+            n_cov = 0
+            todo = [int(v) for v in seed] if seed is not None and len(seed) else [int(np.argmax(noisy(gain)))]
         stop = "coverage target met"
         relays = 0
         given_up = np.zeros(n_c, dtype=bool)  # goals that relays cannot bring into H
         goal, goal_dist, last_d = -1, None, np.inf
+        k = todo.pop(0) if todo else -1
         while True:
-            chosen.append(k)
-            cells = S.indices[S.indptr[k]:S.indptr[k + 1]]
-            seen_count[cells] += 1
-            new = cells[~covered[cells]]
-            covered[new] = True
-            n_cov += len(new)
-            if len(new):
-                add_counts(gain, seers.indptr, seers.indices, new, -1)
-            hc = self.hop_candidates(k)
-            ly, lx = ciy[hc] // s, cix[hc] // s
-            in_hop[ly, lx] = True
-            in_h[hc] = True
-            if len(hc):  # the contour changes only around the new hop cells: redo it in their window
-                y0, y1 = max(int(ly.min()) - 1, 0), min(int(ly.max()) + 2, lat_shape[0])
-                x0, x1 = max(int(lx.min()) - 1, 0), min(int(lx.max()) + 2, lat_shape[1])
-                py0, px0 = max(y0 - 1, 0), max(x0 - 1, 0)
-                slab = in_hop[py0:min(y1 + 1, lat_shape[0]), px0:min(x1 + 1, lat_shape[1])]
-                inner = ndimage.binary_erosion(slab, structure=EIGHT, border_value=0)
-                inner = inner[y0 - py0:y1 - py0, x0 - px0:x1 - px0]
-                contour[y0:y1, x0:x1] = in_hop[y0:y1, x0:x1] & ~inner & lat_drive[y0:y1, x0:x1]
-                ids = lat_cand[y0:y1, x0:x1]
-                on_contour[ids[ids >= 0]] = contour[y0:y1, x0:x1][ids >= 0]
-            if todo:
-                k = todo.pop(0)
-                continue
+            if k >= 0:
+                chosen.append(k)
+                cells = S.indices[S.indptr[k]:S.indptr[k + 1]]
+                seen_count[cells] += 1
+                new = cells[~covered[cells]]
+                covered[new] = True
+                n_cov += len(new)
+                if len(new):
+                    add_counts(gain, seers.indptr, seers.indices, new, -1)
+                hc = self.hop_candidates(k)
+                ly, lx = ciy[hc] // s, cix[hc] // s
+                in_hop[ly, lx] = True
+                in_h[hc] = True
+                if len(hc):  # the contour changes only around the new hop cells: redo it in their window
+                    y0, y1 = max(int(ly.min()) - 1, 0), min(int(ly.max()) + 2, lat_shape[0])
+                    x0, x1 = max(int(lx.min()) - 1, 0), min(int(lx.max()) + 2, lat_shape[1])
+                    py0, px0 = max(y0 - 1, 0), max(x0 - 1, 0)
+                    slab = in_hop[py0:min(y1 + 1, lat_shape[0]), px0:min(x1 + 1, lat_shape[1])]
+                    inner = ndimage.binary_erosion(slab, structure=EIGHT, border_value=0)
+                    inner = inner[y0 - py0:y1 - py0, x0 - px0:x1 - px0]
+                    contour[y0:y1, x0:x1] = in_hop[y0:y1, x0:x1] & ~inner & lat_drive[y0:y1, x0:x1]
+                    ids = lat_cand[y0:y1, x0:x1]
+                    on_contour[ids[ids >= 0]] = contour[y0:y1, x0:x1][ids >= 0]
+                if todo:
+                    k = todo.pop(0)
+                    continue
             if n_cov >= need:
                 break
             worth = gain >= min_gain
@@ -343,9 +397,9 @@ class CoverProblem:
             fresh = chosen_arr[len(seed):] if seed is not None and len(seed) else None
             chosen_arr = improve(self.rule, S, seers, chosen_arr, cix, ciy, region.clearance_m, seen_count,
                                  gain, n_cov - need, config.scan_range_m / self.grid.resolution_m,
-                                 changed_near=fresh, swaps=config.effort == "thorough", quiet=rng is not None)
+                                 changed_near=fresh, swaps=swaps, quiet=rng is not None)
         n_cov = int((seen_count > 0).sum())  # the columns of S are target cells only
-        return Selection(chosen_arr, n_cov, stop, relays)
+        return Selection(chosen_arr, n_cov, stop, relays, seen_count, gain)
 
     def seen_count(self, chosen: np.ndarray) -> np.ndarray:
         """(H*W,) int32: how many of the candidates ``chosen`` see each cell."""
