@@ -12,6 +12,7 @@ graph G_v connected, repeated until none applies.
 from __future__ import annotations
 
 import logging
+from collections import deque
 
 import numba as nb
 import numpy as np
@@ -26,6 +27,9 @@ RELOCATE_TRIES = 8
 """Local search: a viewpoint is offered the candidates that would see the most in its place, best first,
 until one keeps the hop graph connected (4 gave 59 viewpoints on the paper's corner map, 8 gives 58;
 the other five maps are the same). A swap of two for one is offered as many."""
+
+ONE_PART: dict = {None: 0}
+"""``parts_without`` when the viewpoints left are one part (every one of them in it)."""
 
 PASSES = 20
 """At most this many passes of the moves (each pass shrinks the cover or grows its slack)."""
@@ -98,6 +102,7 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
         a candidate may take their place iff it links to every part."""
         if gone in parts:
             return parts[gone]
+        ends = set().union(*(nbrs[k] for k in gone)) - set(gone)
         part: dict[int, int] = {}
         for k in gone:
             for start in nbrs[k]:
@@ -105,13 +110,17 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
                     continue
                 pid = len(set(part.values()))
                 part[start] = pid
-                todo = [start]
-                while todo:
-                    a = todo.pop()
+                todo, found = deque([start]), 1
+                while todo and not (pid == 0 and found == len(ends)):
+                    a = todo.popleft()  # breadth first: the neighbours of ``gone`` lie near each other
                     for b in nbrs[a]:
                         if b not in gone and b not in part:
                             part[b] = pid
+                            found += b in ends
                             todo.append(b)
+                if pid == 0 and found == len(ends):  # one part: every viewpoint left is in it (G_v was connected)
+                    parts[gone] = ONE_PART
+                    return ONE_PART
         parts[gone] = part
         return part
 
@@ -208,7 +217,7 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
         for i in np.argsort(-value):
             c = better[i]
             links = linked(int(c), others) if others else []
-            if not others or (links and len({part[b] for b in links if b in part}) == n_parts):
+            if not others or (links and (part is ONE_PART or len({part[b] for b in links if b in part}) == n_parts)):
                 for k in gone:
                     add(k, -1)
                 add(int(c), +1)
