@@ -54,7 +54,7 @@ def _print_plan_summary(plan, out: Path, written: list[Path]) -> None:
         f"  scan time    {_minutes(m['est_scan_time_s'])} ({m['n_viewpoints']} x {c.capture_time_s:g} s"
         f" + {m['path_length_m']:.0f} m at {c.speed_mps:g} m/s)",
         f"  planning     {m['planning_time_s']:.2f} s"
-        + (f" (thorough: {plan.stats['moves']} moves of the search)" if plan.stats.get("moves") else ""),
+        + (f" ({c.effort}: {plan.stats['moves']} moves of the search)" if plan.stats.get("moves") else ""),
         "  wrote        " + ", ".join(str(p) for p in written),
     ]
     short = coverage_shortfall(plan)
