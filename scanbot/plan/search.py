@@ -36,18 +36,23 @@ PASSES = 20
 
 
 @nb.njit(cache=True)
-def _seers_of(seers_ptr, seers_idx, cells, scratch, touched) -> int:
-    """scratch[c] += 1 for every one of ``cells`` that candidate c sees; the candidates touched are
-    touched[:n] (n returned), and scratch is zero elsewhere."""
-    n = 0
-    for j in cells:
+def _replacements(seers_ptr, seers_idx, lost, gain, tie, is_alive, least, scratch):
+    """The candidates not in the cover that would see more than ``least`` (+ 1e-3) target cells anew once
+    the cells ``lost`` are unseen too, in ascending order, and what each would see (+ its tie-break).
+    ``scratch``: (n_c,) zeros, left zero."""
+    for j in lost:
         for p in range(seers_ptr[j], seers_ptr[j + 1]):
-            c = seers_idx[p]
-            if scratch[c] == 0:
-                touched[n] = c
-                n += 1
-            scratch[c] += 1
-    return n
+            scratch[seers_idx[p]] += 1
+    n_c = gain.shape[0]
+    cand, value = np.empty(n_c, dtype=np.int64), np.empty(n_c)
+    n = 0
+    for c in range(n_c):
+        v = (gain[c] + scratch[c]) + tie[c]
+        scratch[c] = 0
+        if v > least + 1e-3 and not is_alive[c]:
+            cand[n], value[n] = c, v
+            n += 1
+    return cand[:n], value[:n]
 
 
 def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
@@ -81,7 +86,7 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
 
     is_alive = np.zeros(len(cix), dtype=bool)
     is_alive[alive] = True
-    scratch, touched = np.zeros(len(cix), dtype=np.int64), np.empty(len(cix), dtype=np.int64)
+    scratch = np.zeros(len(cix), dtype=np.int64)
     look = set(alive) if changed_near is None else near(changed_near)  # to try relocating
     look2 = set(look)  # to try swapping with a neighbour
 
@@ -140,8 +145,6 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
             alive.append(add_node)
             is_alive[add_node] = True
         moved = near(gone + ((add_node,) if add_node is not None else ()))
-        for k in moved | set(gone):  # their unique cells may have changed
-            unique_cache.pop(k, None)
         look.update(moved)
         look2.update(moved)
 
@@ -166,27 +169,6 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
             seen_count[c] += 1
         return lost
 
-    def seers_of(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The candidates that see one of ``cells`` (sorted) and how many of them each sees."""
-        n = _seers_of(seers.indptr, seers.indices, cells, scratch, touched)
-        cand = np.sort(touched[:n])
-        count = scratch[cand].copy()
-        scratch[cand] = 0
-        return cand, count
-
-    def merged(sparse_counts: list) -> tuple[np.ndarray, np.ndarray]:
-        """Sum of sparse counts [(candidates, counts), ...]: (candidates, counts), sorted."""
-        cand = np.concatenate([c for c, _ in sparse_counts])
-        u, inv = np.unique(cand, return_inverse=True)
-        return u, np.bincount(inv, weights=np.concatenate([n for _, n in sparse_counts])).astype(np.int64)
-
-    unique_cache: dict[int, tuple] = {}  # seers_of(only_by(k)), until a move within twice the range
-
-    def unique_seers(k: int) -> tuple[np.ndarray, np.ndarray]:
-        if k not in unique_cache:
-            unique_cache[k] = seers_of(only_by(k))
-        return unique_cache[k]
-
     def replace_by_one(gone: tuple) -> bool:
         """Put one candidate in the place of the viewpoints ``gone`` that keeps G_v connected: the best of
         those that would see more of the cells then unseen than one viewpoint alone does (a
@@ -194,18 +176,8 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
         nonlocal slack
         u = lost_without(gone)
         least = len(u) if len(gone) == 1 else len(u) - slack - 1
-        if len(gone) == 1:
-            parts_u = [unique_seers(gone[0])]
-        else:  # u is what only a, only b and only the two see
-            a, b = gone
-            both = np.intersect1d(cells_of(a), cells_of(b), assume_unique=True)
-            parts_u = [unique_seers(a), unique_seers(b), seers_of(both[seen_count[both] == 2])]
-        # a candidate that sees none of u may still see more than least of what is unseen
-        far = np.flatnonzero(gain + tie > least + 1e-3)
-        cand, count = merged(parts_u + [(far, np.zeros(len(far), dtype=np.int64))])
-        value = gain[cand] + count + tie[cand]  # what each would see anew with ``gone`` gone
-        ok = (value > least + 1e-3) & ~is_alive[cand]
-        better, value = cand[ok], value[ok]
+        # what each would see anew with ``gone`` gone; a candidate that sees none of u may still see enough
+        better, value = _replacements(seers.indptr, seers.indices, u, gain, tie, is_alive, least, scratch)
         if not len(better):
             return False
         if len(better) > RELOCATE_TRIES:

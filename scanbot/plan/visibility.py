@@ -300,12 +300,44 @@ class VisibilityKernel:
         return np.sort((cand_iy[0] + tab.dy[o]) * self.shape[1] + cand_ix[0] + tab.dx[o])
 
 
+PARALLEL_COUNTS = 400_000
+"""``add_counts`` splits its cells between the threads (each with its own counts, summed at the end) from
+this many (cell, seer) entries on: below it, one thread is faster than zeroing and summing the copies."""
+
+
+def add_counts(counts: np.ndarray, seers_ptr: np.ndarray, seers_idx: np.ndarray, cells: np.ndarray,
+               sign: int) -> None:
+    """counts[c] += sign for every candidate c that sees one of ``cells`` (the rows of seers); integer
+    counts, so the result is the same however the work is split."""
+    n_threads = nb.get_num_threads()
+    if n_threads > 1 and len(cells) > 64 and int((seers_ptr[cells + 1] - seers_ptr[cells]).sum()) >= PARALLEL_COUNTS:
+        _add_counts_split(counts, seers_ptr, seers_idx, cells, sign, n_threads)
+    else:
+        _add_counts(counts, seers_ptr, seers_idx, cells, sign)
+
+
 @nb.njit(cache=True)
-def add_counts(counts, seers_ptr, seers_idx, cells, sign):
-    """counts[c] += sign for every candidate c that sees one of ``cells`` (the rows of seers)."""
+def _add_counts(counts, seers_ptr, seers_idx, cells, sign):
     for j in cells:
         for p in range(seers_ptr[j], seers_ptr[j + 1]):
             counts[seers_idx[p]] += sign
+
+
+@nb.njit(cache=True, parallel=True)
+def _add_counts_split(counts, seers_ptr, seers_idx, cells, sign, n_parts):
+    n_c = counts.shape[0]
+    part = np.zeros((n_parts, n_c), dtype=counts.dtype)
+    bounds = np.linspace(0, cells.shape[0], n_parts + 1).astype(np.int64)
+    for q in nb.prange(n_parts):
+        for i in range(bounds[q], bounds[q + 1]):
+            j = cells[i]
+            for p in range(seers_ptr[j], seers_ptr[j + 1]):
+                part[q, seers_idx[p]] += 1
+    for c in nb.prange(n_c):
+        total = 0
+        for q in range(n_parts):
+            total += part[q, c]
+        counts[c] += sign * total
 
 
 @nb.njit(cache=True, parallel=True)
