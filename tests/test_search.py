@@ -63,3 +63,21 @@ def test_a_swap_keeps_the_hop_graph_connected():
     assert search(sets, [12, 20, 0, 39], [0, 1, 3], need=12) == ([0, 1, 3], 12)
     # with 3 within reach of 2 the same swap is made
     assert search(sets, [12, 20, 0, 18], [0, 1, 3], need=12) == ([2, 3], 12)
+
+
+def test_gain_updates_split_between_threads_equal_one_thread():
+    # large updates go to the threaded kernel (visibility.PARALLEL_COUNTS): the same integer counts
+    from scanbot.plan import visibility
+
+    rng = np.random.default_rng(3)
+    S = sparse.random(300, 5000, density=0.7, format="csr", random_state=4)
+    S.data[:] = 1
+    seers = transpose_sets(S)
+    cells = np.sort(rng.choice(5000, 4000, replace=False)).astype(np.int32)
+    assert int(np.diff(seers.indptr)[cells].sum()) >= visibility.PARALLEL_COUNTS  # the split path is taken
+    one, split = np.zeros(300, dtype=np.int64), np.zeros(300, dtype=np.int64)
+    visibility._add_counts(one, seers.indptr, seers.indices, cells, -1)
+    add_counts(split, seers.indptr, seers.indices, cells, -1)
+    visibility._add_counts_split(split, seers.indptr, seers.indices, cells, 1, 3)  # undone over three parts
+    visibility._add_counts_split(split, seers.indptr, seers.indices, cells, -1, 3)
+    assert (one == split).all() and one.min() < 0
