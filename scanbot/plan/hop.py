@@ -66,6 +66,8 @@ class HopRule:
         bx = np.asarray(others_ix, dtype=np.int64).ravel()
         by = np.asarray(others_iy, dtype=np.int64).ravel()
         cx, cy = int(cell[0]), int(cell[1])
+        if len(bx) < PARALLEL_SEGMENTS:  # a compiled loop: the distance first, then the trace
+            return _linked_one(self.free, cx, cy, bx, by, self.resolution_m, self.max_hop_m + TOLERANCE_M)
         near = np.flatnonzero((bx - cx) ** 2 + (by - cy) ** 2 <= (self.radius_cells + 1.0) ** 2)
         out = np.zeros(len(bx), dtype=bool)
         if len(near):
@@ -166,6 +168,15 @@ def _linked_pairs(free, ax, ay, bx, by, resolution_m, limit_m):
     out = np.empty(ax.shape[0], dtype=np.bool_)
     for k in range(ax.shape[0]):
         out[k] = _linked_pair(free, ax[k], ay[k], bx[k], by[k], resolution_m, limit_m)
+    return out
+
+
+@nb.njit(cache=True)
+def _linked_one(free, ax, ay, bx, by, resolution_m, limit_m):
+    out = np.zeros(bx.shape[0], dtype=np.bool_)
+    for k in range(bx.shape[0]):
+        if math.hypot(bx[k] - ax, by[k] - ay) * resolution_m <= limit_m:
+            out[k] = _linked_pair(free, ax, ay, bx[k], by[k], resolution_m, limit_m)
     return out
 
 

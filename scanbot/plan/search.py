@@ -55,6 +55,17 @@ def _replacements(seers_ptr, seers_idx, lost, gain, tie, is_alive, least, scratc
     return cand[:n], value[:n]
 
 
+@nb.njit(cache=True)
+def _n_only(S_ptr, S_idx, ks, seen_count):
+    """(len(ks),) per candidate of ``ks``: how many of the cells it sees no other viewpoint sees."""
+    out = np.zeros(ks.shape[0], dtype=np.int64)
+    for i in range(ks.shape[0]):
+        for p in range(S_ptr[ks[i]], S_ptr[ks[i] + 1]):
+            if seen_count[S_idx[p]] == 1:
+                out[i] += 1
+    return out
+
+
 def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
             chosen: np.ndarray, cix, ciy, clearance: np.ndarray, seen_count: np.ndarray,
             gain: np.ndarray, slack: int, range_cells: float, changed_near=None, swaps: bool = True,
@@ -160,7 +171,9 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
             add_counts(gain, seers.indptr, seers.indices, lost, 1)
 
     def lost_without(gone: tuple) -> np.ndarray:
-        """The target cells that only the viewpoints ``gone`` see."""
+        """The target cells that only the viewpoints ``gone`` see (distinct; sorted)."""
+        if len(gone) == 1:
+            return only_by(gone[0])
         cells = [cells_of(k) for k in gone]
         for c in cells:
             seen_count[c] -= 1
@@ -206,8 +219,9 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
         changed = False
         if changed_near is None:  # a first search: every relocation is tried again in every pass
             look.update(alive)
-        for _, k in sorted((len(only_by(k)), k) for k in alive):  # drop
-            u = len(only_by(k))
+        n_only = _n_only(S.indptr, S.indices, np.asarray(alive, dtype=np.int64), seen_count)
+        for _, k in sorted(zip(n_only.tolist(), alive)):  # drop
+            u = int(_n_only(S.indptr, S.indices, np.array([k], dtype=np.int64), seen_count)[0])  # after earlier drops
             if u > slack or len(alive) == 1:
                 continue
             if len(set(parts_without((k,)).values())) <= 1:
