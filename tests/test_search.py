@@ -81,3 +81,34 @@ def test_gain_updates_split_between_threads_equal_one_thread():
     visibility._add_counts_split(split, seers.indptr, seers.indices, cells, 1, 3)  # undone over three parts
     visibility._add_counts_split(split, seers.indptr, seers.indices, cells, -1, 3)
     assert (one == split).all() and one.min() < 0
+
+
+def test_cut_vertices_are_the_nodes_whose_removal_splits_their_neighbours():
+    # against removing each node and walking the rest, on random sparse graphs (some of them not connected)
+    from scanbot.plan.search import cut_vertices
+
+    rng = np.random.default_rng(5)
+    for trial in range(60):
+        n = int(rng.integers(1, 25))
+        nbrs = {v: set() for v in range(n)}
+        for _ in range(int(rng.integers(0, 2 * n + 1))):
+            a, b = (int(v) for v in rng.integers(0, n, 2))
+            if a != b:
+                nbrs[a].add(b)
+                nbrs[b].add(a)
+        truth = set()
+        for k in range(n):
+            todo, seen = [], set()
+            for start in nbrs[k]:
+                if start in seen:
+                    continue
+                if seen:  # a second part holds a neighbour of k
+                    truth.add(k)
+                    break
+                todo, seen = [start], {start}
+                while todo:
+                    for b in nbrs[todo.pop()]:
+                        if b != k and b not in seen:
+                            seen.add(b)
+                            todo.append(b)
+        assert cut_vertices(nbrs) == truth, trial

@@ -66,6 +66,41 @@ def _n_only(S_ptr, S_idx, ks, seen_count):
     return out
 
 
+def cut_vertices(nbrs: dict[int, set[int]]) -> set[int]:
+    """The cut vertices (articulation points) of the graph {node: neighbours}: the nodes whose removal
+    leaves their neighbours in more than one part (Hopcroft & Tarjan 1973, depth first, without recursion)."""
+    disc: dict[int, int] = {}
+    low: dict[int, int] = {}
+    out: set[int] = set()
+    for root in nbrs:
+        if root in disc:
+            continue
+        disc[root] = low[root] = len(disc)
+        root_children = 0
+        stack = [(root, None, iter(nbrs[root]))]
+        while stack:
+            v, parent, rest = stack[-1]
+            for w in rest:
+                if w not in disc:
+                    disc[w] = low[w] = len(disc)
+                    stack.append((w, v, iter(nbrs[w])))
+                    break
+                if w != parent:
+                    low[v] = min(low[v], disc[w])
+            else:  # every neighbour of v done
+                stack.pop()
+                if stack:
+                    u, u_parent, _ = stack[-1]
+                    low[u] = min(low[u], low[v])
+                    if u_parent is None:
+                        root_children += 1
+                    elif low[v] >= disc[u]:
+                        out.add(u)
+        if root_children > 1:
+            out.add(root)
+    return out
+
+
 def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
             chosen: np.ndarray, cix, ciy, clearance: np.ndarray, seen_count: np.ndarray,
             gain: np.ndarray, slack: int, range_cells: float, changed_near=None, swaps: bool = True,
@@ -111,6 +146,7 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
 
     nbrs = {a: set(linked(a, [b for b in alive if b != a])) for a in alive}
     parts: dict[tuple, dict[int, int]] = {}  # parts_without, until the next commit
+    cuts: list[set[int]] = []  # the hop graph's cut vertices, until the next commit
 
     def parts_without(gone: tuple) -> dict[int, int]:
         """The parts of the hop graph without the viewpoints ``gone`` that hold a neighbour of one of them:
@@ -118,6 +154,12 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
         a candidate may take their place iff it links to every part."""
         if gone in parts:
             return parts[gone]
+        if len(gone) == 1:  # one viewpoint leaves one part unless it is a cut vertex
+            if not cuts:
+                cuts.append(cut_vertices(nbrs))
+            if gone[0] not in cuts[0]:
+                parts[gone] = ONE_PART
+                return ONE_PART
         ends = set().union(*(nbrs[k] for k in gone)) - set(gone)
         part: dict[int, int] = {}
         for k in gone:
@@ -142,6 +184,7 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
 
     def commit(gone: tuple, add_node: int | None = None) -> None:
         parts.clear()
+        cuts.clear()
         look.difference_update(gone)
         look2.difference_update(gone)
         is_alive[list(gone)] = False
