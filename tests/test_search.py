@@ -83,12 +83,12 @@ def test_gain_updates_split_between_threads_equal_one_thread():
     assert (one == split).all() and one.min() < 0
 
 
-def test_cut_vertices_are_the_nodes_whose_removal_splits_their_neighbours():
-    # against removing each node and walking the rest, on random sparse graphs (some of them not connected)
-    from scanbot.plan.search import cut_vertices
+def test_the_depth_first_forest_gives_the_parts_that_removing_a_node_leaves():
+    # against removing each node and walking from its neighbours, on random sparse graphs (some not connected)
+    from scanbot.plan.search import DepthFirst
 
     rng = np.random.default_rng(5)
-    for trial in range(60):
+    for trial in range(80):
         n = int(rng.integers(1, 25))
         nbrs = {v: set() for v in range(n)}
         for _ in range(int(rng.integers(0, 2 * n + 1))):
@@ -96,19 +96,26 @@ def test_cut_vertices_are_the_nodes_whose_removal_splits_their_neighbours():
             if a != b:
                 nbrs[a].add(b)
                 nbrs[b].add(a)
-        truth = set()
+        tree = DepthFirst(nbrs)
         for k in range(n):
-            todo, seen = [], set()
+            walk: dict[int, int] = {}  # node -> part, for the parts that hold a neighbour of k
             for start in nbrs[k]:
-                if start in seen:
+                if start in walk:
                     continue
-                if seen:  # a second part holds a neighbour of k
-                    truth.add(k)
-                    break
-                todo, seen = [start], {start}
+                pid, todo = len(set(walk.values())), [start]
+                walk[start] = pid
                 while todo:
                     for b in nbrs[todo.pop()]:
-                        if b != k and b not in seen:
-                            seen.add(b)
+                        if b != k and b not in walk:
+                            walk[b] = pid
                             todo.append(b)
-        assert cut_vertices(nbrs) == truth, trial
+            parts = tree.parts_without(k)
+            n_walk = len(set(walk.values()))
+            assert (k in tree.cuts) == (n_walk > 1), trial
+            assert parts.n == max(n_walk, 1), trial
+            if n_walk > 1:  # the same partition of the nodes left, and no part for the others
+                for b in range(n):
+                    if b != k:
+                        assert (parts.of(b) is None) == (b not in walk), (trial, k, b)
+                pairs = [(a, b) for a in walk for b in walk]
+                assert all((walk[a] == walk[b]) == (parts.of(a) == parts.of(b)) for a, b in pairs), (trial, k)

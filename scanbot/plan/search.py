@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import logging
 from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
@@ -28,7 +30,15 @@ RELOCATE_TRIES = 8
 until one keeps the hop graph connected (4 gave 59 viewpoints on the paper's corner map, 8 gives 58;
 the other five maps are the same). A swap of two for one is offered as many."""
 
-ONE_PART: dict = {None: 0}
+@dataclass(frozen=True)
+class Parts:
+    """The parts of the hop graph that some viewpoints leave: ``n`` of them, and ``of(node)``, the part of a
+    viewpoint left (None: it lies in no part that holds a neighbour of those that went)."""
+    n: int
+    of: Callable[[int], int | None]
+
+
+ONE_PART = Parts(1, lambda b: 0)
 """``parts_without`` when the viewpoints left are one part (every one of them in it)."""
 
 PASSES = 20
@@ -66,39 +76,70 @@ def _n_only(S_ptr, S_idx, ks, seen_count):
     return out
 
 
-def cut_vertices(nbrs: dict[int, set[int]]) -> set[int]:
-    """The cut vertices (articulation points) of the graph {node: neighbours}: the nodes whose removal
-    leaves their neighbours in more than one part (Hopcroft & Tarjan 1973, depth first, without recursion)."""
-    disc: dict[int, int] = {}
-    low: dict[int, int] = {}
-    out: set[int] = set()
-    for root in nbrs:
-        if root in disc:
-            continue
-        disc[root] = low[root] = len(disc)
-        root_children = 0
-        stack = [(root, None, iter(nbrs[root]))]
-        while stack:
-            v, parent, rest = stack[-1]
-            for w in rest:
-                if w not in disc:
-                    disc[w] = low[w] = len(disc)
-                    stack.append((w, v, iter(nbrs[w])))
-                    break
-                if w != parent:
-                    low[v] = min(low[v], disc[w])
-            else:  # every neighbour of v done
-                stack.pop()
-                if stack:
-                    u, u_parent, _ = stack[-1]
-                    low[u] = min(low[u], low[v])
-                    if u_parent is None:
-                        root_children += 1
-                    elif low[v] >= disc[u]:
-                        out.add(u)
-        if root_children > 1:
-            out.add(root)
-    return out
+class DepthFirst:
+    """A depth-first forest of the graph {node: neighbours} (Hopcroft & Tarjan 1973, without recursion): its
+    cut vertices (the nodes whose removal leaves their neighbours in more than one part) and, for one node,
+    the parts its removal leaves, from the subtrees of its children."""
+
+    def __init__(self, nbrs: dict[int, set[int]]):
+        disc: dict[int, int] = {}
+        low: dict[int, int] = {}
+        self.last: dict[int, int] = {}  # the last discovery index within a node's subtree
+        self.parent: dict[int, int | None] = {}
+        self.children: dict[int, list[int]] = {}
+        self.comp: dict[int, int] = {}  # the root of each node's tree
+        self.cuts: set[int] = set()
+        for root in nbrs:
+            if root in disc:
+                continue
+            disc[root] = low[root] = len(disc)
+            self.parent[root], self.comp[root], root_children = None, root, 0
+            stack = [(root, iter(nbrs[root]))]
+            while stack:
+                v, rest = stack[-1]
+                for w in rest:
+                    if w not in disc:
+                        disc[w] = low[w] = len(disc)
+                        self.parent[w], self.comp[w] = v, root
+                        self.children.setdefault(v, []).append(w)
+                        stack.append((w, iter(nbrs[w])))
+                        break
+                    if w != self.parent[v]:
+                        low[v] = min(low[v], disc[w])
+                else:  # every neighbour of v done
+                    stack.pop()
+                    self.last[v] = len(disc) - 1
+                    u = self.parent[v]
+                    if u is not None:
+                        low[u] = min(low[u], low[v])
+                        if self.parent[u] is None:
+                            root_children += 1
+                        elif low[v] >= disc[u]:
+                            self.cuts.add(u)
+            if root_children > 1:
+                self.cuts.add(root)
+        self.disc, self.low = disc, low
+
+    def parts_without(self, k: int) -> Parts:
+        """The parts of k's tree without k: one per child subtree that no back edge joins to k's ancestors
+        (every child's, when k is a root), and the rest (k's ancestors and the other children's subtrees)."""
+        if k not in self.cuts:
+            return ONE_PART
+        root = self.parent[k] is None
+        sep = [w for w in self.children[k] if root or self.low[w] >= self.disc[k]]
+        spans = [(self.disc[w], self.last[w]) for w in sep]
+        disc, comp, tree = self.disc, self.comp, self.comp[k]
+
+        def of(b: int) -> int | None:
+            if comp.get(b) != tree:
+                return None
+            d = disc[b]
+            for i, (lo, hi) in enumerate(spans):
+                if lo <= d <= hi:
+                    return i + 1
+            return 0
+
+        return Parts(len(sep) + (not root), of)
 
 
 def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
@@ -145,21 +186,20 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
         return [int(b) for b in o[rule.linked_to((cix[a], ciy[a]), cix[o], ciy[o])]]
 
     nbrs = {a: set(linked(a, [b for b in alive if b != a])) for a in alive}
-    parts: dict[tuple, dict[int, int]] = {}  # parts_without, until the next commit
-    cuts: list[set[int]] = []  # the hop graph's cut vertices, until the next commit
+    parts: dict[tuple, Parts] = {}  # parts_without, until the next commit
+    tree: list[DepthFirst] = []  # the hop graph's depth-first forest, until the next commit
 
-    def parts_without(gone: tuple) -> dict[int, int]:
-        """The parts of the hop graph without the viewpoints ``gone`` that hold a neighbour of one of them:
-        {node: part} (with G_v connected, every part does). They may go when there is at most one part;
-        a candidate may take their place iff it links to every part."""
+    def parts_without(gone: tuple) -> Parts:
+        """The parts of the hop graph without the viewpoints ``gone`` that hold a neighbour of one of them
+        (with G_v connected, every part does). They may go when there is at most one part; a candidate may
+        take their place iff it links to every part. One viewpoint: from the depth-first forest; two: a walk."""
         if gone in parts:
             return parts[gone]
-        if len(gone) == 1:  # one viewpoint leaves one part unless it is a cut vertex
-            if not cuts:
-                cuts.append(cut_vertices(nbrs))
-            if gone[0] not in cuts[0]:
-                parts[gone] = ONE_PART
-                return ONE_PART
+        if len(gone) == 1:
+            if not tree:
+                tree.append(DepthFirst(nbrs))
+            parts[gone] = tree[0].parts_without(gone[0])
+            return parts[gone]
         ends = set().union(*(nbrs[k] for k in gone)) - set(gone)
         part: dict[int, int] = {}
         for k in gone:
@@ -179,12 +219,12 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
                 if pid == 0 and found == len(ends):  # one part: every viewpoint left is in it (G_v was connected)
                     parts[gone] = ONE_PART
                     return ONE_PART
-        parts[gone] = part
-        return part
+        parts[gone] = Parts(len(set(part.values())), part.get)
+        return parts[gone]
 
     def commit(gone: tuple, add_node: int | None = None) -> None:
         parts.clear()
-        cuts.clear()
+        tree.clear()
         look.difference_update(gone)
         look2.difference_update(gone)
         is_alive[list(gone)] = False
@@ -240,12 +280,11 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
             top = np.argpartition(-value, RELOCATE_TRIES)[:RELOCATE_TRIES]
             better, value = better[top], value[top]
         part = parts_without(gone)
-        n_parts = len(set(part.values()))
         others = [b for b in alive if b not in gone]
         for i in np.argsort(-value):
             c = better[i]
             links = linked(int(c), others) if others else []
-            if not others or (links and (part is ONE_PART or len({part[b] for b in links if b in part}) == n_parts)):
+            if not others or (links and (part is ONE_PART or len({part.of(b) for b in links} - {None}) == part.n)):
                 for k in gone:
                     add(k, -1)
                 add(int(c), +1)
@@ -267,7 +306,7 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
             u = int(_n_only(S.indptr, S.indices, np.array([k], dtype=np.int64), seen_count)[0])  # after earlier drops
             if u > slack or len(alive) == 1:
                 continue
-            if len(set(parts_without((k,)).values())) <= 1:
+            if parts_without((k,)).n <= 1:
                 add(k, -1)
                 slack -= u
                 commit((k,))
