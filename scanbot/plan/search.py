@@ -185,7 +185,12 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
         o = np.asarray(others, dtype=np.int64)
         return [int(b) for b in o[rule.linked_to((cix[a], ciy[a]), cix[o], ciy[o])]]
 
-    nbrs = {a: set(linked(a, [b for b in alive if b != a])) for a in alive}
+    nbrs: dict[int, set[int]] = {a: set() for a in alive}  # G_v
+    a_ = np.asarray(alive, dtype=np.int64)
+    pi, pj, _ = rule.pairs(np.stack([cix[a_], ciy[a_]], axis=1))
+    for p, q in zip(a_[pi].tolist(), a_[pj].tolist()):
+        nbrs[p].add(q)
+        nbrs[q].add(p)
     parts: dict[tuple, Parts] = {}  # parts_without, until the next commit
     tree: list[DepthFirst] = []  # the hop graph's depth-first forest, until the next commit
 
@@ -302,15 +307,17 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
         if changed_near is None:  # a first search: every relocation is tried again in every pass
             look.update(alive)
         n_only = _n_only(S.indptr, S.indices, np.asarray(alive, dtype=np.int64), seen_count)
-        for _, k in sorted(zip(n_only.tolist(), alive)):  # drop
-            u = int(_n_only(S.indptr, S.indices, np.array([k], dtype=np.int64), seen_count)[0])  # after earlier drops
+        dropped = False
+        for u, k in sorted(zip(n_only.tolist(), alive)):  # drop
+            if dropped:  # an earlier drop may have left more to k alone
+                u = int(_n_only(S.indptr, S.indices, np.array([k], dtype=np.int64), seen_count)[0])
             if u > slack or len(alive) == 1:
                 continue
             if parts_without((k,)).n <= 1:
                 add(k, -1)
                 slack -= u
                 commit((k,))
-                changed = True
+                changed = dropped = True
         for k in [k for k in alive if k in look]:  # relocate: the new one must see more than k alone did
             look.discard(k)  # until a move nearby
             if k in nbrs:

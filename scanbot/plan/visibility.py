@@ -289,8 +289,10 @@ class VisibilityKernel:
         """Flat indices of the targets seen from a single cell (or the union over several)."""
         cand_ix = np.atleast_1d(np.asarray(cand_ix, dtype=np.int64))
         cand_iy = np.atleast_1d(np.asarray(cand_iy, dtype=np.int64))
-        if len(cand_ix) != 1:
-            return np.unique(self.sets(cand_ix, cand_iy).indices)
+        if len(cand_ix) != 1:  # the union, sorted: a mark per cell (no sort of every set's cells)
+            mark = np.zeros(self.shape[0] * self.shape[1], dtype=bool)
+            mark[self.sets(cand_ix, cand_iy).indices] = True
+            return np.flatnonzero(mark)
         out = np.empty((1, len(self._off_delta)), dtype=np.bool_)
         flat_p = (cand_iy + self.pad) * self._wp + (cand_ix + self.pad)
         _visible_chunk(self._front, self._target, flat_p, self._off_delta, self._win_delta,
