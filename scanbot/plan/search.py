@@ -186,9 +186,9 @@ def improve(rule: HopRule, S: sparse.csr_matrix, seers: sparse.csr_matrix,
         return [int(b) for b in o[rule.linked_to((cix[a], ciy[a]), cix[o], ciy[o])]]
 
     nbrs: dict[int, set[int]] = {a: set() for a in alive}  # G_v
-    a_ = np.asarray(alive, dtype=np.int64)
-    pi, pj, _ = rule.pairs(np.stack([cix[a_], ciy[a_]], axis=1))
-    for p, q in zip(a_[pi].tolist(), a_[pj].tolist()):
+    nodes = np.asarray(alive, dtype=np.int64)
+    pi, pj, _ = rule.pairs(np.stack([cix[nodes], ciy[nodes]], axis=1))
+    for p, q in zip(nodes[pi].tolist(), nodes[pj].tolist()):
         nbrs[p].add(q)
         nbrs[q].add(p)
     parts: dict[tuple, Parts] = {}  # parts_without, until the next commit
