@@ -9,7 +9,7 @@ imported), so "plan s" is the planner's own time and "peak MB" the child's peak 
 runs use the defaults a user gets (`PlanConfig()`: cleaning on, minimum gain 0.25 m2).
 
 1. The paper's six maps. Targets: coverage >= 99 %, no hop violations, viewpoints <= the paper's,
-   planning < 1 s (aim 0.5 s); the gap to the lower bound is printed, and each map is planned once more
+   planning < 1 s (aim 0.5 s; the median of three runs, which must make the same plan); the gap to the lower bound is printed, and each map is planned once more
    with `--certificate hop` for the hop rule's certificate (target: gap <= 40 %, issue 30). Aim (issue 14): 55 / 46 / 31 /
    54 / 67 / 75 viewpoints. Then the same maps with `--effort thorough` (its defaults: 250 moves, at most
    60 s of them), against the default plan (skip with --no-thorough).
@@ -231,31 +231,46 @@ def table(head: list[str]) -> None:
     print("|" + "|".join("---" for _ in head) + "|")
 
 
+PAPER_RUNS = 3
+"""Default plans of each paper map, each in a fresh process; the table gives the median plan time."""
+
+
 def paper_section(paper_maps: list[tuple[str, dict]], results: dict) -> bool:
     """Section 1; each map's figures go into ``results`` by name (section 1b compares with them)."""
     print("## 1. The paper's six maps (0.1 m), defaults")
     print()
     print("lower bound / gap: the default plan's certificate (set cover); hop certificate: the same plan with "
           "`--certificate hop` (set cover + hop rule), its bound, the gap to the plan's viewpoints, and the "
-          "seconds the bound took (included in that run's plan s, not in this table's).")
+          "seconds the bound took (included in that run's plan s, not in this table's). plan s: the median of "
+          f"{PAPER_RUNS} runs, each in a fresh process, and their range (a 2-core VM's speed drifts from run to run; "
+          "the runs must give the same plan).")
     print()
     table(["map", "coverage %", "viewpoints (Steiner)", "paper", "aim", "lower bound / gap", "hop certificate / gap / s",
-           "hop viol.", "path m", "plan s", "paper s", "peak MB"])
+           "hop viol.", "path m", "plan s (range)", "paper s", "peak MB"])
     ok = True
     total = {"n": 0, "paper": 0, "aim": 0}
     for name, base in paper_maps:
-        r = results[name] = run_child({"base": base})
+        runs = [run_child({"base": base}) for _ in range(PAPER_RUNS)]
+        r = results[name] = runs[0]
         hop = run_child({"base": base, "config": {"certificate": "hop"}})
-        if "error" in r or "error" in hop:
-            print(f"| {name} | – | – | – | – | – | – | – | – | – | – | {r.get('error', hop.get('error'))} |")
+        if any("error" in x for x in runs) or "error" in hop:
+            err = next(x["error"] for x in runs + [hop] if "error" in x)
+            print(f"| {name} | – | – | – | – | – | – | – | – | – | – | {err} |")
             ok = False
             continue
+        if any((x["n"], x["length"]) != (r["n"], r["length"]) for x in runs):
+            print(f"| {name} | – | the {PAPER_RUNS} runs made different plans: "
+                  f"{[(x['n'], round(x['length'], 2)) for x in runs]} |")
+            ok = False
+            continue
+        times = sorted(x["time"] for x in runs)
+        r["time"] = times[len(times) // 2]
         paper = PAPER.get(name)
         hop_gap = hop["n"] / hop["bound"] - 1 if hop["bound"] else float("nan")
         print(f"| {name} | {100 * r['coverage']:.2f} | {r['n']} ({r['steiner']}) | {paper[1] if paper else '–'} "
               f"| {AIM.get(name, '–')} | {r['bound']} / {100 * r['gap']:.0f} % "
               f"| {hop['bound']} / {100 * hop_gap:.0f} % / {hop['bound_s']:.1f} | {r['hops']} | {r['length']:.1f} "
-              f"| {r['time']:.2f} | {paper[2] if paper else '–'} | {r['peak_mb']:.0f} |")
+              f"| {r['time']:.2f} ({times[0]:.2f}-{times[-1]:.2f}) | {paper[2] if paper else '–'} | {r['peak_mb']:.0f} |")
         ok &= hop["n"] == r["n"] and hop_gap <= 0.40
         total["n"] += r["n"]
         total["paper"] += paper[1] if paper else 0
