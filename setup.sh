@@ -30,4 +30,10 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --disable-pip-version-check --upgrade pip
 .venv/bin/python -m pip install -q --disable-pip-version-check -e ".[test]"
+# numba compiles the planner's kernels on first use (about 15 s on 2 cores) and caches them beside the
+# sources: plan a small generated floor once here, so that the first `scanbot plan` does not wait for it
+echo "setup: compiling the planner's kernels"
+.venv/bin/python -c "from scanbot.synthetic import office_floor; from scanbot.plan.planner import plan; \
+plan(office_floor(8.0, 6.0, resolution_m=0.1, seed=0))" >/dev/null 2>&1 \
+    || echo "setup: compiling the planner's kernels failed; the first plan will compile them" >&2
 echo "setup: ready (.venv/bin/scanbot)"
