@@ -57,11 +57,11 @@ class PlanConfig:
     """0: OR-Tools local search to a local optimum. >0: guided local search for this long."""
     effort: str = "fast"
     """fast: one greedy cover and its local search, then fast_moves moves of an iterated local search (each
-    cutting a branch of the hop graph and covering the hole again; about 1-2 s on a 25 m x 25 m floor at
+    cutting a branch of the hop graph and covering the hole again; about 1 s on a 25 m x 25 m floor at
     0.1 m). thorough: thorough_moves moves, whose local searches also swap two viewpoints for one, and the
     tours of the best covers compared (seconds to a minute)."""
     fast_moves: int = 20
-    """fast: the moves of the search (0.03-0.05 s each on the paper's maps, 2 cores). 0: the greedy cover and
+    """fast: the moves of the search (0.013-0.028 s each on the paper's maps, 2 cores). 0: the greedy cover and
     its local search alone (under a second on a paper map). On the paper's six maps 0 / 10 / 15 / 20 / 25 / 30 / 40
     moves gave 358 / 354 / 349 / 347 / 348 / 349 / 346 viewpoints in all (docs/formats.md, "Effort")."""
     thorough_moves: int = 250
